@@ -1,0 +1,23 @@
+"""Errors users see. Each names the file (and line or frame) and what is wrong with it."""
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class UgnaError(Exception):
+    """Base of every error this package raises on purpose; the CLI prints it as one line."""
+
+
+class DataError(UgnaError):
+    """Bad input data: `path` is the offending file, `where` a line number or frame name."""
+
+    def __init__(self, path: str | Path | None, message: str, where: str | int | None = None):
+        self.path = None if path is None else str(path)
+        self.where = where
+        self.message = message
+        loc = self.path or "<input>"
+        if isinstance(where, int):
+            loc += f":{where}"
+        elif where is not None:
+            loc += f" [{where}]"
+        super().__init__(f"{loc}: {message}")
