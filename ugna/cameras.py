@@ -36,8 +36,8 @@ def validate_pose(c2w: np.ndarray, tol: float = ORTHONORMAL_TOL) -> np.ndarray:
     """Check a 4x4 (or 3x4) camera-to-world matrix and return it as a clean float64 4x4.
 
     Raises `PoseError` naming what is wrong: shape, non-finite values, a rotation that is not
-    orthonormal within `tol`, or a reflection (det -1). Accepted rotations are projected onto
-    SO(3) (SVD) so that accumulated float error does not grow through conversions.
+    orthonormal within `tol`, or a reflection (det -1). Accepted rotations off by more than 1e-12
+    are projected onto SO(3) (SVD) so that float error does not grow through conversions.
     """
     m = np.asarray(c2w, dtype=np.float64)
     if m.shape == (3, 4):
@@ -54,9 +54,10 @@ def validate_pose(c2w: np.ndarray, tol: float = ORTHONORMAL_TOL) -> np.ndarray:
         raise PoseError(f"rotation is not orthonormal (max |R^T R - I| = {err:.2e} > {tol:.0e})")
     if np.linalg.det(r) < 0:
         raise PoseError("rotation has determinant -1 (a reflection, not a rotation)")
-    u, _, vt = np.linalg.svd(r)
     out = m.copy()
-    out[:3, :3] = u @ vt
+    if err > 1e-12:  # leave exact rotations bit-for-bit unchanged
+        u, _, vt = np.linalg.svd(r)
+        out[:3, :3] = u @ vt
     return out
 
 

@@ -1,0 +1,17 @@
+#!/usr/bin/env bash
+# Set up (idempotent) and run the whole test suite. Extra arguments go to pytest.
+# GL tests run under EGL and OSMesa inside the suite (each in its own subprocess).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash tools/setup.sh --test
+start=$(date +%s)
+set +e
+.venv/bin/python -m pytest "$@"
+rc=$?
+set -e
+echo "[test] pytest exit code $rc after $(( $(date +%s) - start )) s"
+if [ "$rc" -eq 5 ]; then
+  echo "[test] pytest collected no tests: that is a failure, not a pass" >&2
+  exit 1
+fi
+exit "$rc"
