@@ -127,3 +127,10 @@ def test_kill_mid_write_leaves_no_partial_frame(tmp_path):
         assert not any(p.name.startswith(".tmp-") for p in root.rglob("*"))
         s.add([(Frame("after", frames[0].camera), np.zeros((512, 512, 3), np.uint8))])
         assert len(s) == len(frames) + 1
+
+
+def test_rejected_batch_never_overwrites_an_existing_image(store):
+    (a,) = store.add([(Frame("a.png", cam(0)), img(7))])
+    with pytest.raises(DataError, match="duplicate frame path"):
+        store.add([(Frame("other", cam(1), path=a.path), img(99))])
+    assert store.image(store.get(a.id))[0, 0, 0] == 7

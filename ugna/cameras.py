@@ -14,6 +14,11 @@ LLFF                   3x5 ``[down, right, back | t | hwf]`` camera-to-world col
 Cambridge Landmarks    ``X Y Z W P Q R``: camera centre and the world-to-camera quaternion (w,x,y,z)
 =====================  =========================================================================
 
+Pixel coordinates: the centre of the top-left pixel is (0, 0), as in OpenCV, so
+``cx = (width - 1) / 2`` for a centred principal point. Formats that put it at (0.5, 0.5)
+(COLMAP, nerfstudio) are shifted by half a pixel on import; GL (pyrender) is shifted back in
+`ugna.gl.pyrender_intrinsics`.
+
 Does not own: image I/O, datasets, rendering.
 """
 from __future__ import annotations
@@ -197,8 +202,9 @@ class Camera:
 
 # -- plain conversion functions -----------------------------------------------------------------
 def opencv_to_opengl(c2w: np.ndarray) -> np.ndarray:
-    """Camera-to-world OpenCV axes -> OpenGL axes (flip camera y and z); its own inverse."""
-    return np.asarray(c2w, dtype=np.float64) @ _CV_TO_GL
+    """Camera-to-world OpenCV axes -> OpenGL axes (flip camera y and z); its own inverse.
+    The input is validated first (`PoseError` for NaN/inf, bad shape, non-rotations)."""
+    return validate_pose(c2w) @ _CV_TO_GL
 
 
 opengl_to_opencv = opencv_to_opengl

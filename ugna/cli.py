@@ -91,12 +91,106 @@ def _add_data_commands(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_info)
 
 
+def _cmd_renderers(args: argparse.Namespace) -> None:
+    from ugna.render import availability, get_renderer, renderer_names
+
+    names = renderer_names()
+    if not names:
+        raise UgnaError("no renderers registered (reinstall with tools/setup.sh)")
+    print(f"{'name':<10} {'available':<10} {'depth':<6} {'appear.':<8} description")
+    for name in names:
+        try:
+            cls = get_renderer(name)
+        except Exception as e:  # a broken third-party plugin must not hide the others
+            print(f"{name:<10} {'no':<10} {'':<6} {'':<8} failed to load: {e}")
+            continue
+        ok, why = availability(cls)
+        sp = cls.spec
+        print(f"{name:<10} {'yes' if ok else 'no':<10} {'yes' if sp.depth else 'no':<6} "
+              f"{'yes' if sp.appearance else 'no':<8} {sp.description}")
+        if not ok:
+            print(f"{'':<10} -> {why}")
+
+
+def _cmd_fit(args: argparse.Namespace) -> None:
+    from ugna.data.store import FrameStore
+    from ugna.render_eval import fit_or_load
+
+    with FrameStore.open(args.data) as store:
+        _, seconds = fit_or_load(args.renderer, store, Path(args.out), args.preset, refit=True,
+                                 progress=not args.quiet)
+    print(f"fitted {args.renderer} ({args.preset}) on {args.data} in {seconds:.1f} s -> {args.out}")
+
+
+def _cmd_render(args: argparse.Namespace) -> None:
+    from ugna.render_eval import render_to_pngs
+
+    n = render_to_pngs(Path(args.renderer_dir), Path(args.out), cameras=args.cameras,
+                       data=args.data, split=args.split, depth=args.depth,
+                       progress=not args.quiet)
+    print(f"wrote {n} renders to {args.out}")
+
+
+def _cmd_psnr(args: argparse.Namespace) -> None:
+    from ugna.render_eval import EvalOptions, evaluate_renderers
+    from ugna.report.tables import markdown_table
+
+    names = [n.strip() for n in args.renderers.split(",") if n.strip()]
+    opts = EvalOptions(split=args.split, max_frames=args.max_frames, preset=args.preset,
+                       refit=args.refit)
+    rows = evaluate_renderers(names, Path(args.data), Path(args.out), opts, progress=not args.quiet)
+    print(markdown_table(rows))
+    print(f"report: {Path(args.out) / 'report.md'}")
+
+
+def _add_render_commands(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("renderers", help="list the synthesis backends and whether they run here")
+    p.set_defaults(func=_cmd_renderers)
+
+    p = sub.add_parser("fit", help="fit a renderer on a dataset's real train frames and save it")
+    p.add_argument("out", help="renderer directory to write")
+    p.add_argument("--renderer", required=True, help="backend name (see `ugna renderers`)")
+    p.add_argument("--data", required=True, help="dataset directory (frame store)")
+    p.add_argument("--preset", default="default",
+                   help="renderer preset from configs/renderers/<name>.yaml (default: %(default)s)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_fit)
+
+    p = sub.add_parser("render", help="render poses with a fitted renderer to PNG files")
+    p.add_argument("renderer_dir", help="directory written by `ugna fit`")
+    p.add_argument("out", help="output folder for the PNGs")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--cameras", metavar="JSON", help="a JSON list of cameras "
+                     "({c2w (4x4, OpenCV axes), intrinsics [fx,fy,cx,cy], width, height})")
+    src.add_argument("--data", help="render the real frames of --split of this dataset")
+    p.add_argument("--split", default="test", help="split to render with --data (default: %(default)s)")
+    p.add_argument("--depth", action="store_true", help="also write depth as 16-bit PNG (mm)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_render)
+
+    p = sub.add_parser("psnr", help="compare renderers on a dataset's held-out frames",
+                       description="Fit (or load) each renderer on the real train frames, render "
+                                   "the held-out frames and write report.md, report.json and "
+                                   "sheet.png (ground truth beside each backend).")
+    p.add_argument("out", help="report directory (fitted renderers are kept in OUT/<name>)")
+    p.add_argument("--renderers", required=True, help="comma-separated backend names")
+    p.add_argument("--data", required=True, help="dataset directory (frame store)")
+    p.add_argument("--preset", default="default", help="renderer preset (default: %(default)s)")
+    p.add_argument("--split", default="test", help="held-out split (default: %(default)s)")
+    p.add_argument("--max-frames", type=int, default=24,
+                   help="at most this many held-out frames, evenly spread; 0 = all (default: %(default)s)")
+    p.add_argument("--refit", action="store_true", help="fit again even if OUT/<name> has a fit")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=_cmd_psnr)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="ugna", description="Uncertainty-guided view synthesis for visual place recognition.")
     parser.add_argument("--version", action="version", version=f"ugna {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _add_data_commands(sub)
+    _add_render_commands(sub)
     return parser
 
 

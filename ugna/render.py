@@ -41,6 +41,19 @@ class RendererSpec:
     appearance: bool = False
 
 
+@dataclass(frozen=True)
+class Appearance:
+    """Which appearance to render: an image to match and/or the capture session it came from.
+
+    NeRF-H uses `image` (its luminance histogram picks the appearance code, as in the paper:
+    the failing query's image); the oracle uses `session` (the embedded world's lighting).
+    Backends without appearance control ignore it. `None` everywhere = the static scene.
+    """
+
+    image: np.ndarray | None = None  # [H, W, 3] uint8 RGB
+    session: str | None = None
+
+
 @dataclass
 class RenderOutput:
     rgb: np.ndarray  # [B, H, W, 3] uint8
@@ -77,12 +90,8 @@ class Renderer(ABC):
         """Reconstruct or train from the posed `frames` of `store`; artefacts go in `workdir`."""
 
     @abstractmethod
-    def render(self, cameras: Sequence[Camera], appearance: np.ndarray | None = None) -> RenderOutput:
-        """Render each camera at its own resolution (all cameras of one call share a size).
-
-        `appearance`: an RGB uint8 [H, W, 3] image whose appearance to reproduce (NeRF-H uses
-        its luminance histogram); backends without appearance control ignore it.
-        """
+    def render(self, cameras: Sequence[Camera], appearance: Appearance | None = None) -> RenderOutput:
+        """Render the cameras (all of one call share one image size) under `appearance`."""
 
     @abstractmethod
     def save(self, path: Path) -> None:
@@ -125,9 +134,51 @@ def availability(cls: type[Renderer]) -> tuple[bool, str]:
     return True, ""
 
 
-def create_renderer(name: str, config: Any = None) -> Renderer:
+def renderer_config(name: str, preset: str = "default", overrides: dict | None = None):
+    """The config of renderer `name` at `preset` (``configs/renderers/<name>.yaml``)."""
+    from ugna.presets import apply_overrides, load_preset
+
+    cfg = load_preset(get_renderer(name).spec.config, "renderers", preset, component=name)
+    return apply_overrides(cfg, overrides or {}, f"overrides for {name}")
+
+
+def create_renderer(name: str, config: Any = None, preset: str = "default") -> Renderer:
     cls = get_renderer(name)
     ok, why = availability(cls)
     if not ok:
         raise UgnaError(f"renderer {name!r} cannot run here: {why}")
-    return cls(config)
+    return cls(config if config is not None else renderer_config(name, preset))
+
+
+# -- fitted renderer directories ------------------------------------------------------------
+RENDERER_INFO = "renderer.json"
+
+
+def save_fitted(renderer: Renderer, path: Path, info: dict) -> None:
+    """Save a fitted renderer with a ``renderer.json`` naming it (written last, atomically)."""
+    import json
+
+    from ugna.data.imageio import atomic_write_bytes
+    from ugna.presets import config_to_dict
+
+    path = Path(path)
+    path.mkdir(parents=True, exist_ok=True)
+    renderer.save(path)
+    doc = {"renderer": renderer.spec.name, "config": config_to_dict(renderer.config), **info}
+    atomic_write_bytes(path / RENDERER_INFO, json.dumps(doc, indent=2).encode())
+
+
+def fitted_info(path: Path) -> dict | None:
+    import json
+
+    p = Path(path) / RENDERER_INFO
+    return json.loads(p.read_text()) if p.is_file() else None
+
+
+def load_fitted(path: Path) -> Renderer:
+    """Load a renderer directory written by `save_fitted` (`ugna fit`)."""
+    info = fitted_info(path)
+    if info is None:
+        raise UgnaError(f"{path}: not a fitted renderer directory (no {RENDERER_INFO}); "
+                        "make one with `ugna fit`")
+    return get_renderer(info["renderer"]).load(Path(path))

@@ -141,9 +141,11 @@ class FrameStore:
         (stored as they are, e.g. a copied JPEG). The image size must match the camera.
         Frames without a `path` are stored under ``images/`` (real) or ``synthetic/``.
         """
+        items = list(items)
+        rels = [self._image_relpath(frame, image, subdir) for frame, image in items]
+        self._check_unique([f.name for f, _ in items], rels)
         staged: list[tuple[Frame, str]] = []
-        for frame, image in items:
-            rel = self._image_relpath(frame, image, subdir)
+        for (frame, image), rel in zip(items, rels):
             data = image if isinstance(image, bytes) else self._encode_checked(frame, image)
             atomic_write_bytes(self.root / rel, data)
             staged.append((frame, rel))
@@ -160,6 +162,24 @@ class FrameStore:
                                     frame.name) from None
                 out.append(frame.replace(id=cur.lastrowid, path=rel))
         return out
+
+    def _check_unique(self, names: list[str], rels: list[str]) -> None:
+        """Refuse duplicate names/paths (in the batch or the store) before any file is written,
+        so a rejected batch never overwrites an existing frame's image."""
+        for col, values in (("name", names), ("path", rels)):
+            seen: set[str] = set()
+            for v in values:
+                if v in seen:
+                    raise DataError(self.root / MANIFEST, f"duplicate frame {col} in one batch", v)
+                seen.add(v)
+            for i in range(0, len(values), 500):
+                chunk = values[i:i + 500]
+                marks = ",".join("?" * len(chunk))
+                hit = self._conn.execute(f"SELECT {col} FROM frames WHERE {col} IN ({marks}) LIMIT 1",
+                                         chunk).fetchone()
+                if hit:
+                    raise DataError(self.root / MANIFEST, f"duplicate frame {col}: already in the store",
+                                    hit[0])
 
     def _image_relpath(self, frame: Frame, image, subdir: str | None) -> str:
         if frame.path is not None:

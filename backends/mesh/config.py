@@ -1,0 +1,105 @@
+"""Configuration of the `mesh` and `points` backends: one flat dataclass each, defaults on fields.
+
+Presets are small overrides in ``configs/renderers/mesh.yaml`` and ``points.yaml``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from ugna.errors import UgnaError
+
+DepthMethod = Literal["sweep", "sgbm"]
+Fusion = Literal["tsdf", "poisson"]
+Background = Literal["black", "mean"]
+
+
+@dataclass(frozen=True)
+class ReconstructionConfig:
+    """Sparse (pycolmap, known poses) + dense (OpenCV depth, open3d fusion) reconstruction."""
+
+    # -- sparse: SIFT, matching, triangulation with the known poses ------------------------
+    sparse_max_size: int = 640
+    """Longest image side (pixels) for SIFT extraction; larger images are downscaled."""
+    max_features: int = 4000
+    """SIFT features kept per image."""
+    exhaustive_max: int = 60
+    """Match all pairs up to this many frames; beyond it, only known-pose neighbours."""
+    match_neighbours: int = 12
+    """Known-pose neighbours matched per image when matching is not exhaustive."""
+    # -- dense depth --------------------------------------------------------------------------
+    depth_method: DepthMethod = "sweep"
+    """Per-view depth: plane sweep with NCC over neighbours, or rectified-pair StereoSGBM."""
+    dense_max_size: int = 320
+    """Longest image side (pixels) of the depth maps and the images fused into the model."""
+    ref_stride: int = 1
+    """Estimate a depth map for every n-th training frame (1 = all)."""
+    neighbours: int = 4
+    """Source views per reference view (sweep: all of them; sgbm: the best one)."""
+    ideal_angle_deg: float = 8.0
+    """Preferred triangulation angle between a reference and a source view, degrees."""
+    max_view_angle_deg: float = 45.0
+    """Source views whose viewing direction differs more than this are not used."""
+    planes: int = 64
+    """Depth hypotheses of the plane sweep (uniform in inverse depth over the sparse range)."""
+    ncc_window: int = 7
+    """Side of the square NCC window (sweep), pixels."""
+    min_score: float = 0.4
+    """Minimum matching score kept (sweep: aggregated NCC in [-1, 1])."""
+    sgbm_block: int = 5
+    """StereoSGBM block size (odd)."""
+    consistency_views: int = 1
+    """A depth must agree with at least this many other depth maps (0 = no check)."""
+    consistency_tol: float = 0.02
+    """Relative depth difference accepted as agreement."""
+    # -- fusion -------------------------------------------------------------------------------
+    fusion: Fusion = "tsdf"
+    """Fuse depth maps into a mesh by TSDF (voxel-block grid) or Poisson on the fused cloud."""
+    voxel_rel: float = 0.005
+    """Voxel size as a fraction of the median sparse-point depth (TSDF voxel, cloud grid)."""
+    sdf_trunc_voxels: float = 4.0
+    """TSDF truncation distance in voxels."""
+    tsdf_min_weight: float = 1.5
+    """Keep TSDF surface only where this much weight (about: depth maps) was fused."""
+    poisson_depth: int = 9
+    """Octree depth of Poisson reconstruction."""
+    poisson_trim: float = 0.05
+    """Remove Poisson vertices below this quantile of point density."""
+    min_component: float = 0.002
+    """Drop mesh components with fewer than this fraction of the triangles (floaters)."""
+    # -- rendering ----------------------------------------------------------------------------
+    background: Background = "black"
+    """Colour where nothing was reconstructed: black or the mean training-image colour."""
+    seed: int = 0
+    """Seed for every random choice (point subsampling)."""
+
+    def __post_init__(self) -> None:
+        checks = [
+            (self.depth_method in ("sweep", "sgbm"), "depth_method must be 'sweep' or 'sgbm'"),
+            (self.fusion in ("tsdf", "poisson"), "fusion must be 'tsdf' or 'poisson'"),
+            (self.background in ("black", "mean"), "background must be 'black' or 'mean'"),
+            (self.ncc_window % 2 == 1 and self.sgbm_block % 2 == 1,
+             "ncc_window and sgbm_block must be odd"),
+            (self.planes >= 2 and self.neighbours >= 1 and self.ref_stride >= 1,
+             "planes >= 2, neighbours >= 1 and ref_stride >= 1 are required"),
+            (0 < self.voxel_rel < 1, "voxel_rel must be in (0, 1), e.g. 0.005"),
+            (self.dense_max_size >= 16 and self.sparse_max_size >= 16,
+             "dense_max_size and sparse_max_size must be at least 16 pixels"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                raise UgnaError(f"{type(self).__name__}: {message}")
+
+
+@dataclass(frozen=True)
+class MeshConfig(ReconstructionConfig):
+    """The `mesh` backend: the fused, vertex-coloured mesh, drawn unlit."""
+
+
+@dataclass(frozen=True)
+class PointsConfig(ReconstructionConfig):
+    """The `points` backend: the fused coloured point cloud, drawn as square splats."""
+
+    point_size: float = 3.0
+    """Splat side in pixels at the reference resolution `dense_max_size` (scaled with output)."""
+

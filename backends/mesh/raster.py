@@ -1,0 +1,112 @@
+"""Drawing the fused geometry with pyrender off-screen (through `ugna.gl`), unlit.
+
+Vertex colours are drawn as they were reconstructed (``RenderFlags.FLAT``: no lighting, no
+sRGB conversion). One ``OffscreenRenderer`` per image size is kept for the life of the object
+in the process that created it (GL contexts never cross a fork; pickling drops them).
+"""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from ugna.cameras import Camera
+from ugna.render import RenderOutput
+
+NEAR_FRACTION = 1e-3
+"""znear as a fraction of the scene scale (median training depth)."""
+
+
+class Raster:
+    """A pyrender scene of one vertex-coloured mesh or point cloud, rendered per camera."""
+
+    def __init__(self, positions: np.ndarray, colors: np.ndarray, faces: np.ndarray | None,
+                 background: tuple[int, int, int], scale: float, point_size: float = 1.0,
+                 point_size_ref: int = 0):
+        self.positions = positions  # [N, 3] float32
+        self.colors = colors  # [N, 3] uint8
+        self.faces = faces  # [F, 3] int32, None = points
+        self.background = background
+        self.scale = scale
+        self.point_size = point_size
+        self.point_size_ref = point_size_ref  # image side at which point_size applies
+        self._scene = self._renderer = self._pid = None
+        self._size = (0, 0)
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_scene": None, "_renderer": None, "_pid": None, "_size": (0, 0)}
+
+    def _build_scene(self):
+        from ugna.gl import import_pyrender
+
+        pr = import_pyrender()
+        bg = [c / 255.0 for c in self.background] + [1.0]
+        scene = pr.Scene(bg_color=bg, ambient_light=[1.0, 1.0, 1.0])
+        if len(self.positions) and (self.faces is None or len(self.faces)):
+            if self.faces is None:
+                scene.add(pr.Mesh.from_points(self.positions, colors=self.colors))
+            else:
+                mat = pr.MetallicRoughnessMaterial(baseColorFactor=[1.0, 1.0, 1.0, 1.0],
+                                                   doubleSided=True)
+                scene.add(pr.Mesh([pr.Primitive(positions=self.positions, indices=self.faces,
+                                                color_0=self.colors, material=mat)]))
+        return scene
+
+    def _offscreen(self, width: int, height: int):
+        from ugna.gl import offscreen_renderer
+
+        if self._pid != os.getpid():  # a fork: the parent's context is not ours
+            self._scene = self._renderer = None
+            self._pid = os.getpid()
+        if self._scene is None:
+            self._scene = self._build_scene()
+        if self._renderer is None or self._size != (width, height):
+            if self._renderer is not None:
+                self._renderer.delete()
+            self._renderer = offscreen_renderer(width, height)
+            self._size = (width, height)
+        return self._renderer
+
+    def close(self) -> None:
+        """Release the GL context (rendering again creates a new one)."""
+        if self._renderer is not None and self._pid == os.getpid():
+            self._renderer.delete()
+        self._renderer, self._size = None, (0, 0)
+
+    def _clip_range(self, cam: Camera) -> tuple[float, float]:
+        """(znear, zfar) covering the geometry from this camera."""
+        if not len(self.positions):
+            return NEAR_FRACTION * self.scale, self.scale
+        lo, hi = self.positions.min(0), self.positions.max(0)
+        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                            for z in (lo[2], hi[2])])
+        far = float(np.linalg.norm(corners - cam.center, axis=1).max()) * 1.05
+        near = NEAR_FRACTION * self.scale
+        return near, max(far, 2 * near)
+
+    def render_one(self, cam: Camera) -> tuple[np.ndarray, np.ndarray]:
+        """(rgb [H, W, 3] uint8, depth [H, W] float32) of one camera."""
+        from ugna.gl import import_pyrender, pyrender_camera
+
+        pr = import_pyrender()
+        renderer = self._offscreen(cam.width, cam.height)
+        if self.faces is None and self.point_size_ref:
+            renderer.point_size = max(1.0, self.point_size * max(cam.width, cam.height)
+                                      / self.point_size_ref)
+        near, far = self._clip_range(cam)
+        pcam, pose = pyrender_camera(cam, znear=near, zfar=far)
+        node = self._scene.add(pcam, pose=pose)
+        try:
+            rgb, depth = renderer.render(self._scene, flags=pr.RenderFlags.FLAT)
+        finally:
+            self._scene.remove_node(node)
+        return np.ascontiguousarray(rgb[..., :3]), depth.astype(np.float32)
+
+    def render(self, cameras: list[Camera]) -> RenderOutput:
+        if not cameras:
+            raise ValueError("render needs at least one camera")
+        sizes = {(c.width, c.height) for c in cameras}
+        if len(sizes) > 1:
+            raise ValueError(f"all cameras of one render call must share a size, got {sorted(sizes)}")
+        out = [self.render_one(c) for c in cameras]
+        return RenderOutput(np.stack([o[0] for o in out]), np.stack([o[1] for o in out]))

@@ -1,0 +1,177 @@
+"""The `mesh` and `points` renderers: fit = sparse + dense reconstruction, render = pyrender."""
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from pathlib import Path
+from typing import ClassVar, Sequence
+
+import numpy as np
+
+from backends.mesh.config import MeshConfig, PointsConfig, ReconstructionConfig
+from backends.mesh.fusion import DenseModel
+from backends.mesh.sparse import MODEL_DIR, SparseModel
+from ugna.cameras import Camera
+from ugna.errors import UgnaError
+from ugna.render import Appearance, FitReport, Renderer, RendererSpec, RenderOutput
+
+STATE_FILE = "reconstruction.json"
+MESH_FILE = "mesh.ply"
+POINTS_FILE = "points.ply"
+SCHEMA_VERSION = 1
+REQUIRES = ("pycolmap", "open3d", "pyrender", "cv2")
+
+
+def gl_check() -> tuple[bool, str]:
+    """Whether off-screen GL works here with the configured platform (subprocess probe)."""
+    from ugna.gl import gl_available, resolve_gl_platform
+
+    try:
+        platform = resolve_gl_platform()
+    except UgnaError as e:
+        return False, str(e)
+    return gl_available(platform)
+
+
+def mean_colour(images: list[np.ndarray]) -> tuple[int, int, int]:
+    """Mean RGB of the images (each [H, W, 3] uint8), rounded."""
+    m = np.mean([im.reshape(-1, 3).mean(0) for im in images], axis=0)
+    return tuple(int(round(c)) for c in m)
+
+
+class _Reconstructed(Renderer):
+    """Shared fit / save / load of the two backends; subclasses choose what is drawn."""
+
+    spec: ClassVar[RendererSpec]
+
+    def __init__(self, config: ReconstructionConfig | None = None):
+        super().__init__(config)
+        self.dense: DenseModel | None = None
+        self.sparse: SparseModel | None = None
+        self.info: dict = {}
+        self._sparse_dir: Path | None = None
+        self._raster = None
+
+    # -- fitting -------------------------------------------------------------------------------
+    def fit(self, frames: Sequence | None, store, workdir: Path, progress: bool = True) -> FitReport:
+        """Reconstruct from `frames` (default: the store's real train frames) into `workdir`."""
+        from backends.mesh.dense import reconstruct_dense
+        from backends.mesh.sparse import reconstruct_sparse
+        from backends.mesh.views import resize_view
+
+        t0 = time.perf_counter()
+        frames = list(frames) if frames is not None else store.frames(split="train", synthetic=False)
+        if len(frames) < 2:
+            raise UgnaError(f"{self.spec.name}: needs at least 2 posed training frames, got {len(frames)}")
+        cfg, workdir = self.config, Path(workdir)
+        images = [store.image(f) for f in frames]
+        sparse_views = [resize_view(f.camera, im, cfg.sparse_max_size) for f, im in zip(frames, images)]
+        self.sparse = reconstruct_sparse(sparse_views, workdir / MODEL_DIR, cfg.max_features,
+                                         cfg.exhaustive_max, cfg.match_neighbours,
+                                         scratch=workdir / ".colmap")
+        shutil.rmtree(workdir / ".colmap", ignore_errors=True)
+        t_sparse = time.perf_counter() - t0
+        dense_views = [resize_view(f.camera, im, cfg.dense_max_size) for f, im in zip(frames, images)]
+        self.dense, stats = reconstruct_dense(dense_views, self.sparse.xyz, cfg, progress)
+        bg = mean_colour(images) if cfg.background == "mean" else (0, 0, 0)
+        self.info = {"background": list(bg), "scene_scale": stats["scene_scale"],
+                     "sparse_points": int(len(self.sparse.xyz)),
+                     "sparse_error_px": float(np.median(self.sparse.error)), **stats}
+        self._sparse_dir, self._raster = workdir / MODEL_DIR, None
+        seconds = time.perf_counter() - t0
+        self.info["sparse_seconds"] = round(t_sparse, 3)
+        return FitReport(seconds=seconds, frames=len(frames), details=dict(self.info))
+
+    # -- rendering -----------------------------------------------------------------------------
+    def _geometry(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """(positions, colours, faces or None) to draw."""
+        raise NotImplementedError
+
+    def _make_raster(self):
+        from backends.mesh.raster import Raster
+
+        pos, col, faces = self._geometry()
+        return Raster(pos, col, faces, tuple(self.info["background"]), self.info["scene_scale"],
+                      point_size=getattr(self.config, "point_size", 1.0),
+                      point_size_ref=self.config.dense_max_size)
+
+    def render(self, cameras: Sequence[Camera], appearance: Appearance | None = None) -> RenderOutput:
+        """RGB and metric z-depth of each camera; `appearance` is ignored (static colours)."""
+        if self.dense is None:
+            raise UgnaError(f"{self.spec.name}: render called before fit or load")
+        if self._raster is None:
+            self._raster = self._make_raster()
+        return self._raster.render(list(cameras))
+
+    # -- persistence ---------------------------------------------------------------------------
+    def save(self, path: Path) -> None:
+        """mesh.ply, points.ply, the COLMAP sparse model and reconstruction.json into `path`."""
+        from backends.mesh.plyio import write_mesh_ply, write_points_ply
+
+        if self.dense is None:
+            raise UgnaError(f"{self.spec.name}: nothing to save (fit or load first)")
+        path = Path(path)
+        path.mkdir(parents=True, exist_ok=True)
+        d = self.dense
+        write_mesh_ply(path / MESH_FILE, d.vertices, d.faces, d.vertex_rgb)
+        write_points_ply(path / POINTS_FILE, d.points, d.point_rgb)
+        src, dst = Path(self._sparse_dir), path / MODEL_DIR
+        if src.resolve() != dst.resolve():
+            shutil.rmtree(dst, ignore_errors=True)
+            shutil.copytree(src, dst)
+        from ugna.data.imageio import atomic_write_bytes
+        from ugna.presets import config_to_dict
+
+        doc = {"schema_version": SCHEMA_VERSION, "renderer": self.spec.name,
+               "config": config_to_dict(self.config), "info": self.info}
+        atomic_write_bytes(path / STATE_FILE, json.dumps(doc, indent=2).encode())
+
+    @classmethod
+    def load(cls, path: Path) -> "_Reconstructed":
+        """Read what `save` wrote (never reconstructs)."""
+        from backends.mesh.plyio import read_mesh_ply, read_points_ply
+        from backends.mesh.sparse import read_sparse
+        from ugna.presets import apply_overrides
+
+        path = Path(path)
+        state = path / STATE_FILE
+        if not state.is_file():
+            raise UgnaError(f"{path}: no {STATE_FILE}; not a saved {cls.spec.name} renderer")
+        doc = json.loads(state.read_text())
+        if doc.get("schema_version") != SCHEMA_VERSION:
+            raise UgnaError(f"{state}: schema version {doc.get('schema_version')!r}, "
+                            f"expected {SCHEMA_VERSION}")
+        obj = cls(apply_overrides(cls.spec.config(), doc["config"], str(state)))
+        vertices, faces, vrgb = read_mesh_ply(path / MESH_FILE)
+        points, prgb = read_points_ply(path / POINTS_FILE)
+        obj.dense = DenseModel(vertices, faces, vrgb, points, prgb)
+        obj.sparse = read_sparse(path / MODEL_DIR)
+        obj.info, obj._sparse_dir = doc["info"], path / MODEL_DIR
+        return obj
+
+
+class MeshRenderer(_Reconstructed):
+    """The fused vertex-coloured mesh, drawn unlit."""
+
+    spec = RendererSpec(
+        name="mesh",
+        description="pycolmap known-pose SfM + OpenCV multi-view depth fused by open3d into a "
+                    "vertex-coloured mesh, drawn with pyrender",
+        config=MeshConfig, requires=REQUIRES, system_check=gl_check, depth=True, appearance=False)
+
+    def _geometry(self):
+        return self.dense.vertices, self.dense.vertex_rgb, self.dense.faces
+
+
+class PointsRenderer(_Reconstructed):
+    """The fused coloured point cloud, drawn as splats."""
+
+    spec = RendererSpec(
+        name="points",
+        description="the mesh backend's fused coloured point cloud, drawn as pyrender point "
+                    "splats",
+        config=PointsConfig, requires=REQUIRES, system_check=gl_check, depth=True, appearance=False)
+
+    def _geometry(self):
+        return self.dense.points, self.dense.point_rgb, None

@@ -1,0 +1,2 @@
+# The oracle has nothing to size: every preset renders the ground truth.
+tiny: {}

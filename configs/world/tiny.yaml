@@ -1,0 +1,12 @@
+# For tests and smoke runs: 2 short streets, small images, ~100 frames, a few seconds.
+n_scenes: 2
+street_length: 36.0
+street_margin: 5.0
+frame_spacing: 4.0
+test_db_spacing: 5.0
+width: 160
+height: 120
+props_per_scene: 4
+cars_per_scene: 3
+people_per_scene: 4
+texture_px_per_m: 16.0

@@ -1,0 +1,180 @@
+"""Config presets: where the YAML files live, how they override config dataclasses.
+
+Owns: `config_dir` (``$UGNA_CONFIG_DIR`` else ``<repo>/configs``), `preset_path` / `list_presets`
+for one kind of preset (``world``, ``renderers``, ``backbones``...), strict YAML loading, and the
+conversion between config dataclasses and plain data (`build_config`, `config_to_plain`,
+`field_docs`). A preset is a *small override*: every default lives once, on its dataclass field.
+Does not own: any particular config class.
+"""
+from __future__ import annotations
+
+import ast
+import dataclasses
+import inspect
+import os
+import textwrap
+import types
+import typing
+from pathlib import Path
+from typing import Any, TypeVar
+
+import yaml
+
+from ugna.errors import UgnaError
+
+CONFIG_ENV = "UGNA_CONFIG_DIR"
+T = TypeVar("T")
+
+
+def config_dir() -> Path:
+    """The presets folder: ``$UGNA_CONFIG_DIR`` if set, else ``configs/`` beside the package."""
+    env = os.environ.get(CONFIG_ENV)
+    path = Path(env) if env else Path(__file__).resolve().parents[1] / "configs"
+    if not path.is_dir():
+        raise UgnaError(f"config folder {path} does not exist; set {CONFIG_ENV} to the folder "
+                        "that holds the YAML presets")
+    return path
+
+
+def list_presets(kind: str) -> list[str]:
+    """Preset names of one kind (the ``*.yaml`` stems in ``config_dir()/kind``), sorted."""
+    folder = config_dir() / kind
+    return sorted(p.stem for p in folder.glob("*.yaml")) if folder.is_dir() else []
+
+
+def preset_path(kind: str, name: str) -> Path:
+    """Path of preset `name` of `kind`; a path to an existing YAML file is accepted as is."""
+    if name.endswith((".yaml", ".yml")) and Path(name).is_file():
+        return Path(name)
+    path = config_dir() / kind / f"{name}.yaml"
+    if not path.is_file():
+        known = ", ".join(list_presets(kind)) or "none"
+        raise UgnaError(f"unknown {kind} preset {name!r}; known: {known} (in {path.parent})")
+    return path
+
+
+def load_yaml(path: str | Path) -> dict:
+    """A YAML mapping via ``yaml.safe_load`` (an empty file is ``{}``); errors name the file."""
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as e:
+        raise UgnaError(f"{path}: cannot read YAML ({e})") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise UgnaError(f"{path}: expected a mapping of config keys, got {type(data).__name__}")
+    return data
+
+
+def load_preset(cls: type[T], kind: str, name: str = "default", component: str | None = None,
+                overrides: dict | None = None) -> T:
+    """``cls()`` with preset `name` of `kind` applied, then `overrides` (e.g. from the CLI).
+
+    Without `component` the preset is its own file, ``config_dir()/kind/<name>.yaml``. With it
+    (one file per component, e.g. ``renderers/<component>.yaml``) the file maps preset names to
+    overrides; a missing file or a missing ``default`` entry means the dataclass defaults.
+    """
+    if component is None:
+        path = preset_path(kind, name)
+        data, source = load_yaml(path), str(path)
+    else:
+        data, source = _component_preset(kind, component, name)
+    cfg = build_config(cls, data, source=source)
+    return apply_overrides(cfg, overrides or {}, "overrides")
+
+
+def _component_preset(kind: str, component: str, name: str) -> tuple[dict, str]:
+    path = config_dir() / kind / f"{component}.yaml"
+    presets = load_yaml(path) if path.is_file() else {}
+    if name not in presets:
+        if name == "default":
+            return {}, str(path)
+        known = ", ".join(sorted({"default", *presets})) or "default"
+        raise UgnaError(f"{path}: unknown {component} preset {name!r}; known: {known}")
+    data = presets[name] or {}
+    if not isinstance(data, dict):
+        raise UgnaError(f"{path}: preset {name!r} must be a mapping of config keys")
+    return data, f"{path} [{name}]"
+
+
+def apply_overrides(cfg: T, overrides: dict, source: str = "overrides") -> T:
+    """`cfg` with plain `overrides` applied (same rules as `build_config`)."""
+    return build_config(type(cfg), overrides, source=source, base=cfg)
+
+
+def build_config(cls: type[T], data: dict, source: str = "<config>", base: T | None = None) -> T:
+    """Apply plain `data` onto `base` (default ``cls()``); unknown keys are an error naming `source`.
+
+    Nested config dataclasses take mappings, ``tuple[Dataclass, ...]`` fields take lists of
+    mappings, tuples take lists. Call ``cfg.validate()`` afterwards if the class defines it.
+    """
+    base = cls() if base is None else base
+    if not isinstance(data, dict):
+        raise UgnaError(f"{source}: expected a mapping for {cls.__name__}, got {type(data).__name__}")
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise UgnaError(f"{source}: unknown {cls.__name__} key {unknown[0]!r}; known keys: "
+                        f"{', '.join(sorted(names))}")
+    hints = typing.get_type_hints(cls)
+    changes = {k: _coerce(hints[k], v, f"{source}: {k}", getattr(base, k)) for k, v in data.items()}
+    cfg = dataclasses.replace(base, **changes)
+    if hasattr(cfg, "validate"):
+        cfg.validate()
+    return cfg
+
+
+def _coerce(hint: Any, value: Any, where: str, current: Any) -> Any:
+    """Plain YAML `value` -> the type `hint` describes (dataclass, tuple, float...)."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        hint = next(a for a in args if a is not type(None))
+        origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if dataclasses.is_dataclass(hint):
+        base = current if dataclasses.is_dataclass(current) else None
+        return build_config(hint, value, where, base)
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            raise UgnaError(f"{where}: expected a list, got {value!r}")
+        items = args[:1] * len(value) if len(args) == 2 and args[1] is Ellipsis else args
+        if len(items) != len(value):
+            raise UgnaError(f"{where}: expected {len(items)} values, got {len(value)}")
+        return tuple(_coerce(h, v, f"{where}[{i}]", None) for i, (h, v) in enumerate(zip(items, value)))
+    if hint is float and isinstance(value, (int, float)) and not isinstance(value, bool):
+        return float(value)
+    if hint in (int, str, bool) and not (type(value) is hint):
+        raise UgnaError(f"{where}: expected {hint.__name__}, got {value!r}")
+    return value
+
+
+def config_to_plain(cfg: Any) -> Any:
+    """A config dataclass -> plain dicts/lists/scalars (for YAML/JSON; loads back via build_config)."""
+    if dataclasses.is_dataclass(cfg):
+        return {f.name: config_to_plain(getattr(cfg, f.name)) for f in dataclasses.fields(cfg)}
+    if isinstance(cfg, (list, tuple)):
+        return [config_to_plain(v) for v in cfg]
+    if isinstance(cfg, dict):
+        return {k: config_to_plain(v) for k, v in cfg.items()}
+    return cfg
+
+
+config_to_dict = config_to_plain
+
+
+def field_docs(cls: type) -> dict[str, str]:
+    """The one-line docstring under each field of a dataclass (for ``--help`` texts)."""
+    try:
+        tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    except (OSError, TypeError):
+        return {}
+    body = tree.body[0].body if tree.body and isinstance(tree.body[0], ast.ClassDef) else []
+    docs = {}
+    for prev, node in zip(body, body[1:]):
+        if (isinstance(prev, ast.AnnAssign) and isinstance(prev.target, ast.Name)
+                and isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant)
+                and isinstance(node.value.value, str)):
+            docs[prev.target.id] = node.value.value.strip().splitlines()[0]
+    return docs

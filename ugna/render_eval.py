@@ -1,0 +1,164 @@
+"""`ugna psnr`: fit (or load) several renderers on one dataset and compare them on held-out views.
+
+Held-out views are the real frames of one split (default ``test``), never used for fitting
+(renderers fit on the real ``train`` frames). Each backend renders every held-out camera with
+the held-out frame's appearance (its image and session: NeRF-H uses the image's histogram, as
+NeRF-W/DFNet evaluate; the oracle uses the session's lighting). Reported: PSNR, SSIM, fit
+seconds, render milliseconds per frame, frames evaluated.
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from ugna.data.store import FrameStore
+from ugna.metrics import psnr, ssim
+from ugna.render import (Appearance, Renderer, create_renderer, fitted_info, load_fitted,
+                         save_fitted)
+
+
+@dataclass
+class EvalOptions:
+    split: str = "test"
+    """Split whose real frames are held out and rendered."""
+    max_frames: int = 24
+    """Evaluate at most this many held-out frames, evenly spread (0 = all)."""
+    sheet_views: int = 4
+    """Views shown in the side-by-side PNG sheet."""
+    preset: str = "default"
+    """Renderer preset (``configs/renderers/<name>.yaml``)."""
+    refit: bool = False
+    """Fit again even if OUT/<renderer> already holds a fit of the same data and preset."""
+
+
+def heldout_frames(store: FrameStore, split: str, max_frames: int) -> list:
+    frames = store.frames(split=split, synthetic=False)
+    if max_frames and len(frames) > max_frames:
+        idx = np.linspace(0, len(frames) - 1, max_frames).round().astype(int)
+        frames = [frames[i] for i in idx]
+    return frames
+
+
+def fit_or_load(name: str, store: FrameStore, out: Path, preset: str, refit: bool,
+                progress: bool = True) -> tuple[Renderer, float]:
+    """Fit `name` on the real train frames (saving into `out`) unless a matching fit is there."""
+    info = fitted_info(out)
+    same = info and info.get("data") == str(store.root.resolve()) and info.get("preset") == preset
+    if same and not refit:
+        return load_fitted(out), float(info.get("fit_seconds", float("nan")))
+    renderer = create_renderer(name, preset=preset)
+    train = store.frames(split="train", synthetic=False)
+    t0 = time.perf_counter()
+    report = renderer.fit(train, store, out, progress=progress)
+    seconds = time.perf_counter() - t0
+    save_fitted(renderer, out, {"data": str(store.root.resolve()), "preset": preset,
+                                "fit_seconds": seconds, "fit_frames": report.frames,
+                                "details": report.details})
+    return renderer, seconds
+
+
+def render_frames(renderer: Renderer, store: FrameStore, frames: list, progress: bool = True,
+                  desc: str = "render"):
+    """Render each frame's camera with its own appearance -> (rgb list, seconds rendering)."""
+    images, seconds = [], 0.0
+    for f in tqdm(frames, desc=desc, disable=not progress, leave=False):
+        app = Appearance(image=store.image(f), session=f.session)
+        t0 = time.perf_counter()
+        out = renderer.render([f.camera], appearance=app)
+        seconds += time.perf_counter() - t0
+        images.append(out.rgb[0])
+    return images, seconds
+
+
+def evaluate_renderers(names: list[str], data: Path, out: Path, opts: EvalOptions,
+                       progress: bool = True) -> list[dict]:
+    from ugna.report.figures import image_sheet
+    from ugna.report.tables import markdown_table
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    rows, sheet = [], {}
+    with FrameStore.open(data) as store:
+        frames = heldout_frames(store, opts.split, opts.max_frames)
+        if not frames:
+            from ugna.errors import UgnaError
+            raise UgnaError(f"{data}: no real frames in split {opts.split!r} to hold out")
+        gts = [store.image(f) for f in frames]
+        pick = np.linspace(0, len(frames) - 1, min(opts.sheet_views, len(frames))).round().astype(int)
+        sheet["ground truth"] = [gts[i] for i in pick]
+        for name in names:
+            renderer, fit_s = fit_or_load(name, store, out / name, opts.preset, opts.refit, progress)
+            preds, render_s = render_frames(renderer, store, frames, progress, f"render {name}")
+            p = [psnr(a, b) for a, b in zip(preds, gts)]
+            s = [ssim(a, b) for a, b in zip(preds, gts)]
+            rows.append({"renderer": name, "PSNR": float(np.mean(p)), "SSIM": float(np.mean(s)),
+                         "fit s": fit_s, "ms/frame": 1000 * render_s / len(frames),
+                         "frames": len(frames)})
+            sheet[name] = [preds[i] for i in pick]
+    title = f"{Path(data).name}: {opts.split} split, preset {opts.preset}"
+    (out / "report.json").write_text(json.dumps({"data": str(data), "split": opts.split,
+                                                 "preset": opts.preset, "rows": rows}, indent=2))
+    (out / "report.md").write_text(f"# Renderer comparison: {title}\n\n"
+                                   f"{markdown_table(rows)}\n\n![sheet](sheet.png)\n")
+    image_sheet(sheet, out / "sheet.png", title)
+    return rows
+
+
+def _cameras_from_json(path: Path) -> list:
+    from ugna.cameras import Camera, PoseError
+    from ugna.errors import DataError
+
+    try:
+        items = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise DataError(path, f"cannot read cameras ({e})") from None
+    cams = []
+    for i, d in enumerate(items if isinstance(items, list) else []):
+        try:
+            cams.append(Camera.from_dict(d))
+        except (PoseError, KeyError, TypeError, ValueError) as e:
+            raise DataError(path, f"bad camera: {e}", f"camera {i}") from None
+    if not cams:
+        raise DataError(path, "expected a non-empty JSON list of cameras")
+    return cams
+
+
+def render_to_pngs(renderer_dir: Path, out: Path, cameras: str | None = None, data: str | None = None,
+                   split: str = "test", depth: bool = False, progress: bool = True) -> int:
+    """Render a JSON camera list, or a dataset split's frames (with their appearance), to PNGs."""
+    from ugna.data.imageio import atomic_write_bytes, encode_png
+
+    renderer = load_fitted(renderer_dir)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    if cameras is not None:
+        jobs = [(f"{i:05d}", cam, None) for i, cam in enumerate(_cameras_from_json(Path(cameras)))]
+        store = None
+    else:
+        store = FrameStore.open(data)
+        jobs = [(Path(f.name).with_suffix("").as_posix().replace("/", "__"), f.camera, f)
+                for f in store.frames(split=split, synthetic=False)]
+    for name, cam, frame in tqdm(jobs, desc="render", disable=not progress):
+        app = None if frame is None else Appearance(image=store.image(frame), session=frame.session)
+        res = renderer.render([cam], appearance=app)
+        atomic_write_bytes(out / f"{name}.png", encode_png(res.rgb[0]))
+        if depth and res.depth is not None:
+            _write_depth_png(out / f"{name}.depth.png", res.depth[0])
+    if store is not None:
+        store.close()
+    return len(jobs)
+
+
+def _write_depth_png(path: Path, depth: np.ndarray) -> None:
+    import cv2
+
+    from ugna.data.imageio import atomic_write_bytes
+
+    mm = np.clip(depth * 1000.0, 0, 65535).astype(np.uint16)
+    ok, buf = cv2.imencode(".png", mm)
+    atomic_write_bytes(path, buf.tobytes())

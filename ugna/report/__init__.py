@@ -1,0 +1,1 @@
+"""Reports: Markdown/JSON tables and matplotlib figures (PNG). Owns formatting, not numbers."""
