@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -184,6 +185,143 @@ def _add_render_commands(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_psnr)
 
 
+# -- VPR training and evaluation ---------------------------------------------------------------
+
+_TRAIN_OPTIONS = {  # CLI option -> RunConfig key (dotted); help and default come from the field
+    "paradigm": "paradigm", "backbone": "model.network", "data": "data", "seed": "seed",
+    "epochs": "train.epochs", "lr": "train.lr", "batch_queries": "train.batch_queries",
+    "image_size": "model.image_size", "trunk": "model.trunk.arch",
+    "weights": "model.trunk.weights", "train_from": "model.trunk.train_from",
+    "threads": "train.num_threads",
+}
+
+
+def _field_help(key: str) -> str:
+    """The docstring and default of a dotted RunConfig field, for --help."""
+    import dataclasses
+
+    from ugna.presets import field_docs
+    from ugna.vpr.config import RunConfig
+
+    obj, cls = RunConfig(), RunConfig
+    *parents, name = key.split(".")
+    for part in parents:
+        obj = getattr(obj, part)
+        cls = type(obj)
+    default = getattr(obj, name)
+    if isinstance(default, tuple):
+        default = " ".join(map(str, default))
+    assert name in {f.name for f in dataclasses.fields(cls)}
+    doc = field_docs(cls).get(name, "").rstrip(".")
+    shown = default if default not in ("", None) else "none"
+    return f"{doc} (default before presets: {shown})"
+
+
+def _nested(flat: dict) -> dict:
+    """{'train.epochs': 3} -> {'train': {'epochs': 3}}."""
+    out: dict = {}
+    for key, value in flat.items():
+        *parents, name = key.split(".")
+        node = out
+        for part in parents:
+            node = node.setdefault(part, {})
+        node[name] = value
+    return out
+
+
+def _train_overrides(args: argparse.Namespace) -> dict:
+    flat = {key: getattr(args, opt) for opt, key in _TRAIN_OPTIONS.items()
+            if opt != "backbone" and getattr(args, opt) is not None}
+    if "model.image_size" in flat:
+        flat["model.image_size"] = list(flat["model.image_size"])
+    flat.update(_parse_overrides(args.set))
+    return _nested(flat)
+
+
+def _cmd_train(args: argparse.Namespace) -> None:
+    from ugna.paradigms import create_paradigm
+    from ugna.vpr.config import RunConfig, load_run_config, resolve_config
+    from ugna.vpr.evaluate import format_recall
+    from ugna.vpr.train import resume_run, start_run
+
+    if args.resume:
+        given = [f"--{o.replace('_', '-')}" for o in (*_TRAIN_OPTIONS, "out", "set")
+                 if getattr(args, o) is not None] + (["--size"] if args.size != "default" else []) \
+            + (["--preset"] if args.preset != "default" else [])
+        if given:
+            raise UgnaError(f"--resume continues the run's saved config; drop {', '.join(given)}")
+        cfg = load_run_config(args.resume)
+        result = resume_run(args.resume, create_paradigm(cfg.paradigm), progress=not args.quiet)
+        print(format_recall(result))
+        return
+    network = args.backbone or RunConfig().model.network
+    cfg = resolve_config(network, args.size, args.preset, _train_overrides(args))
+    paradigm = create_paradigm(cfg.paradigm)
+    out = Path(args.out or f"runs/{network}-{cfg.paradigm}-seed{cfg.seed}")
+    result = start_run(cfg, out, paradigm, progress=not args.quiet)
+    print(format_recall(result))
+    print(f"run directory: {out}")
+
+
+def _cmd_eval(args: argparse.Namespace) -> None:
+    from ugna.vpr.evaluate import evaluate_run, format_recall
+
+    result = evaluate_run(args.run_dir, split=args.split, checkpoint=args.checkpoint,
+                          data=args.data, progress=not args.quiet)
+    print(format_recall(result))
+    print(f"wrote {Path(args.run_dir) / f'eval-{args.split}.json'} and "
+          f"{Path(args.run_dir) / f'recall-{args.split}.png'}")
+
+
+def _add_vpr_commands(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("train", help="train a VPR network (triplets, hard-negative mining)",
+                       description="Train a VPR network with a training paradigm and write a run "
+                                   "directory: config.yaml, metrics.jsonl/.csv, checkpoints/, "
+                                   "eval-test.json and recall-test.png. Resolution order: "
+                                   "dataclass defaults < --size < --preset < options.")
+    h = _field_help
+    p.add_argument("--paradigm", help=h("paradigm") + "; known: regular")  # grows with ugna.paradigms
+    p.add_argument("--backbone", choices=("mixvpr", "eigenplaces", "cricavpr"),
+                   help=h("model.network"))
+    p.add_argument("--data", help="dataset directory (frame store); default: the embedded world "
+                   "(generated and cached on first use)")
+    p.add_argument("--out", help="run directory to create (default: runs/NETWORK-PARADIGM-seedSEED)")
+    p.add_argument("--size", default="default", help="network preset from "
+                   "configs/vpr/NETWORK.yaml: tiny | default | paper (default: %(default)s)")
+    p.add_argument("--preset", default="default", help="run preset from configs/runs/: "
+                   "default | quick (a smaller, faster version of the run; default: %(default)s)")
+    p.add_argument("--epochs", type=int, help=h("train.epochs"))
+    p.add_argument("--seed", type=int, help=h("seed"))
+    p.add_argument("--lr", type=float, help=h("train.lr"))
+    p.add_argument("--batch-queries", type=int, help=h("train.batch_queries"))
+    p.add_argument("--image-size", type=int, nargs=2, metavar=("H", "W"), help=h("model.image_size"))
+    p.add_argument("--trunk", choices=("resnet18", "resnet50", "small"), help=h("model.trunk.arch"))
+    p.add_argument("--weights", metavar="PATH", help=h("model.trunk.weights"))
+    p.add_argument("--train-from", choices=("stem", "layer1", "layer2", "layer3", "layer4"),
+                   help=h("model.trunk.train_from"))
+    p.add_argument("--threads", type=int, help=h("train.num_threads"))
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override any RunConfig field by its dotted name, e.g. "
+                        "--set train.patience=5 (repeatable)")
+    p.add_argument("--resume", metavar="RUN_DIR", help="continue a killed run exactly where its "
+                   "last checkpoint stopped (its saved config is used)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=_cmd_train)
+
+    p = sub.add_parser("eval", help="Recall@N of a trained VPR run",
+                       description="Embed the database and queries of a split separately, rank "
+                                   "by exact L2 (faiss), and report Recall@1/5/10/20 with the "
+                                   "positive thresholds; writes RUN_DIR/eval-SPLIT.json and "
+                                   "RUN_DIR/recall-SPLIT.png.")
+    p.add_argument("run_dir", help="run directory written by `ugna train`")
+    p.add_argument("--split", default="test", help="split to evaluate (default: %(default)s)")
+    p.add_argument("--checkpoint", default="best", choices=("best", "last"),
+                   help="which checkpoint (default: %(default)s)")
+    p.add_argument("--data", help="dataset directory instead of the one saved in the run")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=_cmd_eval)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="ugna", description="Uncertainty-guided view synthesis for visual place recognition.")
@@ -191,10 +329,14 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     _add_data_commands(sub)
     _add_render_commands(sub)
+    _add_vpr_commands(sub)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
+    # Before torch loads OpenMP: idle threads sleep instead of spinning. On a shared 2-core
+    # machine spinning threads made 2-thread convolutions ~2.5x slower than 1 thread.
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     args = build_parser().parse_args(argv)
     try:
         args.func(args)

@@ -11,7 +11,9 @@ else an already-set ``$PYOPENGL_PLATFORM``, else ``egl``. A process can use only
 PyOpenGL binds it on first import, so asking for another one afterwards is an error.
 
 GL contexts belong to one process (and thread): create renderers *inside* worker processes,
-never before a ``fork``, and release them with ``renderer.delete()`` (or use `offscreen`).
+never before a ``fork``, and release them with ``renderer.delete()`` / `release_renderer` (or
+use `offscreen`). Make every renderer through `offscreen_renderer`: pyrender's own ``delete``
+under EGL breaks every other renderer of the process (see `release_renderer`).
 Nothing here is imported by ``import ugna``; pyrender/OpenGL load only when a function runs.
 """
 from __future__ import annotations
@@ -19,12 +21,11 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import weakref
 from contextlib import contextmanager
 from functools import lru_cache
 from pathlib import Path
 from typing import TYPE_CHECKING, Iterator
-
-import numpy as np
 
 from ugna.errors import UgnaError
 
@@ -114,8 +115,11 @@ def import_pyrender(platform: str | None = None):
     return pyrender
 
 
+_LIVE: "weakref.WeakSet" = weakref.WeakSet()  # renderers made here and not yet released
+
+
 def offscreen_renderer(width: int, height: int, platform: str | None = None):
-    """A new ``pyrender.OffscreenRenderer`` (width x height px); release it with ``.delete()``.
+    """A new ``pyrender.OffscreenRenderer`` (width x height px); free it with `release_renderer`.
 
     Create it in the process that renders (never before a fork). Raw GL/EGL/OSMesa failures
     become one `GLUnavailableError` naming the platform variable and the packages to install.
@@ -123,11 +127,57 @@ def offscreen_renderer(width: int, height: int, platform: str | None = None):
     pyrender = import_pyrender(platform)
     choice = os.environ[PYOPENGL_VAR]
     try:
-        return pyrender.OffscreenRenderer(int(width), int(height))
+        renderer = _renderer_class(pyrender)(int(width), int(height))
     except Exception as e:
         if _is_gl_failure(e):
             raise _gl_error(choice, e) from e
         raise
+    _LIVE.add(renderer)
+    return renderer
+
+
+_RENDERER_CLASS: list = []
+
+
+def _renderer_class(pyrender):
+    """``pyrender.OffscreenRenderer`` whose ``delete()`` is `release_renderer` (made once)."""
+    if not _RENDERER_CLASS:
+        class OffscreenRenderer(pyrender.OffscreenRenderer):
+            """pyrender's off-screen renderer; ``delete()`` spares the other renderers' EGL display."""
+
+            def delete(self):
+                release_renderer(self)
+
+        _RENDERER_CLASS.append(OffscreenRenderer)
+    return _RENDERER_CLASS[0]
+
+
+def release_renderer(renderer) -> None:
+    """Free a renderer's GL context and buffers (idempotent).
+
+    pyrender's own EGL ``delete`` calls ``eglTerminate`` on the display that every EGL renderer
+    of the process shares, which breaks all the others (``EGL_BAD_DISPLAY``). Here, while other
+    renderers from `offscreen_renderer` are alive, only this one's context is destroyed; the
+    last one terminates the display as pyrender does. Renderers from `offscreen_renderer` call
+    this from their ``delete()``, so either spelling is safe for them.
+    """
+    platform = getattr(renderer, "_platform", None)
+    _LIVE.discard(renderer)
+    if platform is None:
+        return
+    display = getattr(platform, "_egl_display", None)
+    if display is None or not any(r._platform is not None for r in _LIVE):
+        type(renderer).__mro__[1].delete(renderer)  # pyrender's own delete (terminates the display)
+        return
+    from OpenGL import EGL
+
+    platform.make_current()
+    renderer._renderer.delete()
+    EGL.eglMakeCurrent(display, EGL.EGL_NO_SURFACE, EGL.EGL_NO_SURFACE, EGL.EGL_NO_CONTEXT)
+    if platform._egl_context is not None:
+        EGL.eglDestroyContext(display, platform._egl_context)
+    platform._egl_context = platform._egl_display = None
+    renderer._renderer = renderer._platform = None
 
 
 @contextmanager
@@ -137,16 +187,44 @@ def offscreen(width: int, height: int, platform: str | None = None) -> Iterator:
     try:
         yield renderer
     finally:
-        renderer.delete()
+        release_renderer(renderer)
 
 
-def pyrender_intrinsics(camera: "Camera") -> tuple[float, float, float, float]:
+def depth_sample_offset(renderer) -> tuple[float, float]:
+    """Offset (du, dv) in image pixels (v down) of the depth pyrender reads back, from each pixel centre.
+
+    pyrender draws into a 4x multisampled framebuffer and resolves depth with a nearest blit,
+    which keeps sample 0 (Mesa), not the pixel centre: on a slanted surface the raw depth map
+    is off by a fraction of a pixel. Queried from the GL context of `renderer` (an
+    ``OffscreenRenderer`` that has rendered once); (0, 0) without multisampling.
+    """
+    from OpenGL import GL
+
+    fb = getattr(getattr(renderer, "_renderer", None), "_main_fb_ms", None)
+    if not fb:
+        return 0.0, 0.0
+    renderer._platform.make_current()
+    GL.glBindFramebuffer(GL.GL_DRAW_FRAMEBUFFER, fb)
+    try:
+        if GL.glGetIntegerv(GL.GL_SAMPLES) <= 1:
+            return 0.0, 0.0
+        sx, sy = GL.glGetMultisamplefv(GL.GL_SAMPLE_POSITION, 0)  # GL: from bottom-left, y up
+    finally:
+        GL.glBindFramebuffer(GL.GL_DRAW_FRAMEBUFFER, 0)
+    return float(sx) - 0.5, 0.5 - float(sy)
+
+
+def pyrender_intrinsics(camera: "Camera", sample_offset: tuple[float, float] = (0.0, 0.0)
+                        ) -> tuple[float, float, float, float]:
     """(fx, fy, cx, cy) for ``pyrender.IntrinsicsCamera`` from a `Camera`.
 
     `Camera.K` puts pixel centres at integer coordinates (OpenCV); pyrender's projection puts
-    them at +0.5 (GL window coordinates), hence the half-pixel shift of cx and cy.
+    them at +0.5 (GL window coordinates), hence the half-pixel shift of cx and cy. Pass
+    `depth_sample_offset(renderer)` as `sample_offset` for a depth pass whose read-back samples
+    land exactly on the pixel centres of `camera`.
     """
-    return camera.fx, camera.fy, camera.cx + 0.5, camera.cy + 0.5
+    du, dv = sample_offset
+    return camera.fx, camera.fy, camera.cx + 0.5 + du, camera.cy + 0.5 + dv
 
 
 def pyrender_camera(camera: "Camera", znear: float = 0.05, zfar: float = 1000.0):
@@ -162,7 +240,7 @@ from ugna.gl import offscreen, import_pyrender
 pr = import_pyrender()
 scene = pr.Scene(bg_color=[0, 0, 0, 1], ambient_light=[1, 1, 1])
 tri = pr.Primitive(positions=np.array([[-1, -1, -2], [1, -1, -2], [0, 1, -2]], np.float32),
-                   material=pr.MetallicRoughnessMaterial(baseColorFactor=[1, 1, 1, 1]))
+                   material=pr.MetallicRoughnessMaterial(baseColorFactor=[1.0, 1.0, 1.0, 1.0]))
 scene.add(pr.Mesh([tri]))
 scene.add(pr.IntrinsicsCamera(16, 16, 8, 8, znear=0.1, zfar=10), pose=np.eye(4))
 with offscreen(16, 16) as r:

@@ -36,3 +36,44 @@ def ssim(a: np.ndarray, b: np.ndarray, data_range: float = 255.0, sigma: float =
         s = ((2 * mx * my + c1) * (2 * cxy + c2)) / ((mx * mx + my * my + c1) * (vx + vy + c2))
         vals.append(s[pad:-pad or None, pad:-pad or None].mean())
     return float(np.mean(vals))
+
+
+RECALL_NS: tuple[int, ...] = (1, 5, 10, 20)
+"""The N of Recall@N reported everywhere (as the common VPR evaluation harness)."""
+
+
+def recall_at_n(ranked: np.ndarray, positives: list[np.ndarray],
+                ns: tuple[int, ...] = RECALL_NS) -> dict[int, float]:
+    """Recall@N x 100: the share of queries with a positive among their first N retrievals.
+
+    `ranked`: int [Q, K], database indices per query, nearest first (K may be < N: then the
+    first K count). `positives`: per query, the database indices of its positives (a query
+    without any counts as a miss).
+    """
+    ranked = np.asarray(ranked)
+    if len(positives) != len(ranked):
+        raise ValueError(f"{len(ranked)} rankings but {len(positives)} positive lists")
+    if len(ranked) == 0:
+        return {n: float("nan") for n in ns}
+    first_hit = np.full(len(ranked), np.inf)
+    for q, (row, pos) in enumerate(zip(ranked, positives)):
+        hits = np.flatnonzero(np.isin(row, pos))
+        if hits.size:
+            first_hit[q] = hits[0]
+    return {n: float(100.0 * np.mean(first_hit < n)) for n in ns}
+
+
+def chance_recall_at_n(n_positives: np.ndarray, n_database: int,
+                       ns: tuple[int, ...] = RECALL_NS) -> dict[int, float]:
+    """Expected Recall@N x 100 of a uniformly random ranking (the floor a network must beat).
+
+    For one query with P positives among M database frames: 1 - C(M-P, N) / C(M, N).
+    """
+    p = np.asarray(n_positives, dtype=np.float64)
+    out = {}
+    for n in ns:
+        miss = np.ones_like(p)
+        for i in range(min(n, n_database)):
+            miss *= np.clip((n_database - p - i) / (n_database - i), 0.0, 1.0)
+        out[n] = float(100.0 * np.mean(1.0 - miss)) if p.size else float("nan")
+    return out

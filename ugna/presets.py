@@ -109,17 +109,24 @@ def build_config(cls: type[T], data: dict, source: str = "<config>", base: T | N
     Nested config dataclasses take mappings, ``tuple[Dataclass, ...]`` fields take lists of
     mappings, tuples take lists. Call ``cfg.validate()`` afterwards if the class defines it.
     """
-    base = cls() if base is None else base
     if not isinstance(data, dict):
         raise UgnaError(f"{source}: expected a mapping for {cls.__name__}, got {type(data).__name__}")
-    names = {f.name for f in dataclasses.fields(cls)}
+    fields = dataclasses.fields(cls)
+    names = {f.name for f in fields}
     unknown = sorted(set(data) - names)
     if unknown:
         raise UgnaError(f"{source}: unknown {cls.__name__} key {unknown[0]!r}; known keys: "
                         f"{', '.join(sorted(names))}")
     hints = typing.get_type_hints(cls)
-    changes = {k: _coerce(hints[k], v, f"{source}: {k}", getattr(base, k)) for k, v in data.items()}
-    cfg = dataclasses.replace(base, **changes)
+    changes = {k: _coerce(hints[k], v, f"{source}: {k}", getattr(base, k, None)) for k, v in data.items()}
+    if base is not None:
+        cfg = dataclasses.replace(base, **changes)
+    else:
+        required = [f.name for f in fields if f.default is dataclasses.MISSING
+                    and f.default_factory is dataclasses.MISSING and f.name not in changes]
+        if required:
+            raise UgnaError(f"{source}: {cls.__name__} needs key {required[0]!r}")
+        cfg = cls(**changes)
     if hasattr(cfg, "validate"):
         cfg.validate()
     return cfg

@@ -12,6 +12,7 @@ from ugna.errors import UgnaError
 DepthMethod = Literal["sweep", "sgbm"]
 Fusion = Literal["tsdf", "poisson"]
 Background = Literal["black", "mean"]
+SweepPlanes = Literal["fronto", "ground", "street"]
 
 
 @dataclass(frozen=True)
@@ -42,6 +43,8 @@ class ReconstructionConfig:
     """Source views whose viewing direction differs more than this are not used."""
     planes: int = 64
     """Depth hypotheses of the plane sweep (uniform in inverse depth over the sparse range)."""
+    sweep_planes: SweepPlanes = "street"
+    """Plane families swept: fronto-parallel only, + ground, or + ground + both side facades."""
     ncc_window: int = 7
     """Side of the square NCC window (sweep), pixels."""
     min_score: float = 0.4
@@ -52,6 +55,8 @@ class ReconstructionConfig:
     """A depth must agree with at least this many other depth maps (0 = no check)."""
     consistency_tol: float = 0.02
     """Relative depth difference accepted as agreement."""
+    fill_holes_max: float = 0.0
+    """Inpaint depth-map holes up to this fraction of the image before fusion (0 = none)."""
     # -- fusion -------------------------------------------------------------------------------
     fusion: Fusion = "tsdf"
     """Fuse depth maps into a mesh by TSDF (voxel-block grid) or Poisson on the fused cloud."""
@@ -70,14 +75,16 @@ class ReconstructionConfig:
     # -- rendering ----------------------------------------------------------------------------
     background: Background = "black"
     """Colour where nothing was reconstructed: black or the mean training-image colour."""
-    seed: int = 0
-    """Seed for every random choice (point subsampling)."""
+    fill_holes: bool = False
+    """Inpaint pixels where nothing was drawn (OpenCV Telea) instead of showing the background."""
 
     def __post_init__(self) -> None:
         checks = [
             (self.depth_method in ("sweep", "sgbm"), "depth_method must be 'sweep' or 'sgbm'"),
             (self.fusion in ("tsdf", "poisson"), "fusion must be 'tsdf' or 'poisson'"),
             (self.background in ("black", "mean"), "background must be 'black' or 'mean'"),
+            (self.sweep_planes in ("fronto", "ground", "street"),
+             "sweep_planes must be 'fronto', 'ground' or 'street'"),
             (self.ncc_window % 2 == 1 and self.sgbm_block % 2 == 1,
              "ncc_window and sgbm_block must be odd"),
             (self.planes >= 2 and self.neighbours >= 1 and self.ref_stride >= 1,

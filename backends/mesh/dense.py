@@ -1,43 +1,76 @@
 """The dense stage: depth maps for the reference views, consistency filter, fusion."""
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 from tqdm import tqdm
 
 from backends.mesh.config import ReconstructionConfig
-from backends.mesh.depth import consistency_filter, sgbm_depth, sweep_depth
+from backends.mesh.depth import consistency_filter, fill_holes
+from backends.mesh.stereo import sgbm_depth
+from backends.mesh.sweep import axis_families, fronto_family, street_axes, sweep_depth
 from backends.mesh.fusion import DenseModel, poisson_fuse, tsdf_fuse
-from backends.mesh.views import View, depth_ranges, source_scores, select_sources
+from backends.mesh.views import View, depth_ranges, select_sources, source_scores
 
 
-def view_depth(views: list[View], ref: int, rng: np.ndarray, cfg: ReconstructionConfig) -> np.ndarray:
+def world_up(views: list[View]) -> np.ndarray:
+    """The cameras' mean "up" direction (minus the OpenCV y axis) in world coordinates, [3]."""
+    up = -np.mean([v.camera.c2w[:3, 1] for v in views], axis=0)
+    return up / np.linalg.norm(up)
+
+
+def plane_families(views: list[View], ref: int, rng: np.ndarray, sparse_xyz: np.ndarray,
+                   cfg: ReconstructionConfig) -> list:
+    """Fronto-parallel planes over the view's depth range, plus ground / facade planes."""
+    near, far, _ = rng
+    families = [fronto_family(near, far, cfg.planes)]
+    if cfg.sweep_planes == "fronto":
+        return families
+    cam = views[ref].camera
+    down, right = street_axes(cam, world_up(views))
+    families += axis_families(cam, down, sparse_xyz, cfg.planes, sides=(1,))
+    if cfg.sweep_planes == "street":
+        families += axis_families(cam, right, sparse_xyz, cfg.planes)
+    return families
+
+
+def view_depth(views: list[View], ref: int, rng: np.ndarray, sparse_xyz: np.ndarray,
+               cfg: ReconstructionConfig) -> np.ndarray:
     """Depth map [H, W] of view `ref` from its best neighbours (0 where unknown)."""
-    near, far, median = rng
+    near, far, _ = rng
     cams = [v.camera for v in views]
-    src = select_sources(cams, ref, median, cfg.neighbours, cfg.ideal_angle_deg,
+    src = select_sources(cams, ref, sparse_xyz, cfg.neighbours, cfg.ideal_angle_deg,
                          cfg.max_view_angle_deg)
     r = views[ref]
-    empty = np.zeros((r.camera.height, r.camera.width), np.float32)
     if not src:
-        return empty
+        return np.zeros((r.camera.height, r.camera.width), np.float32)
     if cfg.depth_method == "sweep":
-        return sweep_depth(r.camera, r.rgb, [(cams[j], views[j].rgb) for j in src], near, far,
-                           cfg.planes, cfg.ncc_window, cfg.min_score)
-    for j in src:  # the best-placed partner with a horizontal baseline
-        d = sgbm_depth(r.camera, r.rgb, cams[j], views[j].rgb, near, far, cfg.sgbm_block)
-        if np.any(d > 0):
-            return np.where((d >= near) & (d <= far), d, 0).astype(np.float32)
-    return empty
+        families = plane_families(views, ref, rng, sparse_xyz, cfg)
+        return sweep_depth(r.camera, r.rgb, [(cams[j], views[j].rgb) for j in src], families,
+                           near, far, cfg.ncc_window, cfg.min_score)
+    return stereo_depth(r, [views[j] for j in src], near, far, cfg.sgbm_block)
 
 
-def consistency_partners(views: list[View], refs: list[int], ranges: np.ndarray,
+def stereo_depth(ref: View, sources: list[View], near: float, far: float, block: int) -> np.ndarray:
+    """Per-pixel median of the SGBM depths of `ref` against each sideways source, [H, W]."""
+    maps = [sgbm_depth(ref.camera, ref.rgb, s.camera, s.rgb, near, far, block) for s in sources]
+    maps = [np.where((d >= near) & (d <= far), d, np.nan) for d in maps if np.any(d > 0)]
+    if not maps:
+        return np.zeros((ref.camera.height, ref.camera.width), np.float32)
+    with warnings.catch_warnings():  # all-NaN pixels: no source saw them
+        warnings.simplefilter("ignore", RuntimeWarning)
+        med = np.nanmedian(np.stack(maps), axis=0)
+    return np.nan_to_num(med, nan=0.0).astype(np.float32)
+
+
+def consistency_partners(views: list[View], refs: list[int], sparse_xyz: np.ndarray,
                          cfg: ReconstructionConfig) -> list[list[int]]:
     """For each reference (by position in `refs`), the other references to check it against."""
     cams = [views[i].camera for i in refs]
     out = []
     for k in range(len(refs)):
-        score = source_scores(cams, k, ranges[refs[k], 2], cfg.ideal_angle_deg,
-                              cfg.max_view_angle_deg)
+        score = source_scores(cams, k, sparse_xyz, cfg.ideal_angle_deg, cfg.max_view_angle_deg)
         order = np.argsort(-score, kind="stable")
         out.append([int(j) for j in order[:cfg.neighbours] if score[j] > 0])
     return out
@@ -48,12 +81,13 @@ def estimate_depths(views: list[View], sparse_xyz: np.ndarray, cfg: Reconstructi
     """(reference indices, filtered depth maps, per-view (near, far, median) [N, 3])."""
     ranges = depth_ranges([v.camera for v in views], sparse_xyz)
     refs = list(range(0, len(views), cfg.ref_stride))
-    depths = [view_depth(views, i, ranges[i], cfg)
+    depths = [view_depth(views, i, ranges[i], sparse_xyz, cfg)
               for i in tqdm(refs, desc=f"depth ({cfg.depth_method})", disable=not progress,
                             leave=False)]
-    partners = consistency_partners(views, refs, ranges, cfg)
+    partners = consistency_partners(views, refs, sparse_xyz, cfg)
     depths = consistency_filter([views[i].camera for i in refs], depths, partners,
                                 cfg.consistency_views, cfg.consistency_tol)
+    depths = [fill_holes(d, cfg.fill_holes_max) for d in depths]
     return refs, depths, ranges
 
 

@@ -28,6 +28,23 @@ class DenseModel:
     point_rgb: np.ndarray  # [P, 3] uint8
 
 
+def empty_model() -> DenseModel:
+    """No geometry (every depth map empty): renders show only the background."""
+    return DenseModel(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32),
+                      np.zeros((0, 3), np.uint8), np.zeros((0, 3), np.float32),
+                      np.zeros((0, 3), np.uint8))
+
+
+def concat_models(models: list[DenseModel]) -> DenseModel:
+    """One model holding all of `models` (e.g. one per scene)."""
+    offsets = np.cumsum([0] + [len(m.vertices) for m in models[:-1]])
+    return DenseModel(np.concatenate([m.vertices for m in models]).astype(np.float32),
+                      np.concatenate([m.faces + o for m, o in zip(models, offsets)]).astype(np.int32),
+                      np.concatenate([m.vertex_rgb for m in models]).astype(np.uint8),
+                      np.concatenate([m.points for m in models]).astype(np.float32),
+                      np.concatenate([m.point_rgb for m in models]).astype(np.uint8))
+
+
 def _to_uint8(colors) -> np.ndarray:
     return np.clip(np.round(np.asarray(colors) * 255.0), 0, 255).astype(np.uint8)
 
@@ -90,6 +107,8 @@ def tsdf_fuse(views: list[tuple[Camera, np.ndarray, np.ndarray]], voxel: float,
 
     Surfaces seen with less than `min_weight` total weight (about: views) are dropped.
     """
+    if not any(np.any(d > 0) for _, _, d in views):
+        return empty_model()
     grid = tsdf_volume(views, voxel, trunc_voxels)
     mesh = grid.extract_triangle_mesh(weight_threshold=min_weight).to_legacy()
     mesh = remove_small_components(mesh, min_component)
@@ -122,7 +141,7 @@ def poisson_fuse(views: list[tuple[Camera, np.ndarray, np.ndarray]], voxel: floa
 
     cloud = merged_cloud(views, voxel)
     if len(cloud.points) < 16:
-        raise ValueError("too few dense points for Poisson reconstruction")
+        return empty_model()
     mesh, density = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(cloud, depth=depth)
     density = np.asarray(density)
     mesh.remove_vertices_by_mask(density < np.quantile(density, trim))

@@ -17,12 +17,22 @@ NEAR_FRACTION = 1e-3
 """znear as a fraction of the scene scale (median training depth)."""
 
 
+def fill_empty(rgb: np.ndarray, depth: np.ndarray, radius: int = 3) -> np.ndarray:
+    """Inpaint rgb [H, W, 3] uint8 where depth [H, W] is 0 (nothing drawn); unchanged if all empty."""
+    import cv2
+
+    empty = (depth <= 0).astype(np.uint8)
+    if not empty.any() or empty.all():
+        return rgb
+    return cv2.inpaint(rgb, empty, radius, cv2.INPAINT_TELEA)
+
+
 class Raster:
     """A pyrender scene of one vertex-coloured mesh or point cloud, rendered per camera."""
 
     def __init__(self, positions: np.ndarray, colors: np.ndarray, faces: np.ndarray | None,
                  background: tuple[int, int, int], scale: float, point_size: float = 1.0,
-                 point_size_ref: int = 0):
+                 point_size_ref: int = 0, fill_holes: bool = False):
         self.positions = positions  # [N, 3] float32
         self.colors = colors  # [N, 3] uint8
         self.faces = faces  # [F, 3] int32, None = points
@@ -30,6 +40,7 @@ class Raster:
         self.scale = scale
         self.point_size = point_size
         self.point_size_ref = point_size_ref  # image side at which point_size applies
+        self.fill_holes = fill_holes
         self._scene = self._renderer = self._pid = None
         self._size = (0, 0)
 
@@ -100,7 +111,8 @@ class Raster:
             rgb, depth = renderer.render(self._scene, flags=pr.RenderFlags.FLAT)
         finally:
             self._scene.remove_node(node)
-        return np.ascontiguousarray(rgb[..., :3]), depth.astype(np.float32)
+        rgb = np.ascontiguousarray(rgb[..., :3])
+        return (fill_empty(rgb, depth) if self.fill_holes else rgb), depth.astype(np.float32)
 
     def render(self, cameras: list[Camera]) -> RenderOutput:
         if not cameras:

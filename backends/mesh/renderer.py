@@ -9,6 +9,7 @@ from typing import ClassVar, Sequence
 
 import numpy as np
 
+from backends import gl_system_check
 from backends.mesh.config import MeshConfig, PointsConfig, ReconstructionConfig
 from backends.mesh.fusion import DenseModel
 from backends.mesh.sparse import MODEL_DIR, SparseModel
@@ -23,15 +24,12 @@ SCHEMA_VERSION = 1
 REQUIRES = ("pycolmap", "open3d", "pyrender", "cv2")
 
 
-def gl_check() -> tuple[bool, str]:
-    """Whether off-screen GL works here with the configured platform (subprocess probe)."""
-    from ugna.gl import gl_available, resolve_gl_platform
-
-    try:
-        platform = resolve_gl_platform()
-    except UgnaError as e:
-        return False, str(e)
-    return gl_available(platform)
+def group_by_scene(frames: list) -> dict[str, list]:
+    """Frames grouped by `Frame.scene`, in first-seen order."""
+    groups: dict[str, list] = {}
+    for f in frames:
+        groups.setdefault(f.scene, []).append(f)
+    return groups
 
 
 def mean_colour(images: list[np.ndarray]) -> tuple[int, int, int]:
@@ -55,33 +53,66 @@ class _Reconstructed(Renderer):
 
     # -- fitting -------------------------------------------------------------------------------
     def fit(self, frames: Sequence | None, store, workdir: Path, progress: bool = True) -> FitReport:
-        """Reconstruct from `frames` (default: the store's real train frames) into `workdir`."""
-        from backends.mesh.dense import reconstruct_dense
-        from backends.mesh.sparse import reconstruct_sparse
-        from backends.mesh.views import resize_view
+        """Reconstruct from `frames` (default: the store's real train frames) into `workdir`.
 
+        Each scene (``Frame.scene``) is reconstructed on its own and the results are merged.
+        """
         t0 = time.perf_counter()
         frames = list(frames) if frames is not None else store.frames(split="train", synthetic=False)
         if len(frames) < 2:
             raise UgnaError(f"{self.spec.name}: needs at least 2 posed training frames, got {len(frames)}")
-        cfg, workdir = self.config, Path(workdir)
-        images = [store.image(f) for f in frames]
-        sparse_views = [resize_view(f.camera, im, cfg.sparse_max_size) for f, im in zip(frames, images)]
-        self.sparse = reconstruct_sparse(sparse_views, workdir / MODEL_DIR, cfg.max_features,
-                                         cfg.exhaustive_max, cfg.match_neighbours,
-                                         scratch=workdir / ".colmap")
-        shutil.rmtree(workdir / ".colmap", ignore_errors=True)
-        t_sparse = time.perf_counter() - t0
-        dense_views = [resize_view(f.camera, im, cfg.dense_max_size) for f, im in zip(frames, images)]
-        self.dense, stats = reconstruct_dense(dense_views, self.sparse.xyz, cfg, progress)
-        bg = mean_colour(images) if cfg.background == "mean" else (0, 0, 0)
-        self.info = {"background": list(bg), "scene_scale": stats["scene_scale"],
-                     "sparse_points": int(len(self.sparse.xyz)),
-                     "sparse_error_px": float(np.median(self.sparse.error)), **stats}
+        workdir = Path(workdir)
+        shutil.rmtree(workdir / MODEL_DIR, ignore_errors=True)
+        scenes = group_by_scene(frames)
+        parts, colours = [], []
+        for k, (scene, group) in enumerate(scenes.items()):
+            images = [store.image(f) for f in group]
+            colours.append(mean_colour(images))
+            parts.append(self._fit_scene(group, images, workdir / MODEL_DIR / f"{k:02d}", progress))
+        self._merge(list(scenes), parts, colours)
         self._sparse_dir, self._raster = workdir / MODEL_DIR, None
-        seconds = time.perf_counter() - t0
-        self.info["sparse_seconds"] = round(t_sparse, 3)
-        return FitReport(seconds=seconds, frames=len(frames), details=dict(self.info))
+        self.info["fit_seconds"] = round(time.perf_counter() - t0, 3)
+        return FitReport(seconds=time.perf_counter() - t0, frames=len(frames), details=dict(self.info))
+
+    def _fit_scene(self, frames: list, images: list[np.ndarray], model_dir: Path,
+                   progress: bool) -> tuple[SparseModel, DenseModel, dict]:
+        """Sparse + dense reconstruction of one scene's frames."""
+        from backends.mesh.dense import reconstruct_dense
+        from backends.mesh.sparse import reconstruct_sparse
+        from backends.mesh.views import resize_view
+
+        cfg = self.config
+        t0 = time.perf_counter()
+        views = [resize_view(f.camera, im, cfg.sparse_max_size) for f, im in zip(frames, images)]
+        scratch = model_dir.parent / f".colmap-{model_dir.name}"
+        try:
+            sparse = reconstruct_sparse(views, model_dir, cfg.max_features, cfg.exhaustive_max,
+                                        cfg.match_neighbours, scratch=scratch)
+        finally:
+            shutil.rmtree(scratch, ignore_errors=True)
+        t_sparse = time.perf_counter() - t0
+        views = [resize_view(f.camera, im, cfg.dense_max_size) for f, im in zip(frames, images)]
+        dense, stats = reconstruct_dense(views, sparse.xyz, cfg, progress)
+        stats.update(frames=len(frames), sparse_points=int(len(sparse.xyz)),
+                     sparse_error_px=round(float(np.median(sparse.error)), 4),
+                     sparse_seconds=round(t_sparse, 3),
+                     dense_seconds=round(time.perf_counter() - t0 - t_sparse, 3))
+        return sparse, dense, stats
+
+    def _merge(self, names: list[str], parts: list, colours: list[tuple[int, int, int]]) -> None:
+        from backends.mesh.fusion import concat_models
+        from backends.mesh.sparse import concat_sparse
+
+        self.sparse = concat_sparse([p[0] for p in parts])
+        self.dense = concat_models([p[1] for p in parts])
+        weights = [p[2]["frames"] for p in parts]
+        mean = np.average(np.array(colours, float), axis=0, weights=weights)
+        bg = [int(round(c)) for c in mean] if self.config.background == "mean" else [0, 0, 0]
+        self.info = {"background": bg, "scene_scale": float(np.median([p[2]["scene_scale"] for p in parts])),
+                     "scenes": {n: p[2] for n, p in zip(names, parts)},
+                     "model_dirs": [f"{k:02d}" for k in range(len(parts))],
+                     "vertices": int(len(self.dense.vertices)), "triangles": int(len(self.dense.faces)),
+                     "points": int(len(self.dense.points)), "sparse_points": int(len(self.sparse.xyz))}
 
     # -- rendering -----------------------------------------------------------------------------
     def _geometry(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
@@ -94,7 +125,7 @@ class _Reconstructed(Renderer):
         pos, col, faces = self._geometry()
         return Raster(pos, col, faces, tuple(self.info["background"]), self.info["scene_scale"],
                       point_size=getattr(self.config, "point_size", 1.0),
-                      point_size_ref=self.config.dense_max_size)
+                      point_size_ref=self.config.dense_max_size, fill_holes=self.config.fill_holes)
 
     def render(self, cameras: Sequence[Camera], appearance: Appearance | None = None) -> RenderOutput:
         """RGB and metric z-depth of each camera; `appearance` is ignored (static colours)."""
@@ -131,7 +162,7 @@ class _Reconstructed(Renderer):
     def load(cls, path: Path) -> "_Reconstructed":
         """Read what `save` wrote (never reconstructs)."""
         from backends.mesh.plyio import read_mesh_ply, read_points_ply
-        from backends.mesh.sparse import read_sparse
+        from backends.mesh.sparse import concat_sparse, read_sparse
         from ugna.presets import apply_overrides
 
         path = Path(path)
@@ -146,7 +177,7 @@ class _Reconstructed(Renderer):
         vertices, faces, vrgb = read_mesh_ply(path / MESH_FILE)
         points, prgb = read_points_ply(path / POINTS_FILE)
         obj.dense = DenseModel(vertices, faces, vrgb, points, prgb)
-        obj.sparse = read_sparse(path / MODEL_DIR)
+        obj.sparse = concat_sparse([read_sparse(path / MODEL_DIR / d) for d in doc["info"]["model_dirs"]])
         obj.info, obj._sparse_dir = doc["info"], path / MODEL_DIR
         return obj
 
@@ -158,7 +189,7 @@ class MeshRenderer(_Reconstructed):
         name="mesh",
         description="pycolmap known-pose SfM + OpenCV multi-view depth fused by open3d into a "
                     "vertex-coloured mesh, drawn with pyrender",
-        config=MeshConfig, requires=REQUIRES, system_check=gl_check, depth=True, appearance=False)
+        config=MeshConfig, requires=REQUIRES, system_check=gl_system_check, depth=True, appearance=False)
 
     def _geometry(self):
         return self.dense.vertices, self.dense.vertex_rgb, self.dense.faces
@@ -171,7 +202,7 @@ class PointsRenderer(_Reconstructed):
         name="points",
         description="the mesh backend's fused coloured point cloud, drawn as pyrender point "
                     "splats",
-        config=PointsConfig, requires=REQUIRES, system_check=gl_check, depth=True, appearance=False)
+        config=PointsConfig, requires=REQUIRES, system_check=gl_system_check, depth=True, appearance=False)
 
     def _geometry(self):
         return self.dense.points, self.dense.point_rgb, None

@@ -38,6 +38,11 @@ class SparseModel:
                    np.array([p.track.length() for p in pts], dtype=np.int64))
 
 
+def concat_sparse(models: list[SparseModel]) -> SparseModel:
+    return SparseModel(*(np.concatenate([getattr(m, k) for m in models])
+                         for k in ("xyz", "rgb", "error", "track")))
+
+
 def _quiet_pycolmap():
     import pycolmap
 

@@ -42,16 +42,15 @@ def load_views(frames, store, max_size: int) -> list[View]:
 
 def visible_depths(camera: Camera, points: np.ndarray) -> np.ndarray:
     """Camera z of the sparse `points` [N, 3] that project inside the image, [M]."""
-    uv, z = camera.project(points)
-    inside = ((z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < camera.width)
-              & (uv[:, 1] >= 0) & (uv[:, 1] < camera.height))
-    return z[inside]
+    return camera.project(points[in_view(camera, points)])[1]
 
 
-def depth_ranges(cameras: list[Camera], points: np.ndarray, margin: float = 0.25
-                 ) -> np.ndarray:
+def depth_ranges(cameras: list[Camera], points: np.ndarray, near_margin: float = 0.5,
+                 far_margin: float = 0.25) -> np.ndarray:
     """Per camera (near, far, median) depth from the sparse points it sees, [N, 3].
 
+    near = 2nd percentile x (1 - near_margin) (low-texture ground is closer than the features),
+    far = 98th percentile x (1 + far_margin).
     Views that see fewer than `MIN_RANGE_POINTS` points take the range of all views.
     """
     out = np.full((len(cameras), 3), np.nan)
@@ -59,7 +58,7 @@ def depth_ranges(cameras: list[Camera], points: np.ndarray, margin: float = 0.25
         z = visible_depths(cam, points)
         if len(z) >= MIN_RANGE_POINTS:
             lo, med, hi = np.percentile(z, [2, 50, 98])
-            out[i] = lo * (1 - margin), hi * (1 + margin), med
+            out[i] = lo * (1 - near_margin), hi * (1 + far_margin), med
     if np.all(np.isnan(out[:, 0])):
         raise ValueError("no view sees enough sparse points to bound its depth")
     fallback = np.nanmin(out[:, 0]), np.nanmax(out[:, 1]), np.nanmedian(out[:, 2])
@@ -67,34 +66,85 @@ def depth_ranges(cameras: list[Camera], points: np.ndarray, margin: float = 0.25
     return out
 
 
-def source_scores(cameras: list[Camera], ref: int, median_depth: float, ideal_deg: float,
-                  max_view_deg: float) -> np.ndarray:
-    """How good each camera is as a stereo partner of `ref`, [N] (0 = unusable).
+def in_view(camera: Camera, points: np.ndarray) -> np.ndarray:
+    """Whether each world point [N, 3] projects inside the image in front of the camera, [N]."""
+    uv, z = camera.project(points)
+    return ((z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < camera.width)
+            & (uv[:, 1] >= 0) & (uv[:, 1] < camera.height))
 
-    Scores the triangulation angle at the reference's median-depth point against `ideal_deg`
-    (Gaussian, wider above the ideal) and rejects views turned more than `max_view_deg` away.
+
+def angle_weight(angle_deg: np.ndarray, ideal_deg: float) -> np.ndarray:
+    """Gaussian preference for triangulation angles around `ideal_deg` (wider above), [...]."""
+    sigma = np.where(angle_deg < ideal_deg, ideal_deg / 2, ideal_deg * 1.5)
+    w = np.exp(-0.5 * ((angle_deg - ideal_deg) / sigma) ** 2)
+    return np.where(angle_deg >= 0.25, w, 0.0)
+
+
+def depth_balance(depths: np.ndarray, bins: int = 8) -> np.ndarray:
+    """Point weights [M] that give every log-depth bin the same total (sum 1).
+
+    Sparse points crowd on distant, well-textured surfaces; balancing lets near content pick
+    its own stereo partners too.
+    """
+    logz = np.log(np.maximum(depths, 1e-9))
+    edges = np.linspace(logz.min(), logz.max() + 1e-9, bins + 1)
+    idx = np.clip(np.digitize(logz, edges) - 1, 0, bins - 1)
+    counts = np.bincount(idx, minlength=bins)
+    w = 1.0 / counts[idx]
+    return w / w.sum()
+
+
+def partner_weights(cameras: list[Camera], ref: int, points: np.ndarray, ideal_deg: float,
+                    max_view_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """(W [N, M], point weights [M]) over the sparse points `ref` sees.
+
+    W[j, m] = (camera j sees point m) x a Gaussian of their triangulation angle around
+    `ideal_deg`; 0 for `ref` itself and for cameras turned more than `max_view_deg` away.
     """
     r = cameras[ref]
-    target = r.center + median_depth * r.forward  # [3]
-    centres = np.stack([c.center for c in cameras])  # [N, 3]
-    forwards = np.stack([c.forward for c in cameras])  # [N, 3]
-    rays_s = target - centres
-    rays_s /= np.linalg.norm(rays_s, axis=1, keepdims=True)
-    tri = np.degrees(np.arccos(np.clip(rays_s @ r.forward, -1, 1)))  # [N]
-    view = np.degrees(np.arccos(np.clip(forwards @ r.forward, -1, 1)))  # [N]
-    sigma = np.where(tri < ideal_deg, ideal_deg / 2, ideal_deg * 1.5)
-    score = np.exp(-0.5 * ((tri - ideal_deg) / sigma) ** 2)
-    score[(tri < 0.25) | (view > max_view_deg)] = 0.0
-    score[ref] = 0.0
-    return score
+    pts = points[in_view(r, points)]
+    W = np.zeros((len(cameras), len(pts)))
+    if len(pts) == 0:
+        return W, np.zeros(0)
+    ray_r = pts - r.center
+    depth = np.linalg.norm(ray_r, axis=1)
+    ray_r /= depth[:, None]
+    for j, c in enumerate(cameras):
+        if j == ref or np.degrees(np.arccos(np.clip(c.forward @ r.forward, -1, 1))) > max_view_deg:
+            continue
+        ray_s = pts - c.center
+        ray_s /= np.linalg.norm(ray_s, axis=1, keepdims=True)
+        tri = np.degrees(np.arccos(np.clip(np.sum(ray_s * ray_r, 1), -1, 1)))
+        W[j] = in_view(c, pts) * angle_weight(tri, ideal_deg)
+    return W, depth_balance(depth)
 
 
-def select_sources(cameras: list[Camera], ref: int, median_depth: float, count: int,
+def source_scores(cameras: list[Camera], ref: int, points: np.ndarray, ideal_deg: float,
+                  max_view_deg: float) -> np.ndarray:
+    """How good each camera is as a stereo partner of `ref` on its own, [N] (0 = unusable)."""
+    W, pw = partner_weights(cameras, ref, points, ideal_deg, max_view_deg)
+    return W @ pw if len(pw) else np.zeros(len(cameras))
+
+
+def select_sources(cameras: list[Camera], ref: int, points: np.ndarray, count: int,
                    ideal_deg: float, max_view_deg: float) -> list[int]:
-    """Indices of up to `count` best stereo partners of `ref`, best first."""
-    score = source_scores(cameras, ref, median_depth, ideal_deg, max_view_deg)
-    order = np.argsort(-score, kind="stable")
-    return [int(i) for i in order[:count] if score[i] > 0]
+    """Up to `count` stereo partners of `ref`, chosen greedily to cover its sparse points.
+
+    Each pick maximises the gain in (depth-balanced) best-partner weight over the points, so
+    that near and far content each get partners with a good triangulation angle.
+    """
+    W, pw = partner_weights(cameras, ref, points, ideal_deg, max_view_deg)
+    chosen: list[int] = []
+    best = np.zeros(W.shape[1])
+    for _ in range(min(count, len(cameras) - 1)):
+        gain = (np.maximum(W, best) - best) @ pw
+        gain[chosen] = -1.0
+        j = int(np.argmax(gain))
+        if gain[j] <= 1e-9:
+            break
+        chosen.append(j)
+        best = np.maximum(best, W[j])
+    return chosen
 
 
 def pose_neighbours(cameras: list[Camera], count: int) -> list[tuple[int, int]]:

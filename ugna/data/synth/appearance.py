@@ -92,4 +92,6 @@ def postprocess(rgb: np.ndarray, depth: np.ndarray, rays_cam: np.ndarray, R: np.
     sky = depth <= 0
     if sky.any():
         out[sky] = sky_colours(app, rays_cam[sky] @ R[2])  # world z of each sky ray
-    return lut[np.arange(3), out]
+    for c in range(3):
+        np.take(lut[c], out[..., c], out=out[..., c])
+    return out

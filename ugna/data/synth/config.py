@@ -87,7 +87,7 @@ class WorldConfig:
     zfar: float = 300.0
     """Far clipping distance (m); must be below half of `scene_spacing`."""
     # -- trajectories ---------------------------------------------------------------------
-    lane_offset: float = 2.5
+    lane_offset: float = 2.0
     """Forward lane centre is this far right of the street axis; the reverse lane as far left (m)."""
     street_margin: float = 6.0
     """Camera stations keep this far from the street ends (m)."""
@@ -120,9 +120,9 @@ class WorldConfig:
     """Ambient light level per session."""
     exposure_range: tuple[float, float] = (0.7, 1.35)
     """Camera exposure multiplier per session (post-process, in linear light)."""
-    white_balance_jitter: float = 0.12
+    white_balance_jitter: float = 0.08
     """Max relative change of each white-balance channel gain per session."""
-    cars_per_scene: int = 8
+    cars_per_scene: int = 6
     """Transient parked cars per scene and appearance (different in every session)."""
     people_per_scene: int = 12
     """Transient pedestrians per scene and appearance (different in every session)."""

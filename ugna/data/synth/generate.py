@@ -112,6 +112,7 @@ def generate_world(out: str | Path, preset: str = "default", seed: int = 0, prog
         write_world(tmp / WORLD_DIR, plan.world_doc, {s.name: s.meshes for s in plan.scenes})
         with FrameStore.create(tmp, store_meta(plan, preset)) as store:
             render_into(store, plan.frames, cfg.write_batch, progress)
+            store.set_meta({"gl_platform": os.environ.get("PYOPENGL_PLATFORM")})  # images match per platform
         _publish(tmp, out, force)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -132,28 +133,30 @@ def render_into(store: FrameStore, frames: list[Frame], batch: int, progress: bo
     def encode(chunk, rgb):
         return list(zip(chunk, [encode_png(img) for img in rgb]))
 
-    bar = tqdm(total=len(frames), desc="rendering world", unit="frame", disable=not progress)
-    with load_world(store.root) as world, ThreadPoolExecutor(1) as pool:
+    with (tqdm(total=len(frames), desc="rendering world", unit="frame", disable=not progress) as bar,
+          load_world(store.root) as world, ThreadPoolExecutor(1) as pool):
         pending = None
         for start in range(0, len(frames), batch):
             chunk = frames[start:start + batch]
-            rgb = _render_grouped(world, chunk)
+            rgb = _render_grouped(world, chunk, bar)
             if pending is not None:
-                bar.update(len(store.add(pending.result())))
+                store.add(pending.result())
             pending = pool.submit(encode, chunk, rgb)
         if pending is not None:
-            bar.update(len(store.add(pending.result())))
-    bar.close()
+            store.add(pending.result())
 
 
-def _render_grouped(world, frames: list[Frame]) -> list:
+def _render_grouped(world, frames: list[Frame], bar, step: int = 32) -> list:
     """Render frames session by session (frames arrive session-major), keeping their order."""
     images: list = [None] * len(frames)
     for session in dict.fromkeys(f.session for f in frames):
         idx = [i for i, f in enumerate(frames) if f.session == session]
-        rgb, _ = world.render([frames[i].camera for i in idx], session=session)
-        for i, img in zip(idx, rgb):
-            images[i] = img
+        for j in range(0, len(idx), step):
+            part = idx[j:j + step]
+            rgb, _ = world.render([frames[i].camera for i in part], session=session, depth=False)
+            for i, img in zip(part, rgb):
+                images[i] = img
+            bar.update(len(part))
     return images
 
 

@@ -4,8 +4,8 @@ Each scene is built in its own *street frame* (metres, z up): the road runs alon
 ``x = 0`` to ``street_length``, centred on ``y = 0``; buildings line both sides behind the
 pavements and close both ends. The street frame is placed in the world by a rigid transform
 (scenes ``scene_spacing`` apart, each with its own heading). Meshes come out in world
-coordinates, grouped by material: ``facades`` (one texture atlas), ``road``, ``pavement``
-(tiling textures) and ``solids`` (vertex-coloured building bodies, kerbs, trees, lamps).
+coordinates, grouped by material: ``facades`` (one texture atlas), ``ground`` (one top-down
+map of road and pavements) and ``solids`` (vertex-coloured building bodies, kerbs, trees, lamps).
 """
 from __future__ import annotations
 
@@ -15,16 +15,13 @@ import numpy as np
 
 from ugna.data.synth.config import WorldConfig
 from ugna.data.synth.meshes import UP, MeshBuilder, yaw_pose
-from ugna.data.synth.textures import (facade_texture, hsv, pack_atlas, pavement_texture,
-                                      road_texture)
+from ugna.data.synth.textures import facade_texture, ground_texture, hsv, pack_atlas
 
 SCENE_NAMES = ("market-street", "harbour-row", "mill-lane", "church-square", "station-road",
                "castle-hill", "bridge-street", "garden-walk", "tannery-yard", "king-street",
                "rope-walk", "abbey-close")
 KERB_HEIGHT = 0.12
-ROAD_TILE = 6.0  # m along the street: one dash + one gap of the centre line
-PAVE_TILE = 4.8  # m
-GROUND_PPM = 16.0  # texels per metre of road / pavement
+GROUND_PPM = 16.0  # texels per metre of the ground map
 
 
 def scene_names(n: int) -> list[str]:
@@ -165,17 +162,14 @@ def _body(mb: MeshBuilder, f: Facade) -> None:
 
 # -- ground and props --------------------------------------------------------------------------
 def _ground_meshes(cfg: WorldConfig, rng, transform: np.ndarray) -> dict:
+    """Road (z = 0) and raised pavements sharing one top-down ground texture."""
     L, hw = cfg.street_length, cfg.road_width / 2
-    road = MeshBuilder(textured=True)
-    road.quad([[0, -hw, 0], [L, -hw, 0], [L, hw, 0], [0, hw, 0]], UP,
-              uv=[[0, 0], [L / ROAD_TILE, 0], [L / ROAD_TILE, 1], [0, 1]])
-    pave = MeshBuilder(textured=True)
     outer = half_street(cfg) + cfg.max_setback + 0.5
-    for y0, y1 in ((hw, outer), (-outer, -hw)):
-        pts = np.array([[0, y0, KERB_HEIGHT], [L, y0, KERB_HEIGHT], [L, y1, KERB_HEIGHT], [0, y1, KERB_HEIGHT]])
-        pave.quad(pts, UP, uv=pts[:, :2] / PAVE_TILE)
-    return {"road": road.to_trimesh(transform, road_texture(rng, cfg.road_width, ROAD_TILE, GROUND_PPM)),
-            "pavement": pave.to_trimesh(transform, pavement_texture(rng, PAVE_TILE, GROUND_PPM))}
+    mb = MeshBuilder(textured=True)
+    for y0, y1, z in ((-hw, hw, 0.0), (hw, outer, KERB_HEIGHT), (-outer, -hw, KERB_HEIGHT)):
+        pts = np.array([[0, y0, z], [L, y0, z], [L, y1, z], [0, y1, z]])
+        mb.quad(pts, UP, uv=np.stack([pts[:, 0] / L, (pts[:, 1] + outer) / (2 * outer)], 1))
+    return {"ground": mb.to_trimesh(transform, ground_texture(rng, L, cfg.road_width, outer, GROUND_PPM))}
 
 
 def _kerbs(mb: MeshBuilder, cfg: WorldConfig) -> None:

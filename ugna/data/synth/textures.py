@@ -122,19 +122,24 @@ def _window(c: Canvas, rng, x0, y0, w, h, style: dict) -> None:
 def _sign(c: Canvas, rng, x0, y0, x1, y1) -> None:
     """A shop sign / mural with a distinctive pattern of 2-3 vivid colours."""
     cols = [vivid(rng) for _ in range(3)]
-    pattern = SIGN_PATTERNS[rng.integers(len(SIGN_PATTERNS))]
-    px, py = c.coords(x0, y0, x1, y1)
     area = c.region(x0, y0, x1, y1)
     if area.size == 0:
         return
     area[:] = cols[0]
+    _pattern(c, rng, SIGN_PATTERNS[rng.integers(len(SIGN_PATTERNS))], cols, x0, y0, x1, y1)
+    border = 0.06
+    c.rect(x0, y0, x1, y0 + border, cols[2])
+    c.rect(x0, y1 - border, x1, y1, cols[2])
+
+
+def _pattern(c: Canvas, rng, pattern: str, cols: list, x0, y0, x1, y1) -> None:
+    px, py = c.coords(x0, y0, x1, y1)
+    area = c.region(x0, y0, x1, y1)
     if pattern == "stripes":
         edges = np.cumsum(rng.uniform(0.12, 0.5, 64)) + x0
-        idx = np.searchsorted(edges, px[0]) % 3
-        area[:] = np.asarray(cols)[idx][None, :, :]
+        area[:] = np.asarray(cols)[np.searchsorted(edges, px[0]) % 3][None, :, :]
     elif pattern == "diagonal":
-        period = rng.uniform(0.25, 0.7)
-        sign = rng.choice([-1.0, 1.0])
+        period, sign = rng.uniform(0.25, 0.7), rng.choice([-1.0, 1.0])
         area[((px + sign * py) / period).astype(int) % 2 == 1] = cols[1]
     elif pattern == "checker":
         s = rng.uniform(0.2, 0.5)
@@ -155,9 +160,6 @@ def _sign(c: Canvas, rng, x0, y0, x1, y1) -> None:
             gw = rng.uniform(0.12, 0.3)
             c.rect(x, yb, x + gw, yb + h * rng.uniform(0.6, 1.0), cols[1])
             x += gw + rng.uniform(0.06, 0.25) + (0.3 if rng.random() < 0.15 else 0.0)
-    border = 0.06
-    c.rect(x0, y0, x1, y0 + border, cols[2])
-    c.rect(x0, y1 - border, x1, y1, cols[2])
 
 
 def _window_style(rng, wall: np.ndarray) -> dict:
@@ -237,36 +239,51 @@ def _ground_floor(c: Canvas, rng, wall, width_m, ground) -> None:
 
 
 # -- ground ------------------------------------------------------------------------------------
-def road_texture(rng: np.random.Generator, road_width: float, tile_len: float, ppm: float) -> np.ndarray:
-    """Asphalt with a dashed centre line and solid edge lines; tiles along u (street axis).
-
-    Returned with rows across the road (row 0 = left kerb, +y) and columns along it.
-    """
+def ground_texture(rng: np.random.Generator, length: float, road_width: float, outer: float,
+                   ppm: float) -> np.ndarray:
+    """Top-down map of one street's ground, x in [0, length], y in [-outer, outer] (canvas y =
+    y + outer): asphalt with lane markings, a zebra crossing, manholes and patches between the
+    kerbs; paving slabs outside them."""
     grey = rng.uniform(0.22, 0.36)
-    c = Canvas(tile_len, road_width, ppm, np.array([grey, grey, grey * rng.uniform(0.95, 1.08)]))
-    c.img += _grain(rng, c.h, c.w, 0.035)
-    line = np.array([0.92, 0.92, 0.9]) if rng.random() < 0.7 else np.array([0.95, 0.8, 0.25])
-    mid = road_width / 2
-    c.rect(0, mid - 0.07, tile_len / 2, mid + 0.07, line)
-    c.rect(0, 2.0, tile_len, 2.12, line * 0.95)
-    c.rect(0, road_width - 2.12, tile_len, road_width - 2.0, line * 0.95)
+    c = Canvas(length, 2 * outer, ppm, np.array([grey, grey, grey * rng.uniform(0.95, 1.08)]))
+    _pavement(c, rng, length, outer - road_width / 2, 0.0)
+    _pavement(c, rng, length, outer - road_width / 2, outer + road_width / 2)
+    road = c.region(0, outer - road_width / 2, length, outer + road_width / 2)
+    road[:] = np.array([grey, grey, grey * rng.uniform(0.95, 1.08)])
+    _road_markings(c, rng, length, road_width, outer)
+    c.img += _grain(rng, c.h, c.w, 0.03)
     return to_uint8(c.img)
 
 
-def pavement_texture(rng: np.random.Generator, tile: float, ppm: float) -> np.ndarray:
-    """Paving slabs (random size grid, per-slab shade) tiling in both directions."""
+def _pavement(c: Canvas, rng, length: float, width: float, y0: float) -> None:
     base = hsv(rng.random(), rng.uniform(0.0, 0.2), rng.uniform(0.5, 0.75))
-    c = Canvas(tile, tile, ppm, base)
-    n = int(rng.choice([4, 6, 8]))
-    step = c.w // n
-    shades = rng.uniform(0.88, 1.1, (n, n))
-    for i in range(n):
-        for j in range(n):
-            c.img[i * step:(i + 1) * step, j * step:(j + 1) * step] *= shades[i, j]
-    c.img[::step] *= 0.7
-    c.img[:, ::step] *= 0.7
-    c.img += _grain(rng, c.h, c.w, 0.02)
-    return to_uint8(c.img)
+    area = c.region(0, y0, length, y0 + width)
+    area[:] = base
+    slab = rng.choice([0.5, 0.6, 0.8])
+    x, y = c.coords(0, y0, length, y0 + width)
+    i, j = (x // slab).astype(int), ((y - y0) // slab).astype(int)
+    shade = rng.uniform(0.88, 1.1, (j.max() + 1, i.max() + 1))
+    area *= shade[j, i][..., None]
+    joint = ((x % slab) < 1.2 / c.ppm) | (((y - y0) % slab) < 1.2 / c.ppm)
+    area[joint] *= 0.7
+
+
+def _road_markings(c: Canvas, rng, length: float, road_width: float, outer: float) -> None:
+    line = np.array([0.92, 0.92, 0.9]) if rng.random() < 0.7 else np.array([0.95, 0.8, 0.25])
+    for x in np.arange(0.0, length, 6.0):  # dashed centre line
+        c.rect(x, outer - 0.07, x + 3.0, outer + 0.07, line)
+    for y in (outer - road_width / 2 + 2.0, outer + road_width / 2 - 2.12):  # parking bays
+        c.rect(0, y, length, y + 0.12, line * 0.95)
+    zebra = rng.uniform(0.2, 0.8) * length
+    for y in np.arange(outer - road_width / 2 + 0.3, outer + road_width / 2 - 0.3, 0.9):
+        c.rect(zebra, y, zebra + 3.0, y + 0.45, line)
+    for _ in range(int(length // 15) + 1):
+        x, y = rng.uniform(1, length - 1), outer + rng.uniform(-road_width / 2 + 1, road_width / 2 - 1)
+        if rng.random() < 0.5:
+            c.circle(x, y, 0.35, np.full(3, 0.15))  # manhole
+        else:
+            g = rng.uniform(0.15, 0.45)
+            c.rect(x, y, x + rng.uniform(0.8, 3.0), y + rng.uniform(0.5, 1.5), np.full(3, g))
 
 
 # -- atlas -------------------------------------------------------------------------------------

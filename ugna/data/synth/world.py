@@ -9,9 +9,12 @@ Layout::
 
 `load_world` reads them back; `World.render` draws cameras exactly as the generator did (the
 generator renders through this same class), so ground truth at a dataset pose reproduces the
-stored image. One pyrender scene holds every street (they are `scene_spacing` apart, farther
-than `zfar`); a session swaps the light, the sky and the transient-object mesh. The GL context
-is created lazily in the rendering process (see `ugna.gl`): do not fork after rendering.
+stored image, bit for bit on the same machine and GL platform (EGL and OSMesa differ in
+anti-aliasing: ~30-45 dB PSNR). One pyrender scene holds every street; only the camera's street
+is drawn. A session sets the sun, ambient light, sky and its transient-object meshes; the
+camera response (exposure, white balance) is a post-process. Depth comes from a second,
+depth-only pass aligned to pixel centres (`ugna.gl.depth_sample_offset`). The GL context is
+created lazily in the rendering process (see `ugna.gl`): do not fork after rendering.
 """
 from __future__ import annotations
 
@@ -68,7 +71,7 @@ class World:
         self.sessions: dict[str, str] = dict(doc["sessions"])  # session -> appearance key
         self.zfar = float(doc["render"]["zfar"])
         self._transforms = {n: np.asarray(s["transform"]) for n, s in doc["scenes"].items()}
-        self._gl = None  # lazily: (pid, renderer, pyrender scene, state)
+        self._gl: dict | None = None  # GL state of the process that rendered (see _build_gl)
 
     # -- queries ---------------------------------------------------------------------------
     def appearance(self, session: str | None) -> Appearance:
@@ -94,6 +97,13 @@ class World:
         """World points [N, 3] -> that scene's street frame [N, 3] (x along the street, m)."""
         t = self._transforms[scene]
         return (np.asarray(points, dtype=np.float64).reshape(-1, 3) - t[:3, 3]) @ t[:3, :3]
+
+    def street_pose(self, camera: Camera, scene: str | None = None) -> tuple[float, float, float]:
+        """(x along the street m, y left of its axis m, yaw in degrees from the training direction)."""
+        scene = scene or self.scene_of(camera)
+        x, y, _ = self.to_street(scene, camera.center[None])[0]
+        d = camera.forward @ self._transforms[scene][:3, :3]  # world -> street rotation
+        return float(x), float(y), float(np.degrees(np.arctan2(d[1], d[0])))
 
     def in_valid_region(self, scene: str, points: np.ndarray) -> np.ndarray:
         """Whether world points [N, 3] lie where cameras may stand in `scene` -> bool [N]."""
@@ -125,44 +135,58 @@ class World:
 
     # -- rendering -------------------------------------------------------------------------
     def render(self, cameras: Sequence[Camera], session: str | None = None,
-               scene: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+               scene: str | None = None, depth: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
         """Render cameras (one image size) under a session's appearance.
 
-        Returns rgb uint8 [B, H, W, 3] and metric z-depth float32 [B, H, W] (0 = sky).
-        `session=None`: the neutral static world (no transients). `scene`, if given, is checked
-        against each camera's position (every scene is drawn anyway).
+        Returns rgb uint8 [B, H, W, 3] and metric z-depth float32 [B, H, W] at pixel centres
+        (0 = sky), or None with ``depth=False`` (one GL pass instead of two: what the generator
+        uses, as it stores only images). `session=None`: the neutral static world (no
+        transients). `scene`, if given, is checked against each camera's position.
         """
+        cams = self._check_cameras(cameras, scene)
+        w, h = cams[0].width, cams[0].height
+        state = self._gl_state(w, h)
+        app = self._apply_appearance(state, session)
+        lut = camera_lut(app)
+        rgb = np.empty((len(cams), h, w, 3), np.uint8)
+        out_depth = np.empty((len(cams), h, w), np.float32) if depth else None
+        for i, cam in enumerate(cams):
+            color, raw = self._draw(state, cam)
+            rgb[i] = postprocess(color, raw, _camera_rays(cam), cam.c2w[:3, :3], app, lut)
+            if depth:
+                out_depth[i] = self._draw(state, cam, depth_only=True)
+        return rgb, out_depth
+
+    def _check_cameras(self, cameras: Sequence[Camera], scene: str | None) -> list[Camera]:
         cams = list(cameras)
         if not cams:
             raise ValueError("render needs at least one camera")
-        w, h = cams[0].width, cams[0].height
-        if any((c.width, c.height) != (w, h) for c in cams):
+        if any((c.width, c.height) != (cams[0].width, cams[0].height) for c in cams):
             raise ValueError("all cameras of one render call must share one image size")
         if scene is not None and scene not in self.scenes:
             raise UgnaError(f"unknown scene {scene!r}; known: {', '.join(self.scenes)}")
         for c in cams:
             if scene is not None and self.scene_of(c) != scene:
                 raise UgnaError(f"camera at {np.round(c.center, 2).tolist()} is not in scene {scene!r}")
-        state = self._gl_state(w, h)
-        app = self._apply_appearance(state, session)
-        lut = camera_lut(app)
-        rgb = np.empty((len(cams), h, w, 3), np.uint8)
-        depth = np.empty((len(cams), h, w), np.float32)
-        for i, cam in enumerate(cams):
-            color, d = self._draw(state, cam)
-            rgb[i] = postprocess(color, d, _camera_rays(cam), cam.c2w[:3, :3], app, lut)
-            depth[i] = d
-        return rgb, depth
+        return cams
 
-    def _draw(self, state: dict, cam: Camera) -> tuple[np.ndarray, np.ndarray]:
-        from ugna.gl import pyrender_intrinsics
+    def _draw(self, state: dict, cam: Camera, depth_only: bool = False):
+        """One GL pass: (colour uint8 [H, W, 3], raw depth [H, W]) or, depth-only, a depth map
+        sampled exactly at the pixel centres (see `ugna.gl.depth_sample_offset`)."""
+        from ugna.gl import depth_sample_offset, pyrender_intrinsics
 
+        pr = state["pyrender"]
         self._show_only(state, self.scene_of(cam))
+        if depth_only and state["depth_offset"] is None:
+            state["depth_offset"] = depth_sample_offset(state["renderer"])
+        offset = state["depth_offset"] if depth_only else (0.0, 0.0)
         pc = state["camera"]
-        pc.fx, pc.fy, pc.cx, pc.cy = pyrender_intrinsics(cam)
+        pc.fx, pc.fy, pc.cx, pc.cy = pyrender_intrinsics(cam, offset)
         state["scene"].set_pose(state["camera_node"], cam.to_opengl())
-        color, depth = state["renderer"].render(state["scene"])
-        return color[..., :3], depth
+        if depth_only:
+            return state["renderer"].render(state["scene"], flags=pr.RenderFlags.DEPTH_ONLY)
+        color, raw = state["renderer"].render(state["scene"])
+        return color[..., :3], raw
 
     def _show_only(self, state: dict, scene: str) -> None:
         """Draw only the camera's street: pyrender's cost is per primitive, even off-screen."""
@@ -191,12 +215,13 @@ class World:
         meshes = {}
         for name in self.scenes:
             meshes[name] = [pr.Mesh([_primitive(pr, g)]) for g in self._glb(name).geometry.values()]
-            for mesh in meshes[name]:
-                scene.add(mesh)
+        for order, mesh in enumerate(m for name in self.scenes for m in meshes[name]):
+            scene.add_node(_ordered_node(pr, mesh, order))
         probe = Camera(np.eye(4), np.array([[100.0, 0, 50], [0, 100.0, 50], [0, 0, 1]]), 101, 101)
         camera, _ = pyrender_camera(probe, znear=ZNEAR, zfar=self.zfar)
         sun = pr.DirectionalLight(color=np.ones(3), intensity=1.0)
-        return {"pid": os.getpid(), "renderer": renderer, "scene": scene, "camera": camera,
+        return {"pid": os.getpid(), "pyrender": pr, "renderer": renderer, "scene": scene,
+                "camera": camera, "depth_offset": None,
                 "camera_node": scene.add(camera, pose=np.eye(4)), "sun": sun,
                 "sun_node": scene.add(sun, pose=np.eye(4)), "meshes": meshes, "static": meshes,
                 "visible": None, "transient_nodes": [], "appearance": (), "transient_meshes": {}}
@@ -206,7 +231,7 @@ class World:
         app = self.appearance(key)
         if state["appearance"] == (key,):
             return app
-        scene, sun = state["scene"], state["sun"]
+        scene, sun, pr = state["scene"], state["sun"], state["pyrender"]
         scene.ambient_light = np.asarray(app.ambient)
         scene.bg_color = [*app.sky_horizon, 1.0]
         sun.color, sun.intensity = np.asarray(app.sun_color), app.sun_intensity
@@ -214,7 +239,11 @@ class World:
         for node in state["transient_nodes"]:
             scene.remove_node(node)
         transients = self._transient_meshes(state, key)
-        state["transient_nodes"] = [scene.add(m) for m in transients.values()]
+        first = sum(len(m) for m in state["static"].values())  # after the static nodes, by scene
+        state["transient_nodes"] = [_ordered_node(pr, transients[n], first + i)
+                                    for i, n in enumerate(self.scenes) if n in transients]
+        for node in state["transient_nodes"]:
+            scene.add_node(node)
         state["meshes"] = {n: state["static"][n] + ([transients[n]] if n in transients else [])
                            for n in self.scenes}
         state["visible"] = None
@@ -241,7 +270,9 @@ class World:
     def close(self) -> None:
         """Release the GL context (only in the process that created it)."""
         if self._gl is not None and self._gl["pid"] == os.getpid():
-            self._gl["renderer"].delete()
+            from ugna.gl import release_renderer
+
+            release_renderer(self._gl["renderer"])
         self._gl = None
 
     def __enter__(self) -> "World":
@@ -249,6 +280,31 @@ class World:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+_NODE_CLASS: list = []
+
+
+def _ordered_node(pr, mesh, order: int):
+    """A mesh node hashed by `order` (small, unique per World) instead of its memory address.
+
+    pyrender keeps mesh nodes in a `set` and sorts them by the distance of their (here all
+    identity) poses, so the draw order - which decides pixels where two surfaces tie in depth -
+    would follow memory addresses and change from run to run. Small distinct integer hashes make
+    the set iterate in `order`, so every run draws in the same order.
+    """
+    if not _NODE_CLASS:
+        class OrderedNode(pr.Node):
+            def __hash__(self):
+                return self._order
+
+            def __eq__(self, other):
+                return self is other
+
+        _NODE_CLASS.append(OrderedNode)
+    node = _NODE_CLASS[0](mesh=mesh)
+    node._order = int(order)
+    return node
 
 
 def _primitive(pr, geom):

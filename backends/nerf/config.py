@@ -1,0 +1,110 @@
+"""`NerfConfig`: the knobs `nerf-o` and `nerf-h` share, each default once on its field.
+
+The defaults are the **CPU default** (small MLPs, few samples, reduced training resolution,
+occupancy grid, bf16 matmuls): a faithful NeRF at an honest size for a 2-core CPU. The
+published sizes are the ``paper`` presets in ``configs/renderers/nerf-o.yaml`` / ``nerf-h.yaml``.
+No torch here: the class is read by ``ugna renderers`` without loading the backend.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from ugna.errors import UgnaError
+
+Spacing = Literal["auto", "linear", "disparity"]
+DensityActivation = Literal["softplus", "relu"]
+
+
+@dataclass(frozen=True)
+class NerfConfig:
+    """Network, sampling, training and acceleration settings of one NeRF fit."""
+
+    # -- network ---------------------------------------------------------------------------
+    depth: int = 4
+    """Layers of the density trunk; the encoded input re-joins after depth // 2 (paper: 8)."""
+    width: int = 96
+    """Width of the trunk layers; the colour branch has width // 2 (paper: 256)."""
+    pos_freqs: int = 10
+    """Positional-encoding frequencies of the 3-D position (paper: 10 -> 63-d)."""
+    dir_freqs: int = 4
+    """Positional-encoding frequencies of the viewing direction (paper: 4 -> 27-d)."""
+    density_activation: DensityActivation = "softplus"
+    """Density non-linearity: softplus (DFNet) or relu (Mildenhall et al.)."""
+    # -- sampling ----------------------------------------------------------------------------
+    coarse_samples: int = 48
+    """Stratified samples per ray for the coarse network (paper: 64)."""
+    fine_samples: int = 32
+    """Importance samples per ray added for the fine network (paper: 128)."""
+    spacing: Spacing = "auto"
+    """Stratified spacing: linear in depth, linear in inverse depth, or auto (inverse depth
+    when far / near >= 3)."""
+    density_noise: float = 0.0
+    """Std of the noise added to the raw density while training (Mildenhall et al.: 1 on LLFF)."""
+    near: float = 0.0
+    """Near bound in world units (0 = from the data: sparse points, LLFF bounds, else near_rel)."""
+    far: float = 0.0
+    """Far bound in world units (0 = from the data: sparse points, LLFF bounds, else far_rel)."""
+    near_rel: float = 0.05
+    """Without points or bounds: near = near_rel x the radius of the camera positions."""
+    far_rel: float = 4.0
+    """Without points or bounds: far = far_rel x the radius of the camera positions."""
+    # -- training ----------------------------------------------------------------------------
+    iterations: int = 6000
+    """Optimiser steps per scene (one NeRF per scene of the dataset)."""
+    batch_rays: int = 1024
+    """Rays per optimiser step (paper: 4096)."""
+    lr: float = 2e-3
+    """Adam learning rate at the start."""
+    lr_final: float = 1e-4
+    """Learning rate at the end (exponential decay; paper: 5e-4 -> 5e-5)."""
+    train_scale: float = 0.5
+    """Training images are downscaled by this factor (area filter); renders are at any size."""
+    max_seconds: float = 0.0
+    """Wall-clock cap on a whole fit, shared by the scenes in proportion to their frames; the
+    schedule follows the larger of step and time progress (0 = none; a capped fit is not
+    bit-reproducible)."""
+    seed: int = 0
+    """Seed of the run's torch generator (initialisation, ray batches, stratification)."""
+    threads: int = 2
+    """Torch CPU threads while fitting and rendering (fixed, for reproducible numbers)."""
+    checkpoint_every: int = 500
+    """Write a resumable checkpoint every this many steps (0 = only at the end of a scene)."""
+    # -- acceleration (keeps the method) -----------------------------------------------------
+    occupancy_grid: bool = True
+    """Skip samples in empty cells of an occupancy grid fitted to the coarse density."""
+    grid_resolution: int = 128
+    """Cells along the longest side of the scene box (others in proportion)."""
+    grid_warmup: int = 300
+    """Steps before the grid starts skipping samples (it is all-occupied until then)."""
+    grid_every: int = 32
+    """Steps between grid updates."""
+    grid_threshold: float = 0.01
+    """A cell is empty when its opacity over one cell length is below this."""
+    bf16: bool = True
+    """Run the MLP matmuls in bfloat16 (CPU autocast); encodings and compositing stay fp32."""
+    chunk_rays: int = 4096
+    """Rays per batch when rendering whole images."""
+
+    def validate(self) -> None:
+        """Cross-field checks, with what to change."""
+        _check(self.depth >= 2 and self.width >= 8, "depth must be >= 2 and width >= 8")
+        _check(self.pos_freqs >= 0 and self.dir_freqs >= 0, "encoding frequencies must be >= 0")
+        _check(self.coarse_samples >= 2 and self.fine_samples >= 0,
+               "need coarse_samples >= 2 and fine_samples >= 0")
+        _check(self.near >= 0 and self.far >= 0, "near and far must be >= 0 (0 = from the data)")
+        _check(not (self.near and self.far) or self.near < self.far, "near must be below far")
+        _check(0 < self.near_rel < self.far_rel, "need 0 < near_rel < far_rel")
+        _check(self.iterations >= 1 and self.batch_rays >= 1, "iterations and batch_rays >= 1")
+        _check(self.lr > 0 and self.lr_final > 0, "learning rates must be > 0")
+        _check(0 < self.train_scale <= 1, "train_scale must be in (0, 1]")
+        _check(self.threads >= 1, "threads must be >= 1")
+        _check(self.grid_resolution >= 8, "grid_resolution must be >= 8")
+        _check(self.grid_every >= 1 and self.grid_warmup >= 0, "grid_every >= 1, grid_warmup >= 0")
+        _check(0 < self.grid_threshold < 1, "grid_threshold must be in (0, 1)")
+        _check(self.chunk_rays >= 1, "chunk_rays must be >= 1")
+
+
+def _check(ok: bool, message: str) -> None:
+    if not ok:
+        raise UgnaError(f"NeRF config: {message}")

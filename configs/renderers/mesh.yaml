@@ -1,0 +1,12 @@
+# Presets of the `mesh` renderer: overrides of MeshConfig (backends/mesh/config.py).
+# `default` is the dataclass defaults. `tiny`: small images, few features, coarse voxels, so
+# that fitting the tiny embedded world (~30 train frames, 2 scenes) takes a few seconds.
+tiny:
+  sparse_max_size: 160
+  max_features: 1024
+  dense_max_size: 96
+  neighbours: 2
+  planes: 24
+  ncc_window: 5
+  sweep_planes: fronto
+  voxel_rel: 0.01

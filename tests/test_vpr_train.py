@@ -1,0 +1,176 @@
+"""VPR training runs at the tiny size: run directory, determinism, exact resume after SIGKILL, CLI."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from ugna.cli import main
+from ugna.errors import UgnaError
+from ugna.paradigms import Regular, create_paradigm
+from ugna.vpr.config import load_run_config, resolve_config
+from ugna.vpr.train import EarlyStopping, resume_run, start_run
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def tiny_config(world, network="cricavpr", epochs=3):
+    return resolve_config(network, "tiny", overrides={"data": str(world), "train": {"epochs": epochs}})
+
+
+def metrics(run_dir: Path) -> list[dict]:
+    """metrics.jsonl without the wall-clock field."""
+    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    return [{k: v for k, v in r.items() if k != "time_s"} for r in rows]
+
+
+def eval_results(run_dir: Path) -> dict:
+    doc = json.loads((run_dir / "eval-test.json").read_text())
+    return {k: doc[k] for k in ("groups", "epoch", "eval_batch", "thresholds")}
+
+
+@pytest.fixture(scope="module")
+def reference_run(tiny_world, tmp_path_factory) -> Path:
+    """An uninterrupted tiny CricaVPR run (it draws dropout randomness: a strict resume test)."""
+    out = tmp_path_factory.mktemp("vpr") / "reference"
+    start_run(tiny_config(tiny_world), out, Regular(), progress=False)
+    return out
+
+
+def test_run_directory_has_everything(reference_run):
+    names = {p.name for p in reference_run.iterdir()}
+    assert {"config.yaml", "metrics.jsonl", "metrics.csv", "checkpoints", "eval-test.json",
+            "recall-test.png"} <= names
+    assert {p.name for p in (reference_run / "checkpoints").iterdir()} == {"last.pt", "best.pt"}
+    doc = yaml.safe_load((reference_run / "config.yaml").read_text())
+    assert doc["schema_version"] == 1 and doc["model"]["network"] == "cricavpr"
+    assert load_run_config(reference_run).train.epochs == 3
+    rows = metrics(reference_run)
+    assert [r["epoch"] for r in rows] == [0, 1, 2, 3]
+    assert all(r["triplets"] > 0 and r["loss"] > 0 for r in rows[1:])
+    csv_lines = (reference_run / "metrics.csv").read_text().splitlines()
+    assert csv_lines[0].startswith("epoch,loss,") and len(csv_lines) == 5
+    result = json.loads((reference_run / "eval-test.json").read_text())
+    assert set(result["groups"]) == {"all", "aligned", "shifted"}
+    assert result["batch_dependent"] and result["eval_batch"] == 8
+    assert result["thresholds"]["pos_dist"] == 6.0
+
+
+def test_same_seed_same_metrics(reference_run, tiny_world, tmp_path):
+    start_run(tiny_config(tiny_world), tmp_path / "again", Regular(), progress=False)
+    assert metrics(tmp_path / "again") == metrics(reference_run)
+    assert eval_results(tmp_path / "again") == eval_results(reference_run)
+
+
+STALL = textwrap.dedent("""
+    import sys, time
+    from pathlib import Path
+    from ugna.paradigms import Regular
+    from ugna.vpr.config import resolve_config
+    from ugna.vpr.train import start_run
+
+    class StallInEpoch2(Regular):
+        def after_batch(self, ctx, epoch, step):
+            if epoch == 2:  # one optimiser step of epoch 2 is done, nothing of it is saved
+                Path(sys.argv[3]).write_text("in epoch 2")
+                time.sleep(600)
+
+    cfg = resolve_config("cricavpr", "tiny", overrides={"data": sys.argv[1], "train": {"epochs": 3}})
+    start_run(cfg, sys.argv[2], StallInEpoch2(), progress=False)
+""")
+
+
+def test_killed_run_resumes_to_the_uninterrupted_numbers(reference_run, tiny_world, tmp_path):
+    run_dir, marker = tmp_path / "killed", tmp_path / "marker"
+    proc = subprocess.Popen([sys.executable, "-c", STALL, str(tiny_world), str(run_dir), str(marker)],
+                            cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 120
+        while not marker.exists():
+            assert proc.poll() is None, proc.stderr.read().decode()
+            assert time.monotonic() < deadline, "the run never reached epoch 2"
+            time.sleep(0.05)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert [r["epoch"] for r in metrics(run_dir)] == [0, 1]
+    assert not (run_dir / "eval-test.json").exists()
+    resume_run(run_dir, create_paradigm("regular"), progress=False)
+    assert metrics(run_dir) == metrics(reference_run)
+    assert eval_results(run_dir) == eval_results(reference_run)
+
+
+def test_resume_of_a_finished_run_only_evaluates(reference_run, tmp_path):
+    before = metrics(reference_run)
+    resume_run(reference_run, Regular(), progress=False)
+    assert metrics(reference_run) == before
+
+
+def test_cli_train_then_eval(tiny_world, tmp_path, capsys):
+    out = tmp_path / "cli"
+    assert main(["train", "--paradigm", "regular", "--backbone", "mixvpr", "--size", "tiny",
+                 "--data", str(tiny_world), "--out", str(out), "--epochs", "1", "--seed", "3",
+                 "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    assert "R@1" in printed and "aligned" in printed and "<=6m,<=45deg" in printed
+    assert load_run_config(out).seed == 3
+    assert main(["eval", str(out), "--split", "val", "--quiet"]) == 0
+    assert (out / "eval-val.json").is_file() and (out / "recall-val.png").is_file()
+    assert "val split" in capsys.readouterr().out
+    assert main(["train", "--backbone", "mixvpr", "--data", str(tiny_world), "--out", str(out),
+                 "--quiet"]) == 2  # not empty
+    assert "--resume" in capsys.readouterr().err
+    assert main(["train", "--resume", str(out), "--epochs", "4"]) == 2
+    assert "drop --epochs" in capsys.readouterr().err
+
+
+def test_trains_on_an_imported_store(tmp_path, capsys):
+    fox = REPO.parent / "shared" / "data" / "fox"
+    if not fox.is_dir():
+        pytest.skip(f"shared capture {fox} is not available")
+    data = tmp_path / "fox"
+    assert main(["data", "import", "nerfstudio", str(fox), str(data), "--split", "val=every:3:1",
+                 "--split", "test=every:3:2"]) == 0
+    out = tmp_path / "run"
+    assert main(["train", "--backbone", "eigenplaces", "--size", "tiny", "--data", str(data),
+                 "--out", str(out), "--epochs", "1", "--quiet"]) == 0
+    result = json.loads((out / "eval-test.json").read_text())
+    assert set(result["groups"]) == {"all"} and result["groups"]["all"]["queries"] > 0
+
+
+def test_presets_resolve_in_order(tiny_world):
+    tiny = resolve_config("mixvpr", "tiny")
+    assert tiny.model.trunk.arch == "small" and tiny.train.epochs == 2
+    quick = resolve_config("mixvpr", "default", "quick", {"train": {"epochs": 5}})
+    assert quick.train.queries_per_epoch > 0 and quick.train.epochs == 5  # options win
+    assert resolve_config("eigenplaces").model.trunk.stage == "layer4"
+    assert resolve_config("cricavpr", "paper").model.cricavpr.d_model == 768
+    with pytest.raises(UgnaError, match="unknown mixvpr preset 'huge'; known: default, paper, tiny"):
+        resolve_config("mixvpr", "huge")
+    with pytest.raises(UgnaError, match="unknown runs preset"):
+        resolve_config("mixvpr", "default", "slow")
+    with pytest.raises(UgnaError, match="unknown TrainConfig key 'epoch'"):
+        resolve_config("mixvpr", overrides={"train": {"epoch": 3}})
+    with pytest.raises(UgnaError, match="unknown paradigm 'magic'; known: regular"):
+        create_paradigm("magic")
+
+
+def test_early_stopping_counts_epochs_without_gain():
+    early = EarlyStopping(patience=2)
+    assert early.update(10.0, 0) and not early.update(10.0, 1) and not early.stop
+    assert early.update(12.0, 2) and not early.update(11.0, 3) and not early.update(12.0, 4)
+    assert early.stop and (early.best, early.best_epoch) == (12.0, 2)
+
+
+def test_importing_the_vpr_config_loads_no_torch():
+    code = "import sys, ugna.vpr, ugna.vpr.config, ugna.cli; print('torch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
+    assert out.stdout.strip() == "False", out.stderr

@@ -1,0 +1,107 @@
+#!/usr/bin/env python
+"""Benchmark the VPR networks: training and inference milliseconds per image on this machine.
+
+For each network (mixvpr, eigenplaces, cricavpr), network preset (tiny, default, paper) and
+square input size (128, 224 px): a training step is forward + triplet margin loss + backward +
+Adam step on a batch of random images (as `ugna.vpr.train` does it, one image per row); an
+inference step is a forward pass in eval mode under ``torch.inference_mode``. Reported: the
+median over `--steps` timed steps after one warm-up step, divided by the batch size.
+Not a test: numbers depend on the machine and on what else runs on it (measure ratios in one
+run). Example::
+
+    .venv/bin/python tools/bench_vpr.py --threads 2
+    .venv/bin/python tools/bench_vpr.py --networks mixvpr --presets default --sizes 128
+"""
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch loads OpenMP (see ugna/cli.py)
+
+import argparse  # noqa: E402
+import statistics  # noqa: E402
+import time  # noqa: E402
+from dataclasses import replace  # noqa: E402
+
+import torch  # noqa: E402
+import torch.nn.functional as F  # noqa: E402
+
+from ugna.vpr.config import NETWORKS, resolve_config  # noqa: E402
+from ugna.vpr.model import build_model  # noqa: E402
+
+
+def timed(fn, steps: int) -> float:
+    """Median seconds of `fn()` over `steps` calls, after one warm-up call."""
+    fn()
+    times = []
+    for _ in range(steps):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def train_ms(model, images: torch.Tensor, steps: int) -> float:
+    """Training milliseconds per image (triplets over the batch: i, i+1, i+2 cyclically)."""
+    opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=1e-4)
+    n = len(images)
+    a = torch.arange(n)
+
+    def step():
+        model.train()
+        desc = model(images)
+        loss = F.triplet_margin_loss(desc[a], desc[(a + 1) % n], desc[(a + 2) % n], margin=0.1)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+    return 1000 * timed(step, steps) / n
+
+
+def infer_ms(model, images: torch.Tensor, steps: int) -> float:
+    """Inference milliseconds per image."""
+    model.eval()
+
+    def step():
+        with torch.inference_mode():
+            model(images)
+    return 1000 * timed(step, steps) / len(images)
+
+
+def bench_one(network: str, preset: str, px: int, batch: int, steps: int) -> dict:
+    cfg = resolve_config(network, preset).model
+    cfg = replace(cfg, image_size=(px, px))
+    torch.manual_seed(0)
+    model = build_model(cfg)
+    images = torch.randn(batch, 3, px, px)
+    return {"network": network, "preset": preset, "px": px,
+            "trunk": f"{cfg.trunk.arch}/{cfg.trunk.stage}",
+            "feature": f"{model.feature_channels}x{model.feature_hw[0]}x{model.feature_hw[1]}",
+            "params_M": sum(p.numel() for p in model.parameters()) / 1e6,
+            "train_ms": train_ms(model, images, steps), "infer_ms": infer_ms(model, images, steps)}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--networks", default=",".join(NETWORKS), help="comma-separated networks")
+    p.add_argument("--presets", default="tiny,default,paper", help="comma-separated presets")
+    p.add_argument("--sizes", default="128,224", help="comma-separated square input sizes (px)")
+    p.add_argument("--batch", type=int, default=16, help="images per step (default: %(default)s)")
+    p.add_argument("--steps", type=int, default=3, help="timed steps (default: %(default)s)")
+    p.add_argument("--threads", type=int, default=2, help="torch threads (default: %(default)s)")
+    args = p.parse_args()
+    torch.set_num_threads(args.threads)
+    print(f"torch {torch.__version__}, {args.threads} threads, batch {args.batch}, "
+          f"median of {args.steps} steps")
+    print(f"{'network':<12}{'preset':<9}{'px':>5}  {'trunk':<17}{'feature map':<14}"
+          f"{'params M':>9}{'train ms/img':>14}{'infer ms/img':>14}")
+    for network in args.networks.split(","):
+        for preset in args.presets.split(","):
+            for px in (int(s) for s in args.sizes.split(",")):
+                r = bench_one(network, preset, px, args.batch, args.steps)
+                print(f"{r['network']:<12}{r['preset']:<9}{r['px']:>5}  {r['trunk']:<17}"
+                      f"{r['feature']:<14}{r['params_M']:>9.2f}{r['train_ms']:>14.1f}"
+                      f"{r['infer_ms']:>14.1f}", flush=True)
+
+
+if __name__ == "__main__":
+    main()

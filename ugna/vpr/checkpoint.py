@@ -1,0 +1,80 @@
+"""Checkpoints of a VPR run: written atomically, read with ``torch.load(weights_only=True)``.
+
+``RUN_DIR/checkpoints/last.pt`` is rewritten after every epoch with everything a resumed run
+needs to continue exactly (model, optimiser, scheduler, early-stopping state, metrics history,
+the paradigm's state, and the torch / shuffle-generator / numpy / Python RNG states);
+``best.pt`` holds the weights of the best validation Recall@1 so far. Each file is written to
+a temporary name in the same folder, fsynced and ``os.replace``d: a kill leaves the previous
+complete file. Everything stored is tensors and plain Python data, so ``weights_only`` loading
+works and no code is executed on load.
+"""
+from __future__ import annotations
+
+import os
+import random
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ugna.errors import UgnaError
+
+FORMAT = "ugna-vpr-checkpoint"
+VERSION = 1
+CHECKPOINT_DIR = "checkpoints"
+
+
+def checkpoint_path(run_dir: Path, name: str) -> Path:
+    """``run_dir/checkpoints/<name>.pt`` (name: last | best)."""
+    return Path(run_dir) / CHECKPOINT_DIR / f"{name}.pt"
+
+
+def atomic_save(obj: dict, path: Path) -> None:
+    """torch.save to a temp file beside `path`, fsync, then os.replace over `path`."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def save_checkpoint(path: Path, **content) -> None:
+    """Write a checkpoint dict (format tag and version added)."""
+    atomic_save({"format": FORMAT, "version": VERSION, **content}, path)
+
+
+def load_checkpoint(path: Path) -> dict:
+    """Read a checkpoint written by `save_checkpoint` (weights_only; refuses other formats)."""
+    if not path.is_file():
+        raise UgnaError(f"no checkpoint at {path}")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # a truncated or foreign file: say which
+        raise UgnaError(f"{path}: cannot read checkpoint ({e})") from None
+    if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
+        raise UgnaError(f"{path}: not a ugna VPR checkpoint")
+    if ckpt.get("version") != VERSION:
+        raise UgnaError(f"{path}: checkpoint version {ckpt.get('version')}, expected {VERSION}")
+    return ckpt
+
+
+def rng_state(shuffle: torch.Generator, rng: np.random.Generator) -> dict:
+    """Every random state a run draws from: torch global, the shuffle generator, numpy, Python."""
+    return {"torch": torch.get_rng_state(), "shuffle": shuffle.get_state(),
+            "numpy": rng.bit_generator.state, "python": random.getstate()}
+
+
+def restore_rng(state: dict, shuffle: torch.Generator, rng: np.random.Generator) -> None:
+    """Inverse of `rng_state`."""
+    torch.set_rng_state(state["torch"])
+    shuffle.set_state(state["shuffle"])
+    rng.bit_generator.state = state["numpy"]
+    version, internal, gauss = state["python"]
+    random.setstate((version, tuple(internal), gauss))

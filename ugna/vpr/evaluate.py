@@ -1,0 +1,184 @@
+"""Recall@N evaluation, as the common VPR harness does it.
+
+Database and queries of one split are embedded **separately** (batches of ``eval_batch``
+frames in store order: CricaVPR's descriptors depend on it, so it is recorded in every
+result); each query's database frames are ranked by exact L2 distance (faiss
+``IndexFlatL2``); positives come from `ugna.data.positives` (radius search, inclusive, within
+``pos_dist`` and, when set, ``pos_angle``); Recall@{1, 5, 10, 20} x 100 is reported with the
+thresholds beside every number, for all queries and for each viewpoint group the store's meta
+names (the embedded world: ``aligned`` vs ``shifted`` test sessions).
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import faiss
+import numpy as np
+import torch
+from torch.utils.data import DataLoader
+from tqdm import tqdm
+
+from ugna.data.frame import Frame
+from ugna.data.positives import Thresholds, positives
+from ugna.data.store import FrameStore
+from ugna.errors import UgnaError
+from ugna.metrics import RECALL_NS, chance_recall_at_n, recall_at_n
+from ugna.vpr.data import FrameImages, ImageCache
+from ugna.vpr.model import VPRModel
+
+CURVE_MAX_N = 20
+
+
+def embed(model: VPRModel, images: FrameImages, batch_size: int, progress: bool = False,
+          desc: str = "embed") -> np.ndarray:
+    """Descriptors float32 [N, D] of `images` in order, in eval mode, `batch_size` at a time."""
+    model.eval()
+    loader = DataLoader(images, batch_size=batch_size, shuffle=False, num_workers=0)
+    out = [np.zeros((0, model.descriptor_dim), np.float32)]
+    with torch.inference_mode():
+        for batch in tqdm(loader, desc=desc, disable=not progress, leave=False):
+            out.append(model(batch).numpy().astype(np.float32))
+    return np.concatenate(out)
+
+
+def knn(database: np.ndarray, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Exact L2 kNN: (squared distances float32 [Q, k], database indices int64 [Q, k])."""
+    index = faiss.IndexFlatL2(database.shape[1])
+    index.add(np.ascontiguousarray(database, dtype=np.float32))
+    return index.search(np.ascontiguousarray(queries, dtype=np.float32), min(k, len(database)))
+
+
+def query_groups(meta: dict, queries: list[Frame]) -> dict[str, np.ndarray]:
+    """Boolean masks over `queries`: ``all`` plus each group of the meta's ``viewpoint_groups``."""
+    groups = {"all": np.ones(len(queries), bool)}
+    sessions = np.array([q.session for q in queries])
+    for name, members in (meta.get("viewpoint_groups") or {}).items():
+        mask = np.isin(sessions, list(members))
+        if mask.any():
+            groups[name] = mask
+    return groups
+
+
+def recall_report(ranked: np.ndarray, pos: list[np.ndarray], groups: dict[str, np.ndarray],
+                  n_database: int) -> dict:
+    """Per group: query count, Recall@N, the Recall@1..20 curve and a random ranking's recall."""
+    curve_ns = tuple(range(1, CURVE_MAX_N + 1))
+    out = {}
+    for name, mask in groups.items():
+        idx = np.flatnonzero(mask)
+        sub_pos = [pos[i] for i in idx]
+        n_pos = np.array([len(p) for p in sub_pos])
+        curve = recall_at_n(ranked[idx], sub_pos, curve_ns)
+        out[name] = {"queries": int(len(idx)), "without_positive": int(np.sum(n_pos == 0)),
+                     "recall": {str(n): curve[n] for n in RECALL_NS},
+                     "chance": {str(n): v for n, v in chance_recall_at_n(n_pos, n_database).items()},
+                     "curve": [curve[n] for n in curve_ns]}
+    return out
+
+
+def evaluate_split(model: VPRModel, store: FrameStore, split: str, eval_batch: int,
+                   cache: ImageCache | None = None, progress: bool = False) -> dict:
+    """Recall@N of `model` on the real frames of `split` (see the module docstring)."""
+    th = Thresholds.from_meta(store.meta)
+    database = store.frames(split=split, role="database", synthetic=False)
+    queries = store.frames(split=split, role="query", synthetic=False)
+    if not database or not queries:
+        raise UgnaError(f"{store.root}: split {split!r} has {len(database)} database and "
+                        f"{len(queries)} query frames; both are needed to evaluate")
+    cache = cache or ImageCache(store, tuple(model.cfg.image_size))
+    db_desc = embed(model, FrameImages(database, cache), eval_batch, progress, f"{split} database")
+    q_desc = embed(model, FrameImages(queries, cache), eval_batch, progress, f"{split} queries")
+    _, ranked = knn(db_desc, q_desc, CURVE_MAX_N)
+    pos = positives(queries, database, th)
+    report = recall_report(ranked, pos, query_groups(store.meta, queries), len(database))
+    return {"split": split, "thresholds": thresholds_dict(th), "eval_batch": eval_batch,
+            "batch_dependent": model.batch_dependent, "database": len(database),
+            "groups": report}
+
+
+def thresholds_dict(th: Thresholds) -> dict:
+    return {"pos_dist": th.pos_dist, "pos_angle": th.pos_angle, "neg_dist": th.neg_dist,
+            "text": th.describe()}
+
+
+def short_thresholds(th: dict) -> str:
+    """'<=6m,<=45deg' style thresholds for a table cell."""
+    ang = "any" if th["pos_angle"] is None else f"<={th['pos_angle']:g}deg"
+    return f"<={th['pos_dist']:g}m,{ang}"
+
+
+def format_recall(result: dict) -> str:
+    """A plain-text table of a result: one row per query group, thresholds on every row."""
+    th = short_thresholds(result["thresholds"])
+    head = (f"{result['split']} split: {result['database']} database frames; "
+            f"{result['thresholds']['text']}; eval batch {result['eval_batch']}"
+            f"{' (descriptors depend on it)' if result['batch_dependent'] else ''}")
+    cols = "".join(f"{'R@' + str(n):>8}" for n in RECALL_NS)
+    lines = [head, f"{'group':<10}{'queries':>8}{cols}{'chance R@1':>12}  positives"]
+    for name, g in result["groups"].items():
+        vals = "".join(f"{g['recall'][str(n)]:>8.1f}" for n in RECALL_NS)
+        lines.append(f"{name:<10}{g['queries']:>8}{vals}{g['chance']['1']:>12.1f}  {th}")
+    return "\n".join(lines)
+
+
+def plot_recall(result: dict, path: Path) -> Path:
+    """Recall@N curves (N = 1..20) per query group, thresholds in the title (PNG, Agg)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    ns = np.arange(1, CURVE_MAX_N + 1)
+    for name, g in result["groups"].items():
+        ax.plot(ns, g["curve"], marker="o", ms=3, label=f"{name} ({g['queries']} queries)")
+    ax.set_xlabel("N")
+    ax.set_ylabel("Recall@N (%)")
+    ax.set_xticks([1, 5, 10, 15, 20])
+    ax.set_ylim(0, 100)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    title = result.get("title", f"{result['split']} split")
+    ax.set_title(f"{title}\n{result['thresholds']['text']}", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return Path(path)
+
+
+def write_result(result: dict, run_dir: Path) -> tuple[Path, Path]:
+    """``eval-<split>.json`` and ``recall-<split>.png`` in `run_dir`."""
+    from ugna.data.imageio import atomic_write_bytes
+
+    split = result["split"]
+    json_path = Path(run_dir) / f"eval-{split}.json"
+    atomic_write_bytes(json_path, (json.dumps(result, indent=2) + "\n").encode())
+    return json_path, plot_recall(result, Path(run_dir) / f"recall-{split}.png")
+
+
+def evaluate_run(run_dir: str | Path, split: str = "test", checkpoint: str = "best",
+                 data: str | None = None, progress: bool = False) -> dict:
+    """Evaluate a run's `checkpoint` (best | last) on `split`; writes its JSON and PNG.
+
+    `data` replaces the dataset path saved in the run (e.g. a moved or imported store).
+    """
+    from ugna.vpr.checkpoint import checkpoint_path, load_checkpoint
+    from ugna.vpr.config import load_run_config
+    from ugna.vpr.model import build_model
+    from ugna.vpr.train import run_summary, set_determinism
+
+    run_dir = Path(run_dir)
+    cfg = load_run_config(run_dir)
+    ckpt = load_checkpoint(checkpoint_path(run_dir, checkpoint))
+    set_determinism(cfg.seed, cfg.train.num_threads)
+    model = build_model(cfg.model, load_weights=False)
+    model.load_state_dict(ckpt["model"])
+    history = []
+    if checkpoint_path(run_dir, "last").is_file():
+        history = load_checkpoint(checkpoint_path(run_dir, "last"))["history"]
+    with FrameStore.open(data or cfg.data) as store:
+        result = evaluate_split(model, store, split, cfg.train.eval_batch, progress=progress)
+    result.update(run_summary(cfg, history, int(ckpt["epoch"]), checkpoint))
+    write_result(result, run_dir)
+    return result

@@ -1,0 +1,75 @@
+"""Triplet mining from a descriptor cache (paper section III-C, as NetVLAD-style training does it).
+
+Once per epoch the training queries and database are embedded with the current network
+(`DescriptorCache.refresh`). For each query, from that cache:
+
+- **positive** = the database frame nearest in descriptor space among its ground-truth
+  positives (within ``pos_dist`` and, when set, ``pos_angle``: `ugna.data.positives`);
+- **negatives** = database frames farther than ``neg_dist`` (or in another scene) whose
+  descriptor distance violates the margin, ``d(q, n) < d(q, p) + margin``, the hardest
+  (nearest) `n_negatives` of them, found with an exact faiss ``IndexFlatL2`` search.
+
+A query without a positive, or without a violating negative, yields no triplet this epoch.
+pytorch-metric-learning is not used: its miners pick pairs inside a labelled batch, while this
+mining is geometric and runs over the whole cached database.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ugna.vpr.data import FrameImages
+from ugna.vpr.evaluate import embed, knn
+from ugna.vpr.model import VPRModel
+
+
+@dataclass(frozen=True)
+class Triplet:
+    """One query with its positive and hard negatives (indices into queries / database)."""
+
+    query: int
+    positive: int
+    negatives: np.ndarray  # int64 [n <= n_negatives], hardest first
+
+
+@dataclass
+class DescriptorCache:
+    """Descriptors of the training queries and database, refreshed once per epoch."""
+
+    queries: np.ndarray  # float32 [Q, D]
+    database: np.ndarray  # float32 [N, D]
+
+    @classmethod
+    def refresh(cls, model: VPRModel, queries: FrameImages, database: FrameImages,
+                batch_size: int) -> "DescriptorCache":
+        return cls(embed(model, queries, batch_size), embed(model, database, batch_size))
+
+
+def nearest_positive(query: np.ndarray, database: np.ndarray,
+                     pos: np.ndarray) -> tuple[int, float]:
+    """(database index, L2 distance) of the positive nearest to `query` ([D]) in descriptor space."""
+    d = np.linalg.norm(database[pos].astype(np.float64) - query.astype(np.float64), axis=1)
+    best = int(np.argmin(d))
+    return int(pos[best]), float(d[best])
+
+
+def mine_triplets(cache: DescriptorCache, positives: list[np.ndarray],
+                  non_negatives: list[np.ndarray], n_negatives: int,
+                  margin: float) -> list[Triplet]:
+    """Triplets for every query that has a positive and at least one margin-violating negative."""
+    if len(cache.database) == 0:
+        return []
+    widest = max((len(n) for n in non_negatives), default=0)
+    dist2, ranked = knn(cache.database, cache.queries, n_negatives + widest)
+    out = []
+    for q, (pos, near) in enumerate(zip(positives, non_negatives)):
+        if len(pos) == 0:
+            continue
+        p, d_pos = nearest_positive(cache.queries[q], cache.database, pos)
+        is_negative = ~np.isin(ranked[q], near)
+        d_neg = np.sqrt(np.maximum(dist2[q], 0.0))
+        hard = ranked[q][is_negative & (d_neg < d_pos + margin)][:n_negatives]
+        if hard.size:
+            out.append(Triplet(q, p, hard.astype(np.int64)))
+    return out

@@ -1,0 +1,402 @@
+"""The VPR training loop: triplets mined from a per-epoch descriptor cache, early stopping.
+
+One epoch (paper section III-C): ask the paradigm for the training queries and database
+(`EpochHooks.training_sets`), refresh the descriptor cache, mine one triplet per query
+(`ugna.vpr.mining`), then step Adam (weight decay) on batches of ``batch_queries`` triplets
+with the triplet margin loss (margin 0.1, L2 distances, mean over (query, positive, negative)
+triples). After the epoch: validation Recall@1 (val split, `ugna.vpr.evaluate`), early
+stopping with patience, ExponentialLR step, the paradigm's `after_epoch` hook, metrics
+(JSONL + CSV) and an atomic checkpoint with every RNG state - so `resume_run` continues a
+killed run to exactly the numbers of an uninterrupted one. Epoch 0 is the untrained network's
+validation. At the end the best checkpoint is evaluated on the test split.
+
+Determinism: seeds for torch / numpy / Python, a seeded torch generator for the shuffling
+DataLoader (``num_workers=0``), ``torch.use_deterministic_algorithms(True)`` and fixed torch /
+faiss thread counts. Same seed, same machine, same thread count -> the same metrics (only the
+``time_s`` fields differ).
+
+Paradigms plug in as `EpochHooks` strategy objects (`ugna.paradigms`); this module knows none.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import random
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import faiss
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch.utils.data import DataLoader
+from tqdm import tqdm
+
+from ugna.data.frame import Frame
+from ugna.data.imageio import atomic_write_bytes
+from ugna.data.positives import Thresholds, non_negatives, positives
+from ugna.data.store import FrameStore
+from ugna.errors import UgnaError
+from ugna.metrics import RECALL_NS
+from ugna.vpr.checkpoint import (checkpoint_path, load_checkpoint, restore_rng, rng_state,
+                                 save_checkpoint)
+from ugna.vpr.config import CONFIG_FILE, RunConfig, load_run_config, save_run_config, with_data
+from ugna.vpr.data import FrameImages, ImageCache
+from ugna.vpr.evaluate import evaluate_split, write_result
+from ugna.vpr.mining import DescriptorCache, Triplet, mine_triplets
+from ugna.vpr.model import VPRModel, build_model
+
+METRICS_JSONL = "metrics.jsonl"
+METRICS_CSV = "metrics.csv"
+COLUMNS = ("epoch", "loss", "triplets", "active_queries", "queries", "database", "lr",
+           *(f"val_recall@{n}" for n in RECALL_NS), "best_val_recall@1", "time_s")
+"""Column order of metrics.csv (fields a paradigm adds follow)."""
+
+
+@dataclass
+class TrainingSets:
+    """The frames one epoch trains on: queries and the database they are matched against."""
+
+    queries: list[Frame]
+    database: list[Frame]
+
+
+def real_training_sets(store: FrameStore) -> TrainingSets:
+    """The real train-split queries and database (the regular organisation, nothing synthetic)."""
+    return TrainingSets(store.frames(split="train", role="query", synthetic=False),
+                        store.frames(split="train", role="database", synthetic=False))
+
+
+class EpochHooks:
+    """What a training paradigm may change in the loop; every method has a no-op default.
+
+    A paradigm (`ugna.paradigms`) subclasses this; the loop calls `before_training` once (not
+    again on resume), `training_sets` at the start of every epoch, `after_batch` after every
+    optimiser step and `after_epoch` after validation. State a paradigm keeps between epochs
+    goes through `state_dict` / `load_state_dict` (plain data and tensors) into checkpoints.
+    """
+
+    def before_training(self, ctx: "TrainContext") -> None:
+        """Once, before epoch 1 (e.g. render augmentations into the store)."""
+
+    def training_sets(self, ctx: "TrainContext") -> TrainingSets:
+        """The queries and database of the coming epoch."""
+        return real_training_sets(ctx.store)
+
+    def after_batch(self, ctx: "TrainContext", epoch: int, step: int) -> None:
+        """After each optimiser step."""
+
+    def after_epoch(self, ctx: "TrainContext", epoch: int, record: dict) -> None:
+        """After an epoch's validation, before its checkpoint (e.g. find failures, render)."""
+
+    def state_dict(self) -> dict:
+        return {}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore what `state_dict` returned."""
+
+
+@dataclass
+class TrainContext:
+    """Everything the loop and a paradigm's hooks share during one run."""
+
+    cfg: RunConfig
+    run_dir: Path
+    store: FrameStore
+    model: VPRModel
+    thresholds: Thresholds
+    images: ImageCache
+    rng: np.random.Generator
+    shuffle: torch.Generator
+    progress: bool = True
+
+
+@dataclass
+class EarlyStopping:
+    """Stop after `patience` epochs without a strict gain of the monitored value."""
+
+    patience: int
+    best: float = -math.inf
+    best_epoch: int = 0
+    bad_epochs: int = 0
+
+    def update(self, value: float, epoch: int) -> bool:
+        """Record `value` of `epoch`; True when it is a new best."""
+        if value > self.best:
+            self.best, self.best_epoch, self.bad_epochs = value, epoch, 0
+            return True
+        self.bad_epochs += 1
+        return False
+
+    @property
+    def stop(self) -> bool:
+        return self.bad_epochs >= self.patience
+
+    def state_dict(self) -> dict:
+        return {"best": self.best, "best_epoch": self.best_epoch, "bad_epochs": self.bad_epochs}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.best, self.best_epoch = float(state["best"]), int(state["best_epoch"])
+        self.bad_epochs = int(state["bad_epochs"])
+
+
+@dataclass
+class LoopState:
+    """The mutable part of a run (all of it goes into ``last.pt``)."""
+
+    optimizer: torch.optim.Optimizer
+    scheduler: torch.optim.lr_scheduler.LRScheduler
+    early: EarlyStopping
+    epoch: int = 0
+    history: list[dict] = field(default_factory=list)
+    finished: bool = False
+
+
+def set_determinism(seed: int, threads: int) -> None:
+    """Seed torch / numpy / Python, fix thread counts, ask torch for deterministic kernels."""
+    random.seed(seed)
+    np.random.seed(seed % 2 ** 32)
+    torch.manual_seed(seed)
+    torch.set_num_threads(threads)
+    torch.use_deterministic_algorithms(True)
+    faiss.omp_set_num_threads(threads)
+
+
+def make_context(cfg: RunConfig, run_dir: Path, store: FrameStore, progress: bool,
+                 load_weights: bool = True) -> TrainContext:
+    """Seeds everything, then builds the model and the run's generators (same order every time)."""
+    set_determinism(cfg.seed, cfg.train.num_threads)
+    model = build_model(cfg.model, load_weights)
+    shuffle = torch.Generator().manual_seed(cfg.seed)
+    return TrainContext(cfg, Path(run_dir), store, model, Thresholds.from_meta(store.meta),
+                        ImageCache(store, tuple(cfg.model.image_size)),
+                        np.random.default_rng(cfg.seed), shuffle, progress)
+
+
+def make_loop_state(ctx: TrainContext) -> LoopState:
+    t = ctx.cfg.train
+    params = [p for p in ctx.model.parameters() if p.requires_grad]
+    optimizer = torch.optim.Adam(params, lr=t.lr, weight_decay=t.weight_decay)
+    scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=t.lr_gamma)
+    return LoopState(optimizer, scheduler, EarlyStopping(t.patience))
+
+
+# -- one epoch ---------------------------------------------------------------------------------
+
+def triplet_loss(desc: torch.Tensor, batch: list[Triplet], n_queries: int,
+                 db_slot: dict[int, int], margin: float) -> tuple[torch.Tensor, int]:
+    """Mean triplet margin loss over every (query, positive, negative) of `batch`.
+
+    `desc`: [n_queries + n_db, D], the batch's queries first (in `batch` order), then its
+    database frames at the rows `db_slot` maps database indices to.
+    """
+    anchor, pos, neg = [], [], []
+    for row, t in enumerate(batch):
+        for n in t.negatives:
+            anchor.append(row)
+            pos.append(n_queries + db_slot[t.positive])
+            neg.append(n_queries + db_slot[int(n)])
+    a, p, n = (torch.tensor(i, dtype=torch.long) for i in (anchor, pos, neg))
+    return F.triplet_margin_loss(desc[a], desc[p], desc[n], margin=margin), len(anchor)
+
+
+def train_step(ctx: TrainContext, optimizer: torch.optim.Optimizer, batch: list[Triplet],
+               queries: FrameImages, database: FrameImages) -> tuple[float, int]:
+    """One optimiser step on a batch of triplets; each image is embedded once."""
+    db_ids = sorted({t.positive for t in batch} | {int(n) for t in batch for n in t.negatives})
+    images = torch.cat([queries.batch([t.query for t in batch]), database.batch(db_ids)])
+    ctx.model.train()
+    desc = ctx.model(images)
+    loss, n = triplet_loss(desc, batch, len(batch), {d: i for i, d in enumerate(db_ids)},
+                           ctx.cfg.train.margin)
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    optimizer.step()
+    return float(loss.detach()), n
+
+
+def epoch_queries(ctx: TrainContext, n_queries: int) -> np.ndarray:
+    """Indices of the queries this epoch trains on (a seeded subset if queries_per_epoch)."""
+    k = ctx.cfg.train.queries_per_epoch
+    if 0 < k < n_queries:
+        return np.sort(ctx.rng.choice(n_queries, size=k, replace=False))
+    return np.arange(n_queries)
+
+
+def mine_epoch(ctx: TrainContext, sets: TrainingSets, queries: FrameImages,
+               database: FrameImages) -> tuple[list[Triplet], int]:
+    """(triplets of this epoch, number of queries considered), from a fresh descriptor cache."""
+    chosen = epoch_queries(ctx, len(sets.queries))
+    q_frames = [sets.queries[i] for i in chosen]
+    cache = DescriptorCache.refresh(ctx.model, FrameImages(q_frames, ctx.images), database,
+                                    ctx.cfg.train.eval_batch)
+    t = ctx.cfg.train
+    triplets = mine_triplets(cache, positives(q_frames, sets.database, ctx.thresholds),
+                             non_negatives(q_frames, sets.database, ctx.thresholds),
+                             t.negatives, t.margin)
+    remap = [Triplet(int(chosen[tr.query]), tr.positive, tr.negatives) for tr in triplets]
+    return remap, len(chosen)
+
+
+def train_epoch(ctx: TrainContext, hooks: EpochHooks, state: LoopState, epoch: int) -> dict:
+    """Mine, then train one epoch; returns the epoch's training statistics."""
+    sets = hooks.training_sets(ctx)
+    queries, database = FrameImages(sets.queries, ctx.images), FrameImages(sets.database, ctx.images)
+    triplets, considered = mine_epoch(ctx, sets, queries, database)
+    loader = DataLoader(range(len(triplets)), batch_size=ctx.cfg.train.batch_queries,
+                        shuffle=True, generator=ctx.shuffle, num_workers=0)
+    bar = tqdm(total=len(loader), desc=f"epoch {epoch}/{ctx.cfg.train.epochs}", unit="batch",
+               disable=not ctx.progress)
+    losses, weights = [], []
+    for step, idx in enumerate(loader):
+        loss, n = train_step(ctx, state.optimizer, [triplets[int(i)] for i in idx], queries, database)
+        losses.append(loss)
+        weights.append(n)
+        bar.update(1)
+        bar.set_postfix(loss=f"{loss:.4f}")
+        hooks.after_batch(ctx, epoch, step)
+    bar.close()
+    mean = float(np.average(losses, weights=weights)) if losses else 0.0
+    return {"loss": mean, "triplets": int(sum(weights)), "active_queries": len(triplets),
+            "queries": considered, "database": len(sets.database)}
+
+
+def validate(ctx: TrainContext) -> dict:
+    """Validation Recall@N (val split) as flat ``val_recall@N`` fields."""
+    result = evaluate_split(ctx.model, ctx.store, "val", ctx.cfg.train.eval_batch, ctx.images)
+    return {f"val_recall@{n}": result["groups"]["all"]["recall"][str(n)] for n in RECALL_NS}
+
+
+# -- metrics files and checkpoints -------------------------------------------------------------
+
+def write_metrics(run_dir: Path, history: list[dict]) -> None:
+    """Rewrite ``metrics.jsonl`` and ``metrics.csv`` from the whole history (atomically)."""
+    lines = "".join(json.dumps(r) + "\n" for r in history)
+    atomic_write_bytes(run_dir / METRICS_JSONL, lines.encode())
+    keys = list(dict.fromkeys([*COLUMNS, *(k for r in history for k in r)]))
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=keys, restval="")
+    writer.writeheader()
+    writer.writerows(history)
+    atomic_write_bytes(run_dir / METRICS_CSV, buf.getvalue().encode())
+
+
+def save_last(ctx: TrainContext, hooks: EpochHooks, state: LoopState) -> None:
+    save_checkpoint(checkpoint_path(ctx.run_dir, "last"), epoch=state.epoch,
+                    model=ctx.model.state_dict(), optimizer=state.optimizer.state_dict(),
+                    scheduler=state.scheduler.state_dict(), early=state.early.state_dict(),
+                    history=state.history, hooks=hooks.state_dict(), finished=state.finished,
+                    rng=rng_state(ctx.shuffle, ctx.rng))
+
+
+def load_last(ctx: TrainContext, hooks: EpochHooks, state: LoopState) -> None:
+    ckpt = load_checkpoint(checkpoint_path(ctx.run_dir, "last"))
+    ctx.model.load_state_dict(ckpt["model"])
+    state.optimizer.load_state_dict(ckpt["optimizer"])
+    state.scheduler.load_state_dict(ckpt["scheduler"])
+    state.early.load_state_dict(ckpt["early"])
+    state.epoch, state.history = int(ckpt["epoch"]), list(ckpt["history"])
+    state.finished = bool(ckpt["finished"])
+    hooks.load_state_dict(ckpt["hooks"])
+    restore_rng(ckpt["rng"], ctx.shuffle, ctx.rng)
+
+
+# -- the run -----------------------------------------------------------------------------------
+
+def end_of_epoch(ctx: TrainContext, hooks: EpochHooks, state: LoopState, record: dict,
+                 t0: float) -> None:
+    """Validate, early-stop bookkeeping, best checkpoint, LR step, hook, metrics, last checkpoint.
+
+    `t0`: ``time.perf_counter()`` at the start of the epoch (for the record's ``time_s``).
+    """
+    record.update(validate(ctx))
+    if state.early.update(record["val_recall@1"], state.epoch):
+        save_checkpoint(checkpoint_path(ctx.run_dir, "best"), epoch=state.epoch,
+                        model=ctx.model.state_dict(), val=record)
+    record["best_val_recall@1"] = state.early.best
+    if state.epoch > 0:
+        state.scheduler.step()
+        hooks.after_epoch(ctx, state.epoch, record)
+    record["time_s"] = time.perf_counter() - t0
+    state.history.append(record)
+    write_metrics(ctx.run_dir, state.history)
+    save_last(ctx, hooks, state)
+
+
+def train_loop(ctx: TrainContext, hooks: EpochHooks, state: LoopState) -> None:
+    """Epochs from ``state.epoch + 1`` until the epoch limit or early stopping."""
+    if not state.history:  # epoch 0: the untrained network
+        t0 = time.perf_counter()
+        hooks.before_training(ctx)
+        end_of_epoch(ctx, hooks, state, {"epoch": 0, "lr": state.optimizer.param_groups[0]["lr"]}, t0)
+    while state.epoch < ctx.cfg.train.epochs and not state.early.stop:
+        t0 = time.perf_counter()
+        state.epoch += 1
+        record = {"epoch": state.epoch, "lr": state.optimizer.param_groups[0]["lr"]}
+        record.update(train_epoch(ctx, hooks, state, state.epoch))
+        end_of_epoch(ctx, hooks, state, record, t0)
+        if ctx.progress:
+            print(f"epoch {state.epoch}: loss {record['loss']:.4f}, val R@1 "
+                  f"{record['val_recall@1']:.1f} (best {state.early.best:.1f} at epoch "
+                  f"{state.early.best_epoch})", flush=True)
+    state.finished = True
+    save_last(ctx, hooks, state)
+
+
+def final_evaluation(ctx: TrainContext, state: LoopState, split: str = "test") -> dict:
+    """Evaluate the best checkpoint on `split`; writes ``eval-<split>.json`` and its plot."""
+    best = load_checkpoint(checkpoint_path(ctx.run_dir, "best"))
+    ctx.model.load_state_dict(best["model"])
+    result = evaluate_split(ctx.model, ctx.store, split, ctx.cfg.train.eval_batch, ctx.images)
+    result.update(run_summary(ctx.cfg, state.history, int(best["epoch"]), "best"))
+    write_result(result, ctx.run_dir)
+    return result
+
+
+def run_summary(cfg: RunConfig, history: list[dict], epoch: int, checkpoint: str) -> dict:
+    """Run fields stored beside every evaluation result."""
+    seconds = sum(r.get("time_s") or 0.0 for r in history)
+    return {"title": f"{cfg.model.network} ({cfg.paradigm}), {checkpoint} = epoch {epoch}",
+            "network": cfg.model.network, "paradigm": cfg.paradigm, "seed": cfg.seed,
+            "checkpoint": checkpoint, "epoch": epoch, "epochs_run": len(history) - 1,
+            "train_seconds": seconds, "data": cfg.data}
+
+
+def _execute(cfg: RunConfig, run_dir: Path, hooks: EpochHooks, progress: bool,
+             resume: bool) -> dict:
+    with FrameStore.open(cfg.data) as store:
+        ctx = make_context(cfg, run_dir, store, progress, load_weights=not resume)
+        state = make_loop_state(ctx)
+        if resume:
+            load_last(ctx, hooks, state)
+        if not state.finished:
+            train_loop(ctx, hooks, state)
+        return final_evaluation(ctx, state)
+
+
+def start_run(cfg: RunConfig, run_dir: str | Path, hooks: EpochHooks,
+              progress: bool = True) -> dict:
+    """Train a new run into `run_dir` (must be new or empty); returns the test result."""
+    run_dir = Path(run_dir)
+    if run_dir.exists() and any(run_dir.iterdir()):
+        hint = " (resume it with --resume)" if (run_dir / CONFIG_FILE).is_file() else ""
+        raise UgnaError(f"run directory {run_dir} is not empty{hint}; choose another --out")
+    if not cfg.data:
+        from ugna.data.synth import default_world
+
+        cfg = with_data(cfg, str(default_world(progress=progress)))
+    cfg = with_data(cfg, str(Path(cfg.data).resolve()))
+    run_dir.mkdir(parents=True, exist_ok=True)
+    save_run_config(cfg, run_dir)
+    return _execute(cfg, run_dir, hooks, progress, resume=False)
+
+
+def resume_run(run_dir: str | Path, hooks: EpochHooks, progress: bool = True) -> dict:
+    """Continue the run in `run_dir` from its last checkpoint (or start it if it has none)."""
+    run_dir = Path(run_dir)
+    cfg = load_run_config(run_dir)
+    resume = checkpoint_path(run_dir, "last").is_file()
+    return _execute(cfg, run_dir, hooks, progress, resume=resume)
