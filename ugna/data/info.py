@@ -80,15 +80,17 @@ def plot_trajectories(store: FrameStore, out: Path) -> Path:
     fig, axes = plt.subplots(1, len(scenes), figsize=(5 * len(scenes), 5), squeeze=False)
     colours = {(s, r): plt.cm.tab10(i) for i, (s, r) in enumerate((s, r) for s in SPLITS for r in ROLES)}
     for ax, scene in zip(axes[0], scenes):
+        pts = np.array([f.camera.center for f in frames if f.scene == scene])
+        arrow = 0.04 * max(float(np.ptp(pts[:, :2], axis=0).max()), 1e-6)  # world units
         for (split, role), col in colours.items():
             fs = [f for f in frames if f.scene == scene and f.split == split and f.role == role]
             if not fs:
                 continue
             c = np.array([f.camera.center for f in fs])
             d = np.array([f.camera.forward for f in fs])
-            ax.quiver(c[:, 0], c[:, 1], d[:, 0], d[:, 1], color=col, width=0.003,
-                      label=f"{split}/{role} ({len(fs)})")
-        ax.set_title(scene)
+            ax.quiver(c[:, 0], c[:, 1], d[:, 0], d[:, 1], color=col, width=0.004,
+                      angles="xy", scale_units="xy", scale=1.0 / arrow, label=f"{split}/{role} ({len(fs)})")
+        ax.set_title(f"{scene} (top view, x-y)")
         ax.set_aspect("equal")
         ax.legend(fontsize=7)
     fig.tight_layout()

@@ -226,7 +226,7 @@ def epoch_queries(ctx: TrainContext, n_queries: int) -> np.ndarray:
     return np.arange(n_queries)
 
 
-def mine_epoch(ctx: TrainContext, sets: TrainingSets, queries: FrameImages,
+def mine_epoch(ctx: TrainContext, sets: TrainingSets,
                database: FrameImages) -> tuple[list[Triplet], int]:
     """(triplets of this epoch, number of queries considered), from a fresh descriptor cache."""
     chosen = epoch_queries(ctx, len(sets.queries))
@@ -245,7 +245,7 @@ def train_epoch(ctx: TrainContext, hooks: EpochHooks, state: LoopState, epoch: i
     """Mine, then train one epoch; returns the epoch's training statistics."""
     sets = hooks.training_sets(ctx)
     queries, database = FrameImages(sets.queries, ctx.images), FrameImages(sets.database, ctx.images)
-    triplets, considered = mine_epoch(ctx, sets, queries, database)
+    triplets, considered = mine_epoch(ctx, sets, database)
     loader = DataLoader(range(len(triplets)), batch_size=ctx.cfg.train.batch_queries,
                         shuffle=True, generator=ctx.shuffle, num_workers=0)
     bar = tqdm(total=len(loader), desc=f"epoch {epoch}/{ctx.cfg.train.epochs}", unit="batch",

@@ -1,0 +1,65 @@
+"""`SceneModel`: everything one scene's NeRF learns — coarse and fine networks, the NeRF-H
+histogram codes, the occupancy grid — plus the scene's normalisation (plain data)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from backends.nerf.appearance import HistogramCodes
+from backends.nerf.encoding import encoding_dim, positional_encoding
+from backends.nerf.fields import FieldShape, NerfMLP
+from backends.nerf.occupancy import OccupancyGrid
+from backends.nerf.scene import SceneFrame
+
+
+@dataclass(frozen=True)
+class HistogramSpec:
+    """NeRF-H's histogram codes: bins, vocabulary, code widths per bin, transient head size."""
+
+    bins: int
+    vocab: int
+    app_per_bin: int
+    transient_per_bin: int
+    transient_depth: int
+    transient_width: int
+
+
+class SceneModel(nn.Module):
+    """Coarse + fine NeRF of one scene (NeRF-H: + histogram codes, transient head on the fine)."""
+
+    def __init__(self, cfg, frame: SceneFrame, histogram: HistogramSpec | None = None):
+        super().__init__()
+        self.frame = frame
+        self.pos_freqs, self.dir_freqs = cfg.pos_freqs, cfg.dir_freqs
+        base = dict(depth=cfg.depth, width=cfg.width, pos_dim=encoding_dim(3, cfg.pos_freqs),
+                    dir_dim=encoding_dim(3, cfg.dir_freqs),
+                    density_activation=cfg.density_activation)
+        self.coarse = NerfMLP(FieldShape(**base))
+        self.codes = None
+        fine = FieldShape(**base)
+        if histogram is not None:
+            h = histogram
+            self.codes = HistogramCodes(h.bins, h.vocab, h.app_per_bin, h.transient_per_bin)
+            fine = FieldShape(**base, app_dim=self.codes.app_dim,
+                              transient_dim=self.codes.transient_dim,
+                              transient_depth=h.transient_depth, transient_width=h.transient_width)
+        self.fine = NerfMLP(fine)
+        self.grid = (OccupancyGrid(frame.box_min, frame.box_max, cfg.grid_resolution,
+                                   cfg.grid_threshold) if cfg.occupancy_grid else None)
+        self.register_buffer("mean_app", torch.zeros(self.codes.app_dim if self.codes else 0))
+
+    def encode_points(self, x: torch.Tensor) -> torch.Tensor:
+        """Unit-coordinate points [P, 3] -> encoded [P, pos_dim]."""
+        return positional_encoding(x, self.pos_freqs)
+
+    def encode_dirs(self, d: torch.Tensor) -> torch.Tensor:
+        """Ray directions [R, 3] (any length) -> encoded unit directions [R, dir_dim]."""
+        return positional_encoding(d / d.norm(dim=-1, keepdim=True), self.dir_freqs)
+
+    @torch.no_grad()
+    def coarse_density(self, x: torch.Tensor, bf16: bool) -> torch.Tensor:
+        """Coarse density at points [P, 3] -> [P] (for the occupancy grid)."""
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            return self.coarse.density(self.encode_points(x))

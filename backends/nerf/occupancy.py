@@ -1,0 +1,76 @@
+"""An occupancy grid over the scene's content box: skip samples in empty space.
+
+This accelerates NeRF without changing it: a sample is skipped only where the coarse
+network's density is so low that the cell is (nearly) transparent — opacity over one cell
+length below `threshold` — so it would have contributed (almost) nothing to the composite.
+Cells hold a running maximum of the coarse density (decayed by `DECAY` per update, so cells
+that emptied during training are released); each update re-measures a random quarter of the
+cells at jittered positions (Instant-NGP's scheme, simplified). Samples outside the box are
+always kept. Until `activate` is called the grid keeps everything; training measures every
+cell once before activating it.
+"""
+from __future__ import annotations
+
+import math
+from typing import Callable
+
+import torch
+from torch import nn
+
+DECAY = 0.95
+UPDATE_FRACTION = 0.25
+
+
+class OccupancyGrid(nn.Module):
+    """A dense grid of occupancy bits over [box_min, box_max] (unit coordinates)."""
+
+    def __init__(self, box_min, box_max, resolution: int, threshold: float):
+        super().__init__()
+        lo = torch.as_tensor(box_min, dtype=torch.float32)
+        hi = torch.as_tensor(box_max, dtype=torch.float32)
+        extent = (hi - lo).clamp_min(1e-6)
+        cells = torch.clamp((extent / extent.max() * resolution).ceil(), min=1).long()  # [3]
+        self.register_buffer("box_min", lo)
+        self.register_buffer("box_max", lo + extent)
+        self.register_buffer("cells", cells)
+        self.register_buffer("density", torch.full(tuple(cells.tolist()), float("inf")))
+        self.register_buffer("active", torch.tensor(False))
+        cell_len = float((extent / cells).min())
+        self.sigma_threshold = -math.log(1.0 - threshold) / cell_len
+
+    def activate(self) -> None:
+        self.active.fill_(True)
+
+    def occupied(self, points: torch.Tensor) -> torch.Tensor:
+        """points [..., 3] -> bool [...]: False only inside the box, in an empty cell."""
+        if not bool(self.active):
+            return torch.ones(points.shape[:-1], dtype=torch.bool)
+        rel = (points - self.box_min) / (self.box_max - self.box_min)  # [..., 3]
+        idx = (rel * self.cells).floor().long()
+        inside = ((idx >= 0) & (idx < self.cells)).all(dim=-1)
+        idx = torch.minimum(idx.clamp_min(0), self.cells - 1)
+        flat = (idx[..., 0] * self.cells[1] + idx[..., 1]) * self.cells[2] + idx[..., 2]
+        full = self.density.flatten()[flat] > self.sigma_threshold
+        return full | ~inside
+
+    def occupancy(self) -> float:
+        """Share of cells currently occupied."""
+        return float((self.density > self.sigma_threshold).float().mean())
+
+    @torch.no_grad()
+    def update(self, density_fn: Callable[[torch.Tensor], torch.Tensor],
+               generator: torch.Generator, fraction: float = UPDATE_FRACTION,
+               chunk: int = 65536) -> None:
+        """Re-measure a random `fraction` of the cells with `density_fn` (points [P, 3] -> [P]).
+        Cells never measured stay occupied."""
+        n = int(self.density.numel())
+        pick = torch.randperm(n, generator=generator)[: max(1, int(n * fraction))]
+        c1, c2 = int(self.cells[1]), int(self.cells[2])
+        ijk = torch.stack([pick // (c1 * c2), (pick // c2) % c1, pick % c2], dim=-1).float()
+        jitter = torch.rand(ijk.shape, generator=generator)
+        pts = self.box_min + (ijk + jitter) / self.cells * (self.box_max - self.box_min)
+        sigma = torch.cat([density_fn(p) for p in pts.split(chunk)])
+        flat = self.density.view(-1)
+        old = flat[pick]
+        old = torch.where(torch.isinf(old), torch.zeros_like(old), old)
+        flat[pick] = torch.maximum(old * DECAY, sigma.float())

@@ -1,0 +1,121 @@
+"""Coarse + fine rendering of ray batches, and chunked rendering of whole cameras.
+
+One pass (Mildenhall et al. §5.2): `coarse_samples` stratified depths -> coarse network ->
+weights -> `fine_samples` importance depths -> the fine network on the sorted union of both
+sets -> composite. NeRF-H (codes given) conditions the fine colour on the appearance code and,
+while training, composites the transient head with the static field (NeRF-W); renders use the
+static field only.
+
+Two paths with the same maths: the **fast** path skips samples in empty occupancy-grid cells
+(they get density 0 without evaluating the networks) and runs the MLPs under bf16 autocast;
+the **reference** path evaluates every sample in float32. `tests/test_nerf.py` checks that
+they agree.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from backends.nerf.model import SceneModel
+from backends.nerf.rays import points_at_depth
+from backends.nerf.sampling import importance_samples, stratified_samples
+from backends.nerf.volume import Composite, composite, composite_transient
+
+
+@dataclass(frozen=True)
+class PassSettings:
+    """How one batch is sampled and evaluated."""
+
+    coarse_samples: int
+    fine_samples: int
+    disparity: bool
+    fast: bool = True  # occupancy-grid skipping + bf16 autocast
+    bf16: bool = True
+    density_noise: float = 0.0
+    transient: bool = False  # composite NeRF-W's transient head (training NeRF-H)
+    beta_min: float = 0.1
+
+
+@dataclass
+class PassOutput:
+    coarse: Composite
+    fine: Composite
+    samples: int  # network evaluations in this pass (both networks)
+
+
+def render_rays(model: SceneModel, origins: torch.Tensor, dirs: torch.Tensor,
+                settings: PassSettings, app: torch.Tensor | None = None,
+                transient: torch.Tensor | None = None,
+                generator: torch.Generator | None = None) -> PassOutput:
+    """origins [R, 3], dirs [R, 3] (unit coordinates, camera z = 1), app [R, A] and transient
+    [R, T] codes (NeRF-H) -> coarse and fine composites. A `generator` means training:
+    jittered stratification, random importance samples and density noise."""
+    r = origins.shape[0]
+    frame = model.frame
+    near = torch.full((r,), frame.near)
+    far = torch.full((r,), frame.far)
+    dir_norm = dirs.norm(dim=-1)
+    d_enc = model.encode_dirs(dirs)
+    t_c = stratified_samples(near, far, settings.coarse_samples, settings.disparity, generator)
+    raw_c, n_c = _evaluate(model, model.coarse, origins, dirs, t_c, d_enc, settings, generator)
+    coarse = composite(raw_c[..., 0], raw_c[..., 1:4], t_c, dir_norm)
+    t_f = importance_samples(t_c, coarse.weights, settings.fine_samples, generator)
+    t_all = torch.sort(torch.cat([t_c, t_f], dim=-1), dim=-1).values
+    raw_f, n_f = _evaluate(model, model.fine, origins, dirs, t_all, d_enc, settings, generator,
+                           app, transient)
+    if settings.transient:
+        fine = composite_transient(raw_f[..., 0], raw_f[..., 1:4], raw_f[..., 4],
+                                   raw_f[..., 5:8], raw_f[..., 8], t_all, dir_norm,
+                                   settings.beta_min)
+    else:
+        fine = composite(raw_f[..., 0], raw_f[..., 1:4], t_all, dir_norm)
+    return PassOutput(coarse, fine, n_c + n_f)
+
+
+def _evaluate(model: SceneModel, net, origins, dirs, t, d_enc, settings: PassSettings,
+              generator, app=None, transient=None) -> tuple[torch.Tensor, int]:
+    """Packed network outputs [R, N, C] at depths t [R, N]; skipped samples are all zeros
+    (density 0). Returns (outputs, number of samples evaluated)."""
+    pts = points_at_depth(origins, dirs, t)  # [R, N, 3]
+    use_grid = settings.fast and model.grid is not None
+    keep = model.grid.occupied(pts) if use_grid else None  # [R, N] bool
+    channels = 9 if settings.transient else 4
+    if keep is None:
+        rows = torch.arange(pts.shape[0]).repeat_interleave(pts.shape[1])
+        flat_pts = pts.reshape(-1, 3)
+    else:
+        rows, cols = keep.nonzero(as_tuple=True)
+        flat_pts = pts[rows, cols]
+    out = _run(model, net, flat_pts, d_enc[rows], None if app is None else app[rows],
+               None if transient is None else transient[rows], settings, generator)
+    if keep is None:
+        return out.reshape(*pts.shape[:2], channels), out.shape[0]
+    raw = torch.zeros(*pts.shape[:2], channels)
+    raw[rows, cols] = out
+    return raw, out.shape[0]
+
+
+def _run(model, net, pts, d_enc, app, transient, settings: PassSettings, generator) -> torch.Tensor:
+    """One network on flat points [P, 3] -> [P, C] float32."""
+    if pts.shape[0] == 0:
+        return torch.zeros(0, 9 if settings.transient else 4)
+    noise = settings.density_noise if generator is not None else 0.0
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=settings.fast and settings.bf16):
+        return net(model.encode_points(pts), d_enc, app, transient, noise, generator,
+                   with_transient=settings.transient).float()
+
+
+@torch.no_grad()
+def render_image_rays(model: SceneModel, origins: torch.Tensor, dirs: torch.Tensor,
+                      settings: PassSettings, chunk: int,
+                      app: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Render many rays in chunks: origins, dirs [R, 3], one appearance code app [A] or None
+    -> rgb [R, 3] in [0, 1] and z-depth [R] (unit coordinates, 0 = nothing hit)."""
+    rgbs, depths = [], []
+    for o, d in zip(origins.split(chunk), dirs.split(chunk)):
+        a = None if app is None else app.expand(o.shape[0], -1)
+        out = render_rays(model, o, d, settings, app=a)
+        rgbs.append(out.fine.rgb)
+        depths.append(out.fine.depth)
+    return torch.cat(rgbs).clamp(0, 1), torch.cat(depths)

@@ -1,0 +1,78 @@
+"""The command line as a user meets it: the README's commands, --help, and one-line errors."""
+import json
+import subprocess
+import sys
+
+import pytest
+
+from conftest import SHARED_DATA
+
+
+def ugna(*args, check=True):
+    res = subprocess.run([sys.executable, "-m", "ugna.cli", *map(str, args)], capture_output=True,
+                         text=True, timeout=600)
+    if check and res.returncode != 0:
+        raise AssertionError(f"ugna {' '.join(map(str, args))} failed:\n{res.stdout}\n{res.stderr}")
+    return res
+
+
+def test_help_documents_every_command():
+    out = ugna("--help").stdout
+    for cmd in ("data", "renderers", "fit", "render", "psnr"):
+        assert cmd in out
+    for sub in ("synth", "import", "info"):
+        assert ugna("data", sub, "--help").stdout.startswith("usage:")
+
+
+def test_synth_then_info(tmp_path):
+    out = ugna("data", "synth", "--preset", "tiny", "--quiet", tmp_path / "w").stdout
+    assert "positives per query" in out and "0 without a positive" in out
+    info = json.loads(ugna("data", "info", tmp_path / "w", "--json").stdout)
+    assert info["frames"] == sum(c["frames"] for c in info["counts"])
+    assert all(p["without_positive"] == 0 for p in info["positives"].values())
+    ugna("data", "info", tmp_path / "w", "--plot", tmp_path / "top.png")
+    assert (tmp_path / "top.png").stat().st_size > 1000
+
+
+def test_synth_refuses_existing_output_with_one_line(tmp_path):
+    (tmp_path / "w").mkdir()
+    (tmp_path / "w" / "x").write_text("keep me")
+    res = ugna("data", "synth", "--preset", "tiny", "--quiet", tmp_path / "w", check=False)
+    assert res.returncode == 2 and res.stderr.count("\n") == 1 and "already exists" in res.stderr
+    assert (tmp_path / "w" / "x").read_text() == "keep me"
+
+
+def test_info_on_a_non_store_is_one_clear_error(tmp_path):
+    res = ugna("data", "info", tmp_path, check=False)
+    assert res.returncode == 2 and "not a frame store" in res.stderr
+
+
+@pytest.mark.skipif(not (SHARED_DATA / "fern").is_dir(), reason="shared/data/fern not present")
+def test_import_llff_fern_and_info(tmp_path):
+    out = ugna("data", "import", "llff", SHARED_DATA / "fern", tmp_path / "fern",
+               "--split", "test=every:8").stdout
+    assert "imported 20 frames" in out
+    info = json.loads(ugna("data", "info", tmp_path / "fern", "--json").stdout)
+    assert info["image_sizes"] == {"504x378": 20}
+    assert sum(c["frames"] for c in info["counts"] if c["split"] == "test") == 3
+
+
+def test_renderers_lists_builtins_with_availability():
+    out = ugna("renderers").stdout
+    assert "oracle" in out and "available" in out
+
+
+def test_unknown_renderer_lists_known_ones(tmp_path, tiny_world):
+    res = ugna("fit", tmp_path / "r", "--renderer", "nope", "--data", tiny_world, check=False)
+    assert res.returncode == 2 and "known renderers:" in res.stderr and "oracle" in res.stderr
+
+
+def test_fit_render_psnr_with_the_oracle(tmp_path, tiny_world):
+    ugna("fit", tmp_path / "oracle", "--renderer", "oracle", "--data", tiny_world, "--quiet")
+    ugna("render", tmp_path / "oracle", tmp_path / "png", "--data", tiny_world, "--depth", "--quiet")
+    assert len(list((tmp_path / "png").glob("*.depth.png"))) > 0
+    out = ugna("psnr", tmp_path / "report", "--renderers", "oracle", "--data", tiny_world,
+               "--max-frames", "4", "--quiet").stdout
+    rep = json.loads((tmp_path / "report" / "report.json").read_text())
+    assert rep["rows"][0]["renderer"] == "oracle" and rep["rows"][0]["PSNR"] > 40
+    assert (tmp_path / "report" / "sheet.png").is_file() and "PSNR" in out
