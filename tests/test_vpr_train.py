@@ -60,6 +60,7 @@ def test_run_directory_has_everything(reference_run):
     assert set(result["groups"]) == {"all", "aligned", "shifted"}
     assert result["batch_dependent"] and result["eval_batch"] == 8
     assert result["thresholds"]["pos_dist"] == 6.0
+    assert result["stop_reason"] == "epochs" and result["epochs_run"] == 3
 
 
 def test_same_seed_same_metrics(reference_run, tiny_world, tmp_path):
@@ -161,6 +162,14 @@ def test_presets_resolve_in_order(tiny_world):
         resolve_config("mixvpr", overrides={"train": {"epoch": 3}})
     with pytest.raises(UgnaError, match="unknown paradigm 'magic'; known: regular"):
         create_paradigm("magic")
+
+
+def test_time_limit_stops_after_the_epoch_that_passes_it(tiny_world, tmp_path):
+    cfg = resolve_config("mixvpr", "tiny", overrides={
+        "data": str(tiny_world), "train": {"epochs": 5, "time_limit_min": 1e-6}})
+    result = start_run(cfg, tmp_path / "limited", Regular(), progress=False)
+    assert [r["epoch"] for r in metrics(tmp_path / "limited")] == [0]
+    assert result["stop_reason"] == "time_limit"
 
 
 def test_early_stopping_counts_epochs_without_gain():

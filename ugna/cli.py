@@ -280,12 +280,13 @@ def _add_vpr_commands(sub: argparse._SubParsersAction) -> None:
                                    "eval-test.json and recall-test.png. Resolution order: "
                                    "dataclass defaults < --size < --preset < options.")
     h = _field_help
-    p.add_argument("--paradigm", help=h("paradigm") + "; known: regular")  # grows with ugna.paradigms
+    p.add_argument("--paradigm", help=h("paradigm") + "; known: regular")
     p.add_argument("--backbone", choices=("mixvpr", "eigenplaces", "cricavpr"),
                    help=h("model.network"))
     p.add_argument("--data", help="dataset directory (frame store); default: the embedded world "
                    "(generated and cached on first use)")
-    p.add_argument("--out", help="run directory to create (default: runs/NETWORK-PARADIGM-seedSEED)")
+    p.add_argument("--out", help="run directory to create "
+                   "(default: runs/NETWORK-PARADIGM-seedSEED)")
     p.add_argument("--size", default="default", help="network preset from "
                    "configs/vpr/NETWORK.yaml: tiny | default | paper (default: %(default)s)")
     p.add_argument("--preset", default="default", help="run preset from configs/runs/: "
@@ -294,7 +295,8 @@ def _add_vpr_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, help=h("seed"))
     p.add_argument("--lr", type=float, help=h("train.lr"))
     p.add_argument("--batch-queries", type=int, help=h("train.batch_queries"))
-    p.add_argument("--image-size", type=int, nargs=2, metavar=("H", "W"), help=h("model.image_size"))
+    p.add_argument("--image-size", type=int, nargs=2, metavar=("H", "W"),
+                   help=h("model.image_size"))
     p.add_argument("--trunk", choices=("resnet18", "resnet50", "small"), help=h("model.trunk.arch"))
     p.add_argument("--weights", metavar="PATH", help=h("model.trunk.weights"))
     p.add_argument("--train-from", choices=("stem", "layer1", "layer2", "layer3", "layer4"),

@@ -1,4 +1,4 @@
-"""Training paradigms: small strategy objects the VPR epoch loop calls (`ugna.vpr.train.EpochHooks`).
+"""Training paradigms: strategy objects that the VPR epoch loop calls (`ugna.vpr.train.EpochHooks`).
 
 Owns: the `Paradigm` base, the registry of paradigms by name (`PARADIGMS`, `create_paradigm`)
 and the paradigms themselves. So far only ``regular`` (the baseline: real training frames
@@ -12,11 +12,11 @@ from __future__ import annotations
 from typing import ClassVar
 
 from ugna.errors import UgnaError
-from ugna.vpr.train import EpochHooks
+from ugna.vpr.hooks import EpochHooks
 
 
 class Paradigm(EpochHooks):
-    """A training paradigm: a named set of epoch hooks. Subclasses must set `name` and `description`."""
+    """A training paradigm: named epoch hooks. Subclasses must set `name` and `description`."""
 
     name: ClassVar[str]
     description: ClassVar[str]

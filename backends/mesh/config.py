@@ -75,6 +75,8 @@ class ReconstructionConfig:
     # -- rendering ----------------------------------------------------------------------------
     background: Background = "black"
     """Colour where nothing was reconstructed: black or the mean training-image colour."""
+    seed: int = 0
+    """Seed of pycolmap's RANSAC and triangulation (same seed, same input: same model)."""
     fill_holes: bool = False
     """Inpaint pixels where nothing was drawn (OpenCV Telea) instead of showing the background."""
 

@@ -45,6 +45,21 @@ def concat_models(models: list[DenseModel]) -> DenseModel:
                       np.concatenate([m.point_rgb for m in models]).astype(np.uint8))
 
 
+def canonical(model: DenseModel) -> DenseModel:
+    """The same geometry in a fixed order (vertices, faces, points sorted).
+
+    open3d's voxel-block hash map fills in thread order; sorting makes fits bit-reproducible.
+    """
+    vkey = np.lexsort(np.column_stack([model.vertex_rgb, model.vertices]).T)
+    remap = np.empty_like(vkey)
+    remap[vkey] = np.arange(len(vkey))
+    faces = remap[model.faces] if len(model.faces) else model.faces
+    faces = faces[np.lexsort(faces.T[::-1])] if len(faces) else faces
+    pkey = np.lexsort(np.column_stack([model.point_rgb, model.points]).T)
+    return DenseModel(model.vertices[vkey], faces.astype(np.int32), model.vertex_rgb[vkey],
+                      model.points[pkey], model.point_rgb[pkey])
+
+
 def _to_uint8(colors) -> np.ndarray:
     return np.clip(np.round(np.asarray(colors) * 255.0), 0, 255).astype(np.uint8)
 
@@ -113,8 +128,8 @@ def tsdf_fuse(views: list[tuple[Camera, np.ndarray, np.ndarray]], voxel: float,
     mesh = grid.extract_triangle_mesh(weight_threshold=min_weight).to_legacy()
     mesh = remove_small_components(mesh, min_component)
     cloud = grid.extract_point_cloud(weight_threshold=min_weight).to_legacy()
-    return DenseModel(*_mesh_arrays(mesh), np.asarray(cloud.points, np.float32),
-                      _to_uint8(cloud.colors))
+    return canonical(DenseModel(*_mesh_arrays(mesh), np.asarray(cloud.points, np.float32),
+                                _to_uint8(cloud.colors)))
 
 
 def merged_cloud(views: list[tuple[Camera, np.ndarray, np.ndarray]], voxel: float):
@@ -142,11 +157,12 @@ def poisson_fuse(views: list[tuple[Camera, np.ndarray, np.ndarray]], voxel: floa
     cloud = merged_cloud(views, voxel)
     if len(cloud.points) < 16:
         return empty_model()
-    mesh, density = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(cloud, depth=depth)
+    mesh, density = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(
+        cloud, depth=depth, n_threads=1)  # multi-threaded Poisson is not bit-reproducible
     density = np.asarray(density)
     mesh.remove_vertices_by_mask(density < np.quantile(density, trim))
     box = cloud.get_axis_aligned_bounding_box()
     mesh = mesh.crop(box.scale(1.05, box.get_center()))
     mesh = remove_small_components(mesh, min_component)
-    return DenseModel(*_mesh_arrays(mesh), np.asarray(cloud.points, np.float32),
-                      _to_uint8(cloud.colors))
+    return canonical(DenseModel(*_mesh_arrays(mesh), np.asarray(cloud.points, np.float32),
+                                _to_uint8(cloud.colors)))

@@ -87,7 +87,7 @@ class _Reconstructed(Renderer):
         scratch = model_dir.parent / f".colmap-{model_dir.name}"
         try:
             sparse = reconstruct_sparse(views, model_dir, cfg.max_features, cfg.exhaustive_max,
-                                        cfg.match_neighbours, scratch=scratch)
+                                        cfg.match_neighbours, scratch=scratch, seed=cfg.seed)
         finally:
             shutil.rmtree(scratch, ignore_errors=True)
         t_sparse = time.perf_counter() - t0

@@ -75,23 +75,35 @@ def extract(views: list[View], names: list[str], db: Path, image_dir: Path, max_
     reader.camera_params = ",".join(f"{p:.10g}" for p in _params(views[0]))
     opts = pycolmap.FeatureExtractionOptions()
     opts.sift.max_num_features = int(max_features)
+    opts.num_threads = 1  # image ids follow `names` (threads assign them in completion order)
     mode = pycolmap.CameraMode.SINGLE if shared else pycolmap.CameraMode.PER_IMAGE
     pycolmap.extract_features(db, image_dir, image_names=names, camera_mode=mode,
                               reader_options=reader, extraction_options=opts,
                               device=pycolmap.Device.cpu)
 
 
-def match(views: list[View], names: list[str], db: Path, exhaustive_max: int, neighbours: int):
+def _verification(seed: int):
+    """Two-view geometry options with a fixed RANSAC seed (deterministic matching)."""
+    pycolmap = _quiet_pycolmap()
+    opts = pycolmap.TwoViewGeometryOptions()
+    opts.ransac.random_seed = seed
+    return opts
+
+
+def match(views: list[View], names: list[str], db: Path, exhaustive_max: int, neighbours: int,
+          seed: int = 0):
     """Exhaustive matching for small sets, else the known-pose neighbour pairs."""
     pycolmap = _quiet_pycolmap()
     if len(views) <= exhaustive_max:
-        pycolmap.match_exhaustive(db, device=pycolmap.Device.cpu)
+        pycolmap.match_exhaustive(db, verification_options=_verification(seed),
+                                  device=pycolmap.Device.cpu)
         return
     pairs = pose_neighbours([v.camera for v in views], neighbours)
     pair_file = db.parent / "pairs.txt"
     pair_file.write_text("".join(f"{names[i]} {names[j]}\n" for i, j in pairs))
     pycolmap.match_image_pairs(db, pairing_options=pycolmap.ImportedPairingOptions(
-        match_list_path=str(pair_file)), device=pycolmap.Device.cpu)
+        match_list_path=str(pair_file)), verification_options=_verification(seed),
+        device=pycolmap.Device.cpu)
 
 
 def known_pose_reconstruction(views: list[View], names: list[str], db: Path):
@@ -120,21 +132,27 @@ def known_pose_reconstruction(views: list[View], names: list[str], db: Path):
 
 
 def reconstruct_sparse(views: list[View], out_dir: Path, max_features: int,
-                       exhaustive_max: int, neighbours: int, scratch: Path) -> SparseModel:
-    """Run the whole sparse stage; writes the COLMAP model (binary) into `out_dir`."""
+                       exhaustive_max: int, neighbours: int, scratch: Path,
+                       seed: int = 0) -> SparseModel:
+    """Run the whole sparse stage; writes the COLMAP model (binary) into `out_dir`.
+
+    RANSAC and triangulation are seeded (`seed`) so that the same input gives the same model.
+    """
     pycolmap = _quiet_pycolmap()
+    pycolmap.set_random_seed(seed)
     if len(views) < 2:
         raise UgnaError(f"sparse reconstruction needs at least 2 training frames, got {len(views)}")
     shutil.rmtree(scratch, ignore_errors=True)
     image_dir, db = scratch / "images", scratch / "database.db"
     names = write_images(views, image_dir)
     extract(views, names, db, image_dir, max_features)
-    match(views, names, db, exhaustive_max, neighbours)
+    match(views, names, db, exhaustive_max, neighbours, seed)
     rec = known_pose_reconstruction(views, names, db)
     shutil.rmtree(out_dir, ignore_errors=True)
     out_dir.mkdir(parents=True)
-    rec = pycolmap.triangulate_points(rec, db, image_dir, out_dir,
-                                      options=pycolmap.IncrementalPipelineOptions(),
+    options = pycolmap.IncrementalPipelineOptions()
+    options.random_seed = seed
+    rec = pycolmap.triangulate_points(rec, db, image_dir, out_dir, options=options,
                                       refine_intrinsics=False)
     rec.write(out_dir)
     model = SparseModel.from_reconstruction(rec)

@@ -88,23 +88,23 @@ class NerfConfig:
 
     def validate(self) -> None:
         """Cross-field checks, with what to change."""
-        _check(self.depth >= 2 and self.width >= 8, "depth must be >= 2 and width >= 8")
-        _check(self.pos_freqs >= 0 and self.dir_freqs >= 0, "encoding frequencies must be >= 0")
-        _check(self.coarse_samples >= 2 and self.fine_samples >= 0,
+        check(self.depth >= 2 and self.width >= 8, "depth must be >= 2 and width >= 8")
+        check(self.pos_freqs >= 0 and self.dir_freqs >= 0, "encoding frequencies must be >= 0")
+        check(self.coarse_samples >= 2 and self.fine_samples >= 0,
                "need coarse_samples >= 2 and fine_samples >= 0")
-        _check(self.near >= 0 and self.far >= 0, "near and far must be >= 0 (0 = from the data)")
-        _check(not (self.near and self.far) or self.near < self.far, "near must be below far")
-        _check(0 < self.near_rel < self.far_rel, "need 0 < near_rel < far_rel")
-        _check(self.iterations >= 1 and self.batch_rays >= 1, "iterations and batch_rays >= 1")
-        _check(self.lr > 0 and self.lr_final > 0, "learning rates must be > 0")
-        _check(0 < self.train_scale <= 1, "train_scale must be in (0, 1]")
-        _check(self.threads >= 1, "threads must be >= 1")
-        _check(self.grid_resolution >= 8, "grid_resolution must be >= 8")
-        _check(self.grid_every >= 1 and self.grid_warmup >= 0, "grid_every >= 1, grid_warmup >= 0")
-        _check(0 < self.grid_threshold < 1, "grid_threshold must be in (0, 1)")
-        _check(self.chunk_rays >= 1, "chunk_rays must be >= 1")
+        check(self.near >= 0 and self.far >= 0, "near and far must be >= 0 (0 = from the data)")
+        check(not (self.near and self.far) or self.near < self.far, "near must be below far")
+        check(0 < self.near_rel < self.far_rel, "need 0 < near_rel < far_rel")
+        check(self.iterations >= 1 and self.batch_rays >= 1, "iterations and batch_rays >= 1")
+        check(self.lr > 0 and self.lr_final > 0, "learning rates must be > 0")
+        check(0 < self.train_scale <= 1, "train_scale must be in (0, 1]")
+        check(self.threads >= 1, "threads must be >= 1")
+        check(self.grid_resolution >= 8, "grid_resolution must be >= 8")
+        check(self.grid_every >= 1 and self.grid_warmup >= 0, "grid_every >= 1, grid_warmup >= 0")
+        check(0 < self.grid_threshold < 1, "grid_threshold must be in (0, 1)")
+        check(self.chunk_rays >= 1, "chunk_rays must be >= 1")
 
 
-def _check(ok: bool, message: str) -> None:
+def check(ok: bool, message: str) -> None:
     if not ok:
         raise UgnaError(f"NeRF config: {message}")

@@ -61,5 +61,6 @@ class SceneModel(nn.Module):
     @torch.no_grad()
     def coarse_density(self, x: torch.Tensor, bf16: bool) -> torch.Tensor:
         """Coarse density at points [P, 3] -> [P] (for the occupancy grid)."""
+        x_enc = self.encode_points(x)
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-            return self.coarse.density(self.encode_points(x))
+            return self.coarse.density(x_enc.to(torch.bfloat16) if bf16 else x_enc)

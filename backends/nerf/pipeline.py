@@ -78,7 +78,7 @@ def _evaluate(model: SceneModel, net, origins, dirs, t, d_enc, settings: PassSet
     """Packed network outputs [R, N, C] at depths t [R, N]; skipped samples are all zeros
     (density 0). Returns (outputs, number of samples evaluated)."""
     pts = points_at_depth(origins, dirs, t)  # [R, N, 3]
-    use_grid = settings.fast and model.grid is not None
+    use_grid = settings.fast and model.grid is not None and bool(model.grid.active)
     keep = model.grid.occupied(pts) if use_grid else None  # [R, N] bool
     channels = 9 if settings.transient else 4
     if keep is None:
@@ -97,13 +97,17 @@ def _evaluate(model: SceneModel, net, origins, dirs, t, d_enc, settings: PassSet
 
 
 def _run(model, net, pts, d_enc, app, transient, settings: PassSettings, generator) -> torch.Tensor:
-    """One network on flat points [P, 3] -> [P, C] float32."""
+    """One network on flat points [P, 3] -> [P, C] float32. On the fast path the encodings are
+    cast to bf16 once, so that every concatenation inside the MLP stays in bf16."""
     if pts.shape[0] == 0:
         return torch.zeros(0, 9 if settings.transient else 4)
     noise = settings.density_noise if generator is not None else 0.0
-    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=settings.fast and settings.bf16):
-        return net(model.encode_points(pts), d_enc, app, transient, noise, generator,
-                   with_transient=settings.transient).float()
+    bf16 = settings.fast and settings.bf16
+    dtype = torch.bfloat16 if bf16 else torch.float32
+    cast = lambda x: None if x is None else x.to(dtype)  # noqa: E731
+    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+        return net(cast(model.encode_points(pts)), cast(d_enc), cast(app), cast(transient), noise,
+                   generator, with_transient=settings.transient).float()
 
 
 @torch.no_grad()

@@ -1,11 +1,16 @@
 # Presets of the `points` renderer: overrides of PointsConfig (backends/mesh/config.py).
-# `default` is the dataclass defaults. `tiny`: as mesh's tiny (a few seconds on the tiny world).
+# `default` is the dataclass defaults. `tiny`: as mesh's tiny (seconds on the tiny world),
+# with larger splats for the sparser cloud.
 tiny:
   sparse_max_size: 160
   max_features: 1024
-  dense_max_size: 96
+  dense_max_size: 128
   neighbours: 2
   planes: 24
   ncc_window: 5
   sweep_planes: fronto
   voxel_rel: 0.01
+  fusion: poisson
+  poisson_depth: 7
+  background: mean
+  point_size: 5.0

@@ -1,4 +1,4 @@
-"""CNN trunks that produce the feature map: ResNet-18/50 (torchvision's module names) and a small CNN.
+"""CNN trunks for the feature map: ResNet-18/50 (torchvision's module names) and a small CNN.
 
 Every trunk has the same five stages, ``stem`` (conv1, bn1, relu[, maxpool]) and ``layer1`` ..
 ``layer4``, with output strides 4 (ResNet stem) or 2 (small stem), then 4, 8, 16, 32. A trunk is

@@ -39,7 +39,7 @@ class TrunkConfig:
     stage: str = "layer3"
     """Cut the trunk after this stage (stem | layer1 | layer2 | layer3 | layer4)."""
     weights: str | None = None
-    """Local weights file (a torchvision-style state dict) loaded with torch.load(weights_only=True)."""
+    """Local weights (a torchvision-style state dict), read with torch.load(weights_only=True)."""
     train_from: str = "stem"
     """First trainable stage; earlier stages are frozen (weights and BatchNorm statistics)."""
     widths: tuple[int, ...] = (32, 64, 128, 256)
@@ -157,6 +157,9 @@ class TrainConfig:
     """Images per forward pass when embedding; CricaVPR's descriptors depend on it."""
     num_threads: int = 2
     """torch / faiss CPU threads (fixed: results depend on it)."""
+    time_limit_min: float = 0.0
+    """Stop after the epoch that passes this many minutes of training (0 = no limit); when it
+    triggers, how many epochs ran depends on the machine's speed."""
 
     def validate(self) -> None:
         _check(self.epochs >= 1, "train.epochs must be >= 1")
@@ -211,7 +214,7 @@ def resolve_config(network: str, size: str = "default", preset: str = "default",
 
 
 def _network_preset(network: str, size: str) -> tuple[dict, str]:
-    """The overrides of preset `size` in ``configs/vpr/<network>.yaml`` (``default``: may be absent)."""
+    """Overrides of preset `size` in ``configs/vpr/<network>.yaml`` (``default`` may be absent)."""
     path = config_dir() / "vpr" / f"{network}.yaml"
     presets = load_yaml(path) if path.is_file() else {}
     if size not in presets:

@@ -72,7 +72,8 @@ def recall_report(ranked: np.ndarray, pos: list[np.ndarray], groups: dict[str, n
         curve = recall_at_n(ranked[idx], sub_pos, curve_ns)
         out[name] = {"queries": int(len(idx)), "without_positive": int(np.sum(n_pos == 0)),
                      "recall": {str(n): curve[n] for n in RECALL_NS},
-                     "chance": {str(n): v for n, v in chance_recall_at_n(n_pos, n_database).items()},
+                     "chance": {str(n): v for n, v in
+                                chance_recall_at_n(n_pos, n_database).items()},
                      "curve": [curve[n] for n in curve_ns]}
     return out
 

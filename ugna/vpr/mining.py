@@ -48,7 +48,7 @@ class DescriptorCache:
 
 def nearest_positive(query: np.ndarray, database: np.ndarray,
                      pos: np.ndarray) -> tuple[int, float]:
-    """(database index, L2 distance) of the positive nearest to `query` ([D]) in descriptor space."""
+    """(database index, L2 distance) of the positive nearest to `query` [D] in descriptor space."""
     d = np.linalg.norm(database[pos].astype(np.float64) - query.astype(np.float64), axis=1)
     best = int(np.argmin(d))
     return int(pos[best]), float(d[best])

@@ -31,87 +31,29 @@ from pathlib import Path
 import faiss
 import numpy as np
 import torch
-import torch.nn.functional as F
-from torch.utils.data import DataLoader
-from tqdm import tqdm
 
-from ugna.data.frame import Frame
 from ugna.data.imageio import atomic_write_bytes
-from ugna.data.positives import Thresholds, non_negatives, positives
+from ugna.data.positives import Thresholds
 from ugna.data.store import FrameStore
 from ugna.errors import UgnaError
 from ugna.metrics import RECALL_NS
 from ugna.vpr.checkpoint import (checkpoint_path, load_checkpoint, restore_rng, rng_state,
                                  save_checkpoint)
 from ugna.vpr.config import CONFIG_FILE, RunConfig, load_run_config, save_run_config, with_data
-from ugna.vpr.data import FrameImages, ImageCache
+from ugna.vpr.data import ImageCache
+from ugna.vpr.epoch import train_epoch, validate
 from ugna.vpr.evaluate import evaluate_split, write_result
-from ugna.vpr.mining import DescriptorCache, Triplet, mine_triplets
-from ugna.vpr.model import VPRModel, build_model
+from ugna.vpr.hooks import EpochHooks, TrainContext, TrainingSets, real_training_sets
+from ugna.vpr.model import build_model
+
+__all__ = ["EpochHooks", "TrainContext", "TrainingSets", "real_training_sets", "EarlyStopping",
+           "start_run", "resume_run", "set_determinism"]
 
 METRICS_JSONL = "metrics.jsonl"
 METRICS_CSV = "metrics.csv"
 COLUMNS = ("epoch", "loss", "triplets", "active_queries", "queries", "database", "lr",
            *(f"val_recall@{n}" for n in RECALL_NS), "best_val_recall@1", "time_s")
 """Column order of metrics.csv (fields a paradigm adds follow)."""
-
-
-@dataclass
-class TrainingSets:
-    """The frames one epoch trains on: queries and the database they are matched against."""
-
-    queries: list[Frame]
-    database: list[Frame]
-
-
-def real_training_sets(store: FrameStore) -> TrainingSets:
-    """The real train-split queries and database (the regular organisation, nothing synthetic)."""
-    return TrainingSets(store.frames(split="train", role="query", synthetic=False),
-                        store.frames(split="train", role="database", synthetic=False))
-
-
-class EpochHooks:
-    """What a training paradigm may change in the loop; every method has a no-op default.
-
-    A paradigm (`ugna.paradigms`) subclasses this; the loop calls `before_training` once (not
-    again on resume), `training_sets` at the start of every epoch, `after_batch` after every
-    optimiser step and `after_epoch` after validation. State a paradigm keeps between epochs
-    goes through `state_dict` / `load_state_dict` (plain data and tensors) into checkpoints.
-    """
-
-    def before_training(self, ctx: "TrainContext") -> None:
-        """Once, before epoch 1 (e.g. render augmentations into the store)."""
-
-    def training_sets(self, ctx: "TrainContext") -> TrainingSets:
-        """The queries and database of the coming epoch."""
-        return real_training_sets(ctx.store)
-
-    def after_batch(self, ctx: "TrainContext", epoch: int, step: int) -> None:
-        """After each optimiser step."""
-
-    def after_epoch(self, ctx: "TrainContext", epoch: int, record: dict) -> None:
-        """After an epoch's validation, before its checkpoint (e.g. find failures, render)."""
-
-    def state_dict(self) -> dict:
-        return {}
-
-    def load_state_dict(self, state: dict) -> None:
-        """Restore what `state_dict` returned."""
-
-
-@dataclass
-class TrainContext:
-    """Everything the loop and a paradigm's hooks share during one run."""
-
-    cfg: RunConfig
-    run_dir: Path
-    store: FrameStore
-    model: VPRModel
-    thresholds: Thresholds
-    images: ImageCache
-    rng: np.random.Generator
-    shuffle: torch.Generator
-    progress: bool = True
 
 
 @dataclass
@@ -153,6 +95,8 @@ class LoopState:
     epoch: int = 0
     history: list[dict] = field(default_factory=list)
     finished: bool = False
+    stop_reason: str = ""
+    """epochs | early_stop | time_limit, once finished."""
 
 
 def set_determinism(seed: int, threads: int) -> None:
@@ -184,92 +128,6 @@ def make_loop_state(ctx: TrainContext) -> LoopState:
     return LoopState(optimizer, scheduler, EarlyStopping(t.patience))
 
 
-# -- one epoch ---------------------------------------------------------------------------------
-
-def triplet_loss(desc: torch.Tensor, batch: list[Triplet], n_queries: int,
-                 db_slot: dict[int, int], margin: float) -> tuple[torch.Tensor, int]:
-    """Mean triplet margin loss over every (query, positive, negative) of `batch`.
-
-    `desc`: [n_queries + n_db, D], the batch's queries first (in `batch` order), then its
-    database frames at the rows `db_slot` maps database indices to.
-    """
-    anchor, pos, neg = [], [], []
-    for row, t in enumerate(batch):
-        for n in t.negatives:
-            anchor.append(row)
-            pos.append(n_queries + db_slot[t.positive])
-            neg.append(n_queries + db_slot[int(n)])
-    a, p, n = (torch.tensor(i, dtype=torch.long) for i in (anchor, pos, neg))
-    return F.triplet_margin_loss(desc[a], desc[p], desc[n], margin=margin), len(anchor)
-
-
-def train_step(ctx: TrainContext, optimizer: torch.optim.Optimizer, batch: list[Triplet],
-               queries: FrameImages, database: FrameImages) -> tuple[float, int]:
-    """One optimiser step on a batch of triplets; each image is embedded once."""
-    db_ids = sorted({t.positive for t in batch} | {int(n) for t in batch for n in t.negatives})
-    images = torch.cat([queries.batch([t.query for t in batch]), database.batch(db_ids)])
-    ctx.model.train()
-    desc = ctx.model(images)
-    loss, n = triplet_loss(desc, batch, len(batch), {d: i for i, d in enumerate(db_ids)},
-                           ctx.cfg.train.margin)
-    optimizer.zero_grad(set_to_none=True)
-    loss.backward()
-    optimizer.step()
-    return float(loss.detach()), n
-
-
-def epoch_queries(ctx: TrainContext, n_queries: int) -> np.ndarray:
-    """Indices of the queries this epoch trains on (a seeded subset if queries_per_epoch)."""
-    k = ctx.cfg.train.queries_per_epoch
-    if 0 < k < n_queries:
-        return np.sort(ctx.rng.choice(n_queries, size=k, replace=False))
-    return np.arange(n_queries)
-
-
-def mine_epoch(ctx: TrainContext, sets: TrainingSets,
-               database: FrameImages) -> tuple[list[Triplet], int]:
-    """(triplets of this epoch, number of queries considered), from a fresh descriptor cache."""
-    chosen = epoch_queries(ctx, len(sets.queries))
-    q_frames = [sets.queries[i] for i in chosen]
-    cache = DescriptorCache.refresh(ctx.model, FrameImages(q_frames, ctx.images), database,
-                                    ctx.cfg.train.eval_batch)
-    t = ctx.cfg.train
-    triplets = mine_triplets(cache, positives(q_frames, sets.database, ctx.thresholds),
-                             non_negatives(q_frames, sets.database, ctx.thresholds),
-                             t.negatives, t.margin)
-    remap = [Triplet(int(chosen[tr.query]), tr.positive, tr.negatives) for tr in triplets]
-    return remap, len(chosen)
-
-
-def train_epoch(ctx: TrainContext, hooks: EpochHooks, state: LoopState, epoch: int) -> dict:
-    """Mine, then train one epoch; returns the epoch's training statistics."""
-    sets = hooks.training_sets(ctx)
-    queries, database = FrameImages(sets.queries, ctx.images), FrameImages(sets.database, ctx.images)
-    triplets, considered = mine_epoch(ctx, sets, database)
-    loader = DataLoader(range(len(triplets)), batch_size=ctx.cfg.train.batch_queries,
-                        shuffle=True, generator=ctx.shuffle, num_workers=0)
-    bar = tqdm(total=len(loader), desc=f"epoch {epoch}/{ctx.cfg.train.epochs}", unit="batch",
-               disable=not ctx.progress)
-    losses, weights = [], []
-    for step, idx in enumerate(loader):
-        loss, n = train_step(ctx, state.optimizer, [triplets[int(i)] for i in idx], queries, database)
-        losses.append(loss)
-        weights.append(n)
-        bar.update(1)
-        bar.set_postfix(loss=f"{loss:.4f}")
-        hooks.after_batch(ctx, epoch, step)
-    bar.close()
-    mean = float(np.average(losses, weights=weights)) if losses else 0.0
-    return {"loss": mean, "triplets": int(sum(weights)), "active_queries": len(triplets),
-            "queries": considered, "database": len(sets.database)}
-
-
-def validate(ctx: TrainContext) -> dict:
-    """Validation Recall@N (val split) as flat ``val_recall@N`` fields."""
-    result = evaluate_split(ctx.model, ctx.store, "val", ctx.cfg.train.eval_batch, ctx.images)
-    return {f"val_recall@{n}": result["groups"]["all"]["recall"][str(n)] for n in RECALL_NS}
-
-
 # -- metrics files and checkpoints -------------------------------------------------------------
 
 def write_metrics(run_dir: Path, history: list[dict]) -> None:
@@ -289,6 +147,7 @@ def save_last(ctx: TrainContext, hooks: EpochHooks, state: LoopState) -> None:
                     model=ctx.model.state_dict(), optimizer=state.optimizer.state_dict(),
                     scheduler=state.scheduler.state_dict(), early=state.early.state_dict(),
                     history=state.history, hooks=hooks.state_dict(), finished=state.finished,
+                    stop_reason=state.stop_reason,
                     rng=rng_state(ctx.shuffle, ctx.rng))
 
 
@@ -299,7 +158,7 @@ def load_last(ctx: TrainContext, hooks: EpochHooks, state: LoopState) -> None:
     state.scheduler.load_state_dict(ckpt["scheduler"])
     state.early.load_state_dict(ckpt["early"])
     state.epoch, state.history = int(ckpt["epoch"]), list(ckpt["history"])
-    state.finished = bool(ckpt["finished"])
+    state.finished, state.stop_reason = bool(ckpt["finished"]), str(ckpt["stop_reason"])
     hooks.load_state_dict(ckpt["hooks"])
     restore_rng(ckpt["rng"], ctx.shuffle, ctx.rng)
 
@@ -326,23 +185,36 @@ def end_of_epoch(ctx: TrainContext, hooks: EpochHooks, state: LoopState, record:
     save_last(ctx, hooks, state)
 
 
+def stop_reason(cfg: RunConfig, state: LoopState) -> str:
+    """Why training must stop now ('' = go on): epoch limit, early stopping or time limit."""
+    if state.epoch >= cfg.train.epochs:
+        return "epochs"
+    if state.early.stop:
+        return "early_stop"
+    minutes = sum(r.get("time_s") or 0.0 for r in state.history) / 60
+    if cfg.train.time_limit_min > 0 and minutes >= cfg.train.time_limit_min:
+        return "time_limit"
+    return ""
+
+
 def train_loop(ctx: TrainContext, hooks: EpochHooks, state: LoopState) -> None:
-    """Epochs from ``state.epoch + 1`` until the epoch limit or early stopping."""
+    """Epochs from ``state.epoch + 1`` until the epoch limit, early stopping or the time limit."""
     if not state.history:  # epoch 0: the untrained network
         t0 = time.perf_counter()
         hooks.before_training(ctx)
-        end_of_epoch(ctx, hooks, state, {"epoch": 0, "lr": state.optimizer.param_groups[0]["lr"]}, t0)
-    while state.epoch < ctx.cfg.train.epochs and not state.early.stop:
+        record = {"epoch": 0, "lr": state.optimizer.param_groups[0]["lr"]}
+        end_of_epoch(ctx, hooks, state, record, t0)
+    while not (reason := stop_reason(ctx.cfg, state)):
         t0 = time.perf_counter()
         state.epoch += 1
         record = {"epoch": state.epoch, "lr": state.optimizer.param_groups[0]["lr"]}
-        record.update(train_epoch(ctx, hooks, state, state.epoch))
+        record.update(train_epoch(ctx, hooks, state.optimizer, state.epoch))
         end_of_epoch(ctx, hooks, state, record, t0)
         if ctx.progress:
             print(f"epoch {state.epoch}: loss {record['loss']:.4f}, val R@1 "
                   f"{record['val_recall@1']:.1f} (best {state.early.best:.1f} at epoch "
                   f"{state.early.best_epoch})", flush=True)
-    state.finished = True
+    state.finished, state.stop_reason = True, reason
     save_last(ctx, hooks, state)
 
 
@@ -352,6 +224,7 @@ def final_evaluation(ctx: TrainContext, state: LoopState, split: str = "test") -
     ctx.model.load_state_dict(best["model"])
     result = evaluate_split(ctx.model, ctx.store, split, ctx.cfg.train.eval_batch, ctx.images)
     result.update(run_summary(ctx.cfg, state.history, int(best["epoch"]), "best"))
+    result["stop_reason"] = state.stop_reason
     write_result(result, ctx.run_dir)
     return result
 

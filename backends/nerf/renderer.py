@@ -1,0 +1,240 @@
+"""`NerfRendererBase`: the `Renderer` that `nerf-o` and `nerf-h` both are.
+
+One NeRF per scene of the dataset (`Frame.scene`; the embedded world's streets lie 1 km
+apart, Cambridge's scenes are separate captures), each in its own normalised coordinates
+(`scene.SceneFrame`). A camera is rendered by the scene whose training camera centres are
+nearest to it. Fitting writes resumable checkpoints to ``WORKDIR/checkpoints/`` and removes
+them once every scene is done; a killed fit started again with the same data and config
+resumes where it stopped.
+
+Saved state: ``nerf.json`` (schema version, config, per-scene normalisation and training
+camera centres, fit statistics; plain JSON) and ``nerf.pt`` (per-scene tensors, loaded with
+``weights_only=True``). This module imports torch only inside methods, so that listing the
+renderers stays fast; subclasses provide the spec and the recipe hooks.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+import shutil
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from ugna.cameras import Camera
+from ugna.errors import UgnaError
+from ugna.render import Appearance, FitReport, Renderer, RenderOutput
+
+STATE_JSON = "nerf.json"
+STATE_PT = "nerf.pt"
+SCHEMA_VERSION = 1
+CHECKPOINTS = "checkpoints"
+
+
+@dataclass
+class FittedScene:
+    """One scene's fitted NeRF and what is needed to pick it for a camera."""
+
+    name: str
+    model: Any  # SceneModel
+    centres: np.ndarray  # [C, 3] world positions of its training cameras
+    stats: dict
+
+
+class NerfRendererBase(Renderer):
+    """Shared fit / render / save / load; subclasses set `spec` and the recipe hooks."""
+
+    def __init__(self, config=None):
+        super().__init__(config)
+        self._scenes: dict[str, FittedScene] = {}
+
+    # -- recipe hooks ---------------------------------------------------------------------
+    def histogram_spec(self):
+        """`model.HistogramSpec` for NeRF-H's codes, or None (NeRF-O)."""
+        return None
+
+    def recipe(self):
+        """`train.Recipe`: the loss and its constants."""
+        from backends.nerf.train import Recipe
+
+        return Recipe()
+
+    # -- fitting --------------------------------------------------------------------------
+    def fit(self, frames: Sequence, store, workdir: Path, progress: bool = True) -> FitReport:
+        from backends.nerf.runtime import torch_runtime
+        from backends.nerf.scene import load_points
+
+        t0 = time.perf_counter()
+        groups = _group_by_scene(frames)
+        if not groups:
+            raise UgnaError(f"{self.spec.name}: no frames to fit")
+        points = load_points(store.root)
+        total = sum(len(g) for g in groups.values())
+        ckpt_dir = Path(workdir) / CHECKPOINTS
+        self._scenes = {}
+        with torch_runtime(self.config.threads):
+            for name, group in groups.items():
+                budget = self.config.max_seconds * len(group) / total
+                self._scenes[name] = self._fit_scene(name, group, store, points, ckpt_dir,
+                                                     budget, progress)
+        shutil.rmtree(ckpt_dir, ignore_errors=True)
+        details = {name: s.stats for name, s in self._scenes.items()}
+        return FitReport(time.perf_counter() - t0, frames=total, details={"scenes": details})
+
+    def _fit_scene(self, name: str, group: list, store, points, ckpt_dir: Path, budget: float,
+                   progress: bool) -> FittedScene:
+        import torch
+
+        from backends.nerf.runtime import scene_seed
+        from backends.nerf.scene import frame_bounds, scene_frame
+        from backends.nerf.train import seeded_model, train_scene, training_rays
+
+        cfg = self.config
+        cams = [f.camera for f in group]
+        frame = scene_frame(cams, cfg, points, frame_bounds(store.meta, group))
+        seed = scene_seed(cfg.seed, name)
+        model = seeded_model(lambda: self._new_model(frame), seed)
+        generator = torch.Generator().manual_seed(seed)
+        rays = training_rays(cams, [store.image(f) for f in group], frame, cfg.train_scale,
+                             self._bins())
+        ckpt = ckpt_dir / f"{_slug(name)}.pt"
+        stats = train_scene(model, rays, cfg, self.recipe(), generator, ckpt,
+                            self._signature(name, group), budget, progress,
+                            desc=f"{self.spec.name} {name}")
+        self.finish_scene(model, rays)
+        info = {**asdict(stats), "frames": len(group), "rays": rays.count,
+                "normalisation": frame.source, "near": frame.near / frame.scale,
+                "far": frame.far / frame.scale}
+        return FittedScene(name, model, np.stack([c.center for c in cams]), info)
+
+    def finish_scene(self, model, rays) -> None:
+        """Hook after a scene's training (NeRF-H: embedding infill and mean appearance)."""
+
+    def _bins(self) -> int:
+        spec = self.histogram_spec()
+        return spec.bins if spec is not None else 10
+
+    def _new_model(self, frame):
+        from backends.nerf.model import SceneModel
+
+        return SceneModel(self.config, frame, self.histogram_spec())
+
+    def _signature(self, name: str, group: list) -> str:
+        from ugna.presets import config_to_plain
+
+        doc = {"renderer": self.spec.name, "config": config_to_plain(self.config), "scene": name,
+               "frames": [[f.name, f.camera.to_dict()] for f in group]}
+        return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
+
+    # -- rendering ------------------------------------------------------------------------
+    def render(self, cameras: Sequence[Camera], appearance: Appearance | None = None) -> RenderOutput:
+        from backends.nerf.runtime import torch_runtime
+
+        if not self._scenes:
+            raise UgnaError(f"{self.spec.name} renderer is not fitted: call fit() or load()")
+        cams = list(cameras)
+        if not cams:
+            raise UgnaError("render: no cameras given")
+        h, w = cams[0].height, cams[0].width
+        if any((c.height, c.width) != (h, w) for c in cams):
+            raise UgnaError("render: all cameras of one call must share one image size")
+        rgb = np.zeros((len(cams), h, w, 3), np.uint8)
+        depth = np.zeros((len(cams), h, w), np.float32)
+        with torch_runtime(self.config.threads):
+            for i, cam in enumerate(cams):
+                rgb[i], depth[i] = self._render_camera(self._scene_for(cam), cam, appearance)
+        return RenderOutput(rgb=rgb, depth=depth)
+
+    def _render_camera(self, scene: FittedScene, cam: Camera, appearance) -> tuple[np.ndarray, np.ndarray]:
+        from backends.nerf.pipeline import render_image_rays
+        from backends.nerf.rays import camera_rays
+        from backends.nerf.train import pass_settings
+
+        model = scene.model
+        origins, dirs = camera_rays(cam, model.frame)
+        settings = pass_settings(self.config, model, self.recipe(), training=False)
+        rgb, depth = render_image_rays(model, origins, dirs, settings, self.config.chunk_rays,
+                                       self.appearance_code(model, appearance))
+        image = (rgb.numpy() * 255.0 + 0.5).astype(np.uint8).reshape(cam.height, cam.width, 3)
+        z = (depth.numpy() / model.frame.scale).astype(np.float32).reshape(cam.height, cam.width)
+        return image, z
+
+    def appearance_code(self, model, appearance: Appearance | None):
+        """The appearance code [A] to render with, or None (NeRF-O has none)."""
+        return None
+
+    def _scene_for(self, cam: Camera) -> FittedScene:
+        best, best_d = None, np.inf
+        for scene in self._scenes.values():
+            d = float(np.min(np.linalg.norm(scene.centres - cam.center, axis=1)))
+            if d < best_d:
+                best, best_d = scene, d
+        return best
+
+    # -- persistence ----------------------------------------------------------------------
+    def save(self, path: Path) -> None:
+        import io
+
+        import torch
+
+        from ugna.data.imageio import atomic_write_bytes
+        from ugna.presets import config_to_plain
+
+        if not self._scenes:
+            raise UgnaError(f"{self.spec.name} renderer is not fitted: nothing to save")
+        path = Path(path)
+        buf = io.BytesIO()
+        torch.save({name: s.model.state_dict() for name, s in self._scenes.items()}, buf)
+        atomic_write_bytes(path / STATE_PT, buf.getvalue())
+        doc = {"schema_version": SCHEMA_VERSION, "renderer": self.spec.name,
+               "config": config_to_plain(self.config),
+               "scenes": [{"name": s.name, "frame": s.model.frame.to_dict(),
+                           "centres": s.centres.tolist(), "stats": s.stats}
+                          for s in self._scenes.values()]}
+        atomic_write_bytes(path / STATE_JSON, json.dumps(doc, indent=1).encode())
+
+    @classmethod
+    def load(cls, path: Path) -> "NerfRendererBase":
+        import torch
+
+        from backends.nerf.scene import SceneFrame
+        from backends.nerf.train import seeded_model
+        from ugna.presets import build_config
+
+        path = Path(path)
+        doc = _read_state(path, cls.spec.name)
+        self = cls(build_config(cls.spec.config, doc["config"], source=str(path / STATE_JSON)))
+        tensors = torch.load(path / STATE_PT, map_location="cpu", weights_only=True)
+        for item in doc["scenes"]:
+            frame = SceneFrame.from_dict(item["frame"])
+            model = seeded_model(lambda: self._new_model(frame), 0)
+            model.load_state_dict(tensors[item["name"]])
+            self._scenes[item["name"]] = FittedScene(item["name"], model,
+                                                     np.asarray(item["centres"]), item["stats"])
+        return self
+
+
+def _read_state(path: Path, name: str) -> dict:
+    p = path / STATE_JSON
+    if not p.is_file() or not (path / STATE_PT).is_file():
+        raise UgnaError(f"{path}: no {STATE_JSON} / {STATE_PT}; not a saved {name} renderer")
+    doc = json.loads(p.read_text())
+    if doc.get("schema_version") != SCHEMA_VERSION or doc.get("renderer") != name:
+        raise UgnaError(f"{p}: saved by {doc.get('renderer')!r} schema "
+                        f"{doc.get('schema_version')!r}; expected {name!r} schema {SCHEMA_VERSION}")
+    return doc
+
+
+def _group_by_scene(frames: Sequence) -> dict[str, list]:
+    groups: dict[str, list] = {}
+    for f in frames:
+        groups.setdefault(f.scene, []).append(f)
+    return groups
+
+
+def _slug(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name) or "scene"

@@ -1,0 +1,101 @@
+"""`nerf-h`: DFNet's histogram-assisted NeRF-W ("NeRF-Hist", Chen et al., ECCV 2022), which
+handles lighting that changes between capture sessions.
+
+Recipe (see ``../shared/REFERENCE-NOTES.md``): the coarse network is a static NeRF; the fine
+network's colour branch also takes a 50-d appearance code, and a transient head on
+[trunk feature, 20-d transient code] gives transient density, colour and uncertainty beta
+(beta_min added after compositing). Both codes come from the image's 10-bin luminance
+histogram (rounded integer percentages, each indexing shared ``Embedding(1000, 5)`` and
+``Embedding(1000, 2)`` tables; `backends.nerf.appearance`). Loss: NeRF-W's
+``0.5 MSE(coarse) + mean(|c - c_hat|^2 / 2 beta^2) + 3 + mean(log beta) + 0.01 mean(sigma_t)``.
+
+`render(cameras, appearance)`: the appearance code comes from the histogram of
+``appearance.image`` (in the UGNA loop: the failing query image, so the synthetic view has
+its lighting); without an image, the mean code of the training frames. **Renders are the
+static scene** — the static field with that appearance code, no transient head — because
+they are used as augmentation; DFNet's released renderer returns the static + transient
+composite at test time. Depth is the static field's z-depth.
+
+Presets (``configs/renderers/nerf-h.yaml``): ``paper`` = DFNet's sizes (8 x 128, 64 + 64
+samples, 1536 rays, Adam 5e-4); ``default`` = the CPU size; ``tiny`` for the tests.
+Addition to DFNet, stated in `backends.nerf.appearance`: unused embedding rows are filled by
+interpolation after training, so that unseen histogram values map to known appearances.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from backends.nerf.config import NerfConfig, check
+from backends.nerf.renderer import NerfRendererBase
+from ugna.render import Appearance, RendererSpec
+
+
+@dataclass(frozen=True)
+class NerfHConfig(NerfConfig):
+    """`NerfConfig` plus DFNet's histogram codes and NeRF-W's transient head and loss."""
+
+    histogram_bins: int = 10
+    """Luminance histogram bins (DFNet: 10)."""
+    vocab: int = 1000
+    """Rows of each embedding table, indexed by a bin's percentage (DFNet: 1000)."""
+    app_per_bin: int = 5
+    """Appearance code width per bin (DFNet: 5 -> 50-d)."""
+    transient_per_bin: int = 2
+    """Transient code width per bin (DFNet: 2 -> 20-d)."""
+    transient_depth: int = 4
+    """Layers of the transient head (DFNet: 4)."""
+    transient_width: int = 64
+    """Width of the transient head (DFNet: 64)."""
+    beta_min: float = 0.1
+    """Minimum uncertainty, added after compositing beta (NeRF-W: 0.1)."""
+    transient_weight: float = 0.01
+    """Weight of the mean transient density in the loss (NeRF-W lambda_u: 0.01)."""
+
+    def validate(self) -> None:
+        super().validate()
+        check(self.histogram_bins >= 1 and self.vocab > 100,
+               "histogram_bins must be >= 1 and vocab > 100 (percentages index the tables)")
+        check(self.app_per_bin >= 1 and self.transient_per_bin >= 1, "code widths must be >= 1")
+        check(self.transient_depth >= 1 and self.transient_width >= 4, "transient head too small")
+        check(self.beta_min > 0, "beta_min must be > 0")
+
+
+class NerfHRenderer(NerfRendererBase):
+    spec = RendererSpec(
+        name="nerf-h",
+        description="DFNet's histogram-assisted NeRF-W: appearance from the image's luminance "
+                    "histogram, transient head; renders the static scene; CPU-sized default",
+        config=NerfHConfig, requires=("torch",), depth=True, appearance=True)
+
+    def histogram_spec(self):
+        from backends.nerf.model import HistogramSpec
+
+        c = self.config
+        return HistogramSpec(c.histogram_bins, c.vocab, c.app_per_bin, c.transient_per_bin,
+                             c.transient_depth, c.transient_width)
+
+    def recipe(self):
+        from backends.nerf.train import Recipe
+
+        return Recipe(nerfw=True, beta_min=self.config.beta_min,
+                      transient_weight=self.config.transient_weight)
+
+    def finish_scene(self, model, rays) -> None:
+        """Infill unused embedding rows, then store the training frames' mean appearance code."""
+        import torch
+
+        idx = model.codes.indices(rays.histograms)  # [F, bins]
+        model.codes.infill_unused(idx)
+        with torch.no_grad():
+            model.mean_app.copy_(model.codes(idx)[0].mean(dim=0))
+
+    def appearance_code(self, model, appearance: Appearance | None):
+        import torch
+
+        from backends.nerf.appearance import luminance_histogram
+
+        if appearance is None or appearance.image is None:
+            return model.mean_app
+        hist = luminance_histogram(appearance.image, self.config.histogram_bins)
+        with torch.no_grad():
+            return model.codes(model.codes.indices(hist[None]))[0][0]

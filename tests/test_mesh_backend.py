@@ -1,0 +1,204 @@
+"""The `mesh` and `points` backends on the tiny embedded world (tiny preset, seconds to fit).
+
+Shapes, determinism and the generic save/load round trip are also covered by the conformance
+suite; this file checks what is specific to reconstruction: quality above a constant image,
+depth against the world's true depth, pixel-exact camera conventions in the render path, the
+known poses kept by the sparse model, and `load` never reconstructing.
+"""
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ugna.data.store import FrameStore
+from ugna.errors import UgnaError
+from ugna.metrics import psnr
+from ugna.render import availability, create_renderer, get_renderer
+
+ROOT = Path(__file__).resolve().parents[1]
+for _name in ("mesh", "points"):
+    _ok, _why = availability(get_renderer(_name))
+    if not _ok:
+        pytest.skip(f"{_name} cannot run here: {_why}", allow_module_level=True)
+
+
+@pytest.fixture(scope="module")
+def store(tiny_world):
+    with FrameStore.open(tiny_world) as s:
+        yield s
+
+
+@pytest.fixture(scope="module")
+def world(tiny_world):
+    from ugna.data.synth import load_world
+
+    with load_world(tiny_world) as w:
+        yield w
+
+
+@pytest.fixture(scope="module", params=["mesh", "points"])
+def fitted(request, store, tmp_path_factory):
+    out = tmp_path_factory.mktemp(f"fit-{request.param}")
+    r = create_renderer(request.param, preset="tiny")
+    report = r.fit(None, store, out, progress=False)  # None: the store's real train frames
+    return r, out, report
+
+
+@pytest.fixture(scope="module")
+def aligned(store):
+    """Held-out forward-looking queries (the views a reconstruction from training can cover)."""
+    return store.frames(split="test", session="test-aligned", synthetic=False)
+
+
+def _mean_colour_image(store, shape):
+    train = [store.image(f) for f in store.frames(split="train", synthetic=False)]
+    mean = np.round(np.mean([t.reshape(-1, 3).mean(0) for t in train], axis=0)).astype(np.uint8)
+    return np.broadcast_to(mean, shape)
+
+
+def test_fit_uses_the_train_frames_of_every_scene(fitted, store):
+    r, _, report = fitted
+    train = store.frames(split="train", synthetic=False)
+    assert report.frames == len(train)
+    assert set(r.info["scenes"]) == {f.scene for f in train}
+    assert report.details["vertices"] > 0 and report.details["points"] > 0
+
+
+def test_heldout_psnr_beats_a_constant_image(fitted, store, aligned):
+    """Floor: clearly better than the best constant guess (the mean training colour)."""
+    r, _, _ = fitted
+    ours, constant = [], []
+    for f in aligned:
+        gt = store.image(f)
+        ours.append(psnr(r.render([f.camera]).rgb[0], gt))
+        constant.append(psnr(_mean_colour_image(store, gt.shape), gt))
+    assert np.mean(ours) > np.mean(constant) + 0.5, (np.mean(ours), np.mean(constant))
+
+
+def test_depth_is_positive_and_right_where_geometry_is(fitted, store, world):
+    r, _, _ = fitted
+    frame = store.frames(split="train", session="train-db", synthetic=False)[0]
+    out = r.render([frame.camera])
+    assert out.depth.dtype == np.float32 and np.all(out.depth >= 0)
+    _, true = world.render([frame.camera])
+    both = (out.depth[0] > 0) & (true[0] > 0)
+    assert both.mean() > 0.2, "almost nothing of the training view was reconstructed"
+    rel = np.abs(out.depth[0][both] - true[0][both]) / true[0][both]
+    assert np.median(rel) < 0.1
+
+
+def test_render_path_matches_camera_project(fitted, store):
+    """Vertices projected by `Camera.project` land where pyrender draws them: the rendered
+    depth at the projected pixel equals the vertex's camera z (for the unoccluded ones)."""
+    r, _, _ = fitted
+    cam = store.frames(split="train", synthetic=False)[0].camera
+    depth = r.render([cam]).depth[0]
+    pts = r.dense.points if r.spec.name == "points" else r.dense.vertices
+    uv, z = cam.project(pts)
+    u, v = np.round(uv[:, 0]).astype(int), np.round(uv[:, 1]).astype(int)
+    ok = (z > 0) & (u >= 1) & (u < cam.width - 1) & (v >= 1) & (v < cam.height - 1)
+    drawn = depth[v[ok], u[ok]]
+    front = (drawn > 0) & (np.abs(drawn - z[ok]) < 0.02 * z[ok])  # the visible ones
+    assert ok.sum() > 100 and front.mean() > 0.3, "projected geometry is not where it is drawn"
+    for du, dv in ((3, 0), (0, 3)):  # a one-pixel axis slip would move the agreement
+        shifted = depth[np.clip(v[ok] + dv, 0, cam.height - 1), np.clip(u[ok] + du, 0, cam.width - 1)]
+        assert front.mean() > (np.abs(shifted - z[ok]) < 0.02 * z[ok]).mean()
+
+
+def test_a_known_world_point_lands_at_its_pixel(fitted, store, world):
+    """A facade point of the true world, seen by a held-out camera: the reconstructed geometry
+    nearest to it projects within a few pixels of where `Camera.project` puts the point."""
+    r, _, _ = fitted
+    frame = store.frames(split="test", session="test-aligned", synthetic=False)[0]
+    cam = frame.camera
+    _, true = world.render([cam])
+    rendered = r.render([cam]).depth[0]
+    both = (true[0] > 0) & (rendered > 0)
+    v, u = np.argwhere(both)[np.argsort(true[0][both])[len(np.argwhere(both)) // 2]]
+    z = float(true[0][v, u])
+    point = cam.c2w[:3, :3] @ np.array([(u - cam.cx) / cam.fx * z, (v - cam.cy) / cam.fy * z, z]) \
+        + cam.c2w[:3, 3]
+    pts = r.dense.points if r.spec.name == "points" else r.dense.vertices
+    nearest = pts[np.argmin(np.linalg.norm(pts - point, axis=1))]
+    uv, _ = cam.project(nearest[None])
+    assert np.linalg.norm(uv[0] - [u, v]) < 4.0
+
+
+def test_sparse_model_keeps_the_known_poses(fitted, store):
+    import pycolmap
+
+    r, out, _ = fitted
+    frames = [f for f in store.frames(split="train", synthetic=False) if f.scene == list(r.info["scenes"])[0]]
+    rec = pycolmap.Reconstruction(out / "sparse" / "00")
+    assert rec.num_reg_images() == len(frames) and rec.num_points3D() > 20
+    by_name = sorted(rec.images.values(), key=lambda im: im.name)
+    for frame, im in zip(frames, by_name):  # images are written as 00000.png, 00001.png, ...
+        R, t = frame.camera.to_colmap()
+        pose = im.cam_from_world()
+        assert np.allclose(pose.rotation.matrix(), R, atol=1e-9)
+        assert np.allclose(pose.translation, t, atol=1e-9)
+
+
+def test_save_load_renders_identically_without_reconstructing(fitted, store, tmp_path, monkeypatch):
+    import backends.mesh.dense as dense
+    import backends.mesh.sparse as sparse
+
+    r, _, _ = fitted
+    r.save(tmp_path)
+    for f in ("mesh.ply", "points.ply", "reconstruction.json", "sparse/00/points3D.bin"):
+        assert (tmp_path / f).is_file(), f
+    def refuse(*a, **k):
+        raise AssertionError("load reconstructed")
+    monkeypatch.setattr(sparse, "reconstruct_sparse", refuse)
+    monkeypatch.setattr(dense, "reconstruct_dense", refuse)
+    loaded = type(r).load(tmp_path)
+    assert loaded.config == r.config
+    cams = [f.camera for f in store.frames(split="test", synthetic=False)[:3]]
+    a, b = r.render(cams), loaded.render(cams)
+    assert np.array_equal(a.rgb, b.rgb) and np.array_equal(a.depth, b.depth)
+
+
+def test_ply_round_trip_is_exact(tmp_path):
+    from backends.mesh.plyio import read_mesh_ply, read_points_ply, write_mesh_ply, write_points_ply
+
+    rng = np.random.default_rng(0)
+    v = rng.normal(size=(50, 3)).astype(np.float32)
+    f = rng.integers(0, 50, (30, 3)).astype(np.int32)
+    c = rng.integers(0, 256, (50, 3)).astype(np.uint8)
+    write_mesh_ply(tmp_path / "m.ply", v, f, c)
+    write_points_ply(tmp_path / "p.ply", v, c)
+    v2, f2, c2 = read_mesh_ply(tmp_path / "m.ply")
+    p2, pc2 = read_points_ply(tmp_path / "p.ply")
+    assert np.array_equal(v, v2) and np.array_equal(f, f2) and np.array_equal(c, c2)
+    assert np.array_equal(v, p2) and np.array_equal(c, pc2)
+    import trimesh  # other tools read the files too
+
+    assert len(trimesh.load(tmp_path / "m.ply", process=False).faces) == 30
+
+
+def test_load_of_a_wrong_directory_is_a_clear_error(tmp_path):
+    from backends.mesh import MeshRenderer
+
+    with pytest.raises(UgnaError, match="reconstruction.json"):
+        MeshRenderer.load(tmp_path)
+
+
+def test_config_rejects_bad_values_naming_the_field():
+    from backends.mesh import MeshConfig
+
+    for bad in ({"fusion": "marching"}, {"depth_method": "sift"}, {"ncc_window": 4},
+                {"voxel_rel": 0.0}, {"sweep_planes": "all"}, {"background": "white"}):
+        with pytest.raises(UgnaError, match=next(iter(bad))):
+            MeshConfig(**bad)
+
+
+def test_importing_the_backend_is_light():
+    code = ("import sys, importlib.metadata as m; "
+            "[ep.load() for ep in m.entry_points(group='ugna.renderers') if ep.name in ('mesh', 'points')]; "
+            "print(sorted(k for k in ('pycolmap', 'open3d', 'pyrender', 'cv2', 'OpenGL') if k in sys.modules))")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
+                         timeout=60)
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip() == "[]"

@@ -1,0 +1,109 @@
+"""One training epoch: mine triplets from a fresh descriptor cache, then step the optimiser.
+
+Each image of a batch is embedded once: the batch holds the triplets' queries first, then the
+sorted union of their positives and negatives (so CricaVPR's cross-image encoder attends across
+exactly these images during training; evaluation batches are ``eval_batch`` frames in store
+order). The loss is the mean triplet margin loss (L2 distances) over every (query, positive,
+negative) of the batch.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch.utils.data import DataLoader
+from tqdm import tqdm
+
+from ugna.data.positives import non_negatives, positives
+from ugna.metrics import RECALL_NS
+from ugna.vpr.data import FrameImages
+from ugna.vpr.evaluate import evaluate_split
+from ugna.vpr.hooks import EpochHooks, TrainContext, TrainingSets
+from ugna.vpr.mining import DescriptorCache, Triplet, mine_triplets
+
+
+def triplet_loss(desc: torch.Tensor, batch: list[Triplet], n_queries: int,
+                 db_slot: dict[int, int], margin: float) -> tuple[torch.Tensor, int]:
+    """Mean triplet margin loss over every (query, positive, negative) of `batch`.
+
+    `desc`: [n_queries + n_db, D], the batch's queries first (in `batch` order), then its
+    database frames at the rows `db_slot` maps database indices to.
+    """
+    anchor, pos, neg = [], [], []
+    for row, t in enumerate(batch):
+        for n in t.negatives:
+            anchor.append(row)
+            pos.append(n_queries + db_slot[t.positive])
+            neg.append(n_queries + db_slot[int(n)])
+    a, p, n = (torch.tensor(i, dtype=torch.long) for i in (anchor, pos, neg))
+    return F.triplet_margin_loss(desc[a], desc[p], desc[n], margin=margin), len(anchor)
+
+
+def train_step(ctx: TrainContext, optimizer: torch.optim.Optimizer, batch: list[Triplet],
+               queries: FrameImages, database: FrameImages) -> tuple[float, int]:
+    """One optimiser step on a batch of triplets; each image is embedded once."""
+    db_ids = sorted({t.positive for t in batch} | {int(n) for t in batch for n in t.negatives})
+    images = torch.cat([queries.batch([t.query for t in batch]), database.batch(db_ids)])
+    ctx.model.train()
+    desc = ctx.model(images)
+    loss, n = triplet_loss(desc, batch, len(batch), {d: i for i, d in enumerate(db_ids)},
+                           ctx.cfg.train.margin)
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    optimizer.step()
+    return float(loss.detach()), n
+
+
+def epoch_queries(ctx: TrainContext, n_queries: int) -> np.ndarray:
+    """Indices of the queries this epoch trains on (a seeded subset if queries_per_epoch)."""
+    k = ctx.cfg.train.queries_per_epoch
+    if 0 < k < n_queries:
+        return np.sort(ctx.rng.choice(n_queries, size=k, replace=False))
+    return np.arange(n_queries)
+
+
+def mine_epoch(ctx: TrainContext, sets: TrainingSets,
+               database: FrameImages) -> tuple[list[Triplet], int]:
+    """(triplets of this epoch, number of queries considered), from a fresh descriptor cache."""
+    chosen = epoch_queries(ctx, len(sets.queries))
+    q_frames = [sets.queries[i] for i in chosen]
+    cache = DescriptorCache.refresh(ctx.model, FrameImages(q_frames, ctx.images), database,
+                                    ctx.cfg.train.eval_batch)
+    t = ctx.cfg.train
+    triplets = mine_triplets(cache, positives(q_frames, sets.database, ctx.thresholds),
+                             non_negatives(q_frames, sets.database, ctx.thresholds),
+                             t.negatives, t.margin)
+    remap = [Triplet(int(chosen[tr.query]), tr.positive, tr.negatives) for tr in triplets]
+    return remap, len(chosen)
+
+
+def train_epoch(ctx: TrainContext, hooks: EpochHooks, optimizer: torch.optim.Optimizer,
+                epoch: int) -> dict:
+    """Mine, then train one epoch; returns the epoch's training statistics."""
+    sets = hooks.training_sets(ctx)
+    queries = FrameImages(sets.queries, ctx.images)
+    database = FrameImages(sets.database, ctx.images)
+    triplets, considered = mine_epoch(ctx, sets, database)
+    loader = DataLoader(range(len(triplets)), batch_size=ctx.cfg.train.batch_queries,
+                        shuffle=True, generator=ctx.shuffle, num_workers=0)
+    bar = tqdm(total=len(loader), desc=f"epoch {epoch}/{ctx.cfg.train.epochs}", unit="batch",
+               disable=not ctx.progress)
+    losses, weights = [], []
+    for step, idx in enumerate(loader):
+        batch = [triplets[int(i)] for i in idx]
+        loss, n = train_step(ctx, optimizer, batch, queries, database)
+        losses.append(loss)
+        weights.append(n)
+        bar.update(1)
+        bar.set_postfix(loss=f"{loss:.4f}")
+        hooks.after_batch(ctx, epoch, step)
+    bar.close()
+    mean = float(np.average(losses, weights=weights)) if losses else 0.0
+    return {"loss": mean, "triplets": int(sum(weights)), "active_queries": len(triplets),
+            "queries": considered, "database": len(sets.database)}
+
+
+def validate(ctx: TrainContext) -> dict:
+    """Validation Recall@N (val split) as flat ``val_recall@N`` fields."""
+    result = evaluate_split(ctx.model, ctx.store, "val", ctx.cfg.train.eval_batch, ctx.images)
+    return {f"val_recall@{n}": result["groups"]["all"]["recall"][str(n)] for n in RECALL_NS}

@@ -1,0 +1,80 @@
+"""The seam between the VPR epoch loop and a training paradigm.
+
+A paradigm (`ugna.paradigms`) is an `EpochHooks` strategy object: the loop (`ugna.vpr.train`)
+asks it for each epoch's `TrainingSets` and calls it before training, after every optimiser
+step and after every epoch, with the `TrainContext` that holds the store, the network, the
+thresholds, the image cache and the run's seeded generators (draw randomness only from these,
+so that resumed runs stay exact).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ugna.data.frame import Frame
+from ugna.data.positives import Thresholds
+from ugna.data.store import FrameStore
+from ugna.vpr.config import RunConfig
+from ugna.vpr.data import ImageCache
+from ugna.vpr.model import VPRModel
+
+
+@dataclass
+class TrainingSets:
+    """The frames one epoch trains on: queries and the database they are matched against."""
+
+    queries: list[Frame]
+    database: list[Frame]
+
+
+def real_training_sets(store: FrameStore) -> TrainingSets:
+    """The real train-split queries and database (the regular organisation, nothing synthetic)."""
+    return TrainingSets(store.frames(split="train", role="query", synthetic=False),
+                        store.frames(split="train", role="database", synthetic=False))
+
+
+class EpochHooks:
+    """What a training paradigm may change in the loop; every method has a no-op default.
+
+    A paradigm (`ugna.paradigms`) subclasses this; the loop calls `before_training` once (not
+    again on resume), `training_sets` at the start of every epoch, `after_batch` after every
+    optimiser step and `after_epoch` after validation. State a paradigm keeps between epochs
+    goes through `state_dict` / `load_state_dict` (plain data and tensors) into checkpoints.
+    """
+
+    def before_training(self, ctx: "TrainContext") -> None:
+        """Once, before epoch 1 (e.g. render augmentations into the store)."""
+
+    def training_sets(self, ctx: "TrainContext") -> TrainingSets:
+        """The queries and database of the coming epoch."""
+        return real_training_sets(ctx.store)
+
+    def after_batch(self, ctx: "TrainContext", epoch: int, step: int) -> None:
+        """After each optimiser step."""
+
+    def after_epoch(self, ctx: "TrainContext", epoch: int, record: dict) -> None:
+        """After an epoch's validation, before its checkpoint (e.g. find failures, render)."""
+
+    def state_dict(self) -> dict:
+        return {}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore what `state_dict` returned."""
+
+
+@dataclass
+class TrainContext:
+    """Everything the loop and a paradigm's hooks share during one run."""
+
+    cfg: RunConfig
+    run_dir: Path
+    store: FrameStore
+    model: VPRModel
+    thresholds: Thresholds
+    images: ImageCache
+    rng: np.random.Generator
+    shuffle: torch.Generator
+    progress: bool = True
