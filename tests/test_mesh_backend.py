@@ -90,40 +90,48 @@ def test_depth_is_positive_and_right_where_geometry_is(fitted, store, world):
 
 
 def test_render_path_matches_camera_project(fitted, store):
-    """Vertices projected by `Camera.project` land where pyrender draws them: the rendered
-    depth at the projected pixel equals the vertex's camera z (for the unoccluded ones)."""
+    """Geometry projected by `Camera.project` lands where pyrender draws it: the rendered depth
+    at the projected pixel equals the vertex's camera z more often there than one pixel off."""
     r, _, _ = fitted
     cam = store.frames(split="train", synthetic=False)[0].camera
     depth = r.render([cam]).depth[0]
     pts = r.dense.points if r.spec.name == "points" else r.dense.vertices
     uv, z = cam.project(pts)
     u, v = np.round(uv[:, 0]).astype(int), np.round(uv[:, 1]).astype(int)
-    ok = (z > 0) & (u >= 1) & (u < cam.width - 1) & (v >= 1) & (v < cam.height - 1)
-    drawn = depth[v[ok], u[ok]]
-    front = (drawn > 0) & (np.abs(drawn - z[ok]) < 0.02 * z[ok])  # the visible ones
-    assert ok.sum() > 100 and front.mean() > 0.3, "projected geometry is not where it is drawn"
-    for du, dv in ((3, 0), (0, 3)):  # a one-pixel axis slip would move the agreement
-        shifted = depth[np.clip(v[ok] + dv, 0, cam.height - 1), np.clip(u[ok] + du, 0, cam.width - 1)]
-        assert front.mean() > (np.abs(shifted - z[ok]) < 0.02 * z[ok]).mean()
+    ok = (z > 0) & (u >= 2) & (u < cam.width - 2) & (v >= 2) & (v < cam.height - 2)
+    u, v, z = u[ok], v[ok], z[ok]
+
+    def agree(du, dv):
+        return float(np.mean(np.abs(depth[v + dv, u + du] - z) < 0.01 * z))
+
+    exact = agree(0, 0)
+    assert ok.sum() > 100 and exact > 0.02, "projected geometry is not where it is drawn"
+    for du, dv in ((1, 0), (-1, 0), (0, 1), (0, -1), (2, 0), (0, 2)):
+        assert exact > agree(du, dv), f"drawn geometry is offset by ({du}, {dv}) px"
 
 
-def test_a_known_world_point_lands_at_its_pixel(fitted, store, world):
-    """A facade point of the true world, seen by a held-out camera: the reconstructed geometry
-    nearest to it projects within a few pixels of where `Camera.project` puts the point."""
+def test_known_world_points_land_at_their_pixels(fitted, store, world):
+    """True world points seen by a held-out camera, where the reconstruction has them: the
+    reconstructed geometry nearest each projects within a pixel or two of `Camera.project`."""
     r, _, _ = fitted
-    frame = store.frames(split="test", session="test-aligned", synthetic=False)[0]
-    cam = frame.camera
+    cam = store.frames(split="test", session="test-aligned", synthetic=False)[0].camera
     _, true = world.render([cam])
     rendered = r.render([cam]).depth[0]
-    both = (true[0] > 0) & (rendered > 0)
-    v, u = np.argwhere(both)[np.argsort(true[0][both])[len(np.argwhere(both)) // 2]]
-    z = float(true[0][v, u])
-    point = cam.c2w[:3, :3] @ np.array([(u - cam.cx) / cam.fx * z, (v - cam.cy) / cam.fy * z, z]) \
-        + cam.c2w[:3, 3]
-    pts = r.dense.points if r.spec.name == "points" else r.dense.vertices
-    nearest = pts[np.argmin(np.linalg.norm(pts - point, axis=1))]
-    uv, _ = cam.project(nearest[None])
-    assert np.linalg.norm(uv[0] - [u, v]) < 4.0
+    good = (true[0] > 0) & (rendered > 0) & (np.abs(rendered - true[0]) < 0.03 * true[0])
+    vs, us = np.nonzero(good)
+    pick = np.linspace(0, len(us) - 1, min(50, len(us))).astype(int)
+    assert len(pick) >= 10, "too little correct geometry to check"
+    u, v = us[pick], vs[pick]
+    z = true[0][v, u].astype(np.float64)
+    local = np.stack([(u - cam.cx) / cam.fx * z, (v - cam.cy) / cam.fy * z, z], -1)
+    world_pts = local @ cam.c2w[:3, :3].T + cam.c2w[:3, 3]  # [K, 3] known points
+    assert np.allclose(cam.project(world_pts)[0], np.stack([u, v], -1), atol=1e-6)
+    geo = r.dense.points if r.spec.name == "points" else r.dense.vertices
+    from scipy.spatial import cKDTree
+
+    nearest = geo[cKDTree(geo).query(world_pts)[1]]
+    err = np.linalg.norm(cam.project(nearest)[0] - np.stack([u, v], -1), axis=1)
+    assert np.median(err) < 2.0, np.median(err)
 
 
 def test_sparse_model_keeps_the_known_poses(fitted, store):

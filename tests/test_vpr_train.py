@@ -172,6 +172,15 @@ def test_time_limit_stops_after_the_epoch_that_passes_it(tiny_world, tmp_path):
     assert result["stop_reason"] == "time_limit"
 
 
+def test_an_epoch_without_violating_triplets_trains_nothing(tiny_world, tmp_path):
+    cfg = resolve_config("eigenplaces", "tiny", overrides={
+        "data": str(tiny_world), "train": {"epochs": 2, "margin": -10.0, "patience": 1}})
+    result = start_run(cfg, tmp_path / "solved", Regular(), progress=False)
+    rows = metrics(tmp_path / "solved")
+    assert [r["triplets"] for r in rows[1:]] == [0] and result["stop_reason"] == "early_stop"
+    assert rows[1]["val_recall@1"] == rows[0]["val_recall@1"]  # no step, same weights
+
+
 def test_early_stopping_counts_epochs_without_gain():
     early = EarlyStopping(patience=2)
     assert early.update(10.0, 0) and not early.update(10.0, 1) and not early.stop

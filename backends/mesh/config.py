@@ -28,6 +28,8 @@ class ReconstructionConfig:
     """Match all pairs up to this many frames; beyond it, only known-pose neighbours."""
     match_neighbours: int = 12
     """Known-pose neighbours matched per image when matching is not exhaustive."""
+    seed: int = 0
+    """Seed of pycolmap's RANSAC and triangulation (same seed, same input: same model)."""
     # -- dense depth --------------------------------------------------------------------------
     depth_method: DepthMethod = "sweep"
     """Per-view depth: plane sweep with NCC over neighbours, or rectified-pair StereoSGBM."""
@@ -36,14 +38,14 @@ class ReconstructionConfig:
     ref_stride: int = 1
     """Estimate a depth map for every n-th training frame (1 = all)."""
     neighbours: int = 4
-    """Source views per reference view (sweep: all of them; sgbm: the best one)."""
+    """Source views per reference view (sweep: all; sgbm: median over the sideways ones)."""
     ideal_angle_deg: float = 8.0
     """Preferred triangulation angle between a reference and a source view, degrees."""
     max_view_angle_deg: float = 45.0
     """Source views whose viewing direction differs more than this are not used."""
     planes: int = 64
     """Depth hypotheses of the plane sweep (uniform in inverse depth over the sparse range)."""
-    sweep_planes: SweepPlanes = "street"
+    sweep_planes: SweepPlanes = "fronto"
     """Plane families swept: fronto-parallel only, + ground, or + ground + both side facades."""
     ncc_window: int = 7
     """Side of the square NCC window (sweep), pixels."""
@@ -55,7 +57,9 @@ class ReconstructionConfig:
     """A depth must agree with at least this many other depth maps (0 = no check)."""
     consistency_tol: float = 0.02
     """Relative depth difference accepted as agreement."""
-    fill_holes_max: float = 0.0
+    ground_prior: bool = True
+    """Complete depth maps with the ground plane found in the sparse + dense points (roads)."""
+    depth_fill_max: float = 0.0
     """Inpaint depth-map holes up to this fraction of the image before fusion (0 = none)."""
     # -- fusion -------------------------------------------------------------------------------
     fusion: Fusion = "tsdf"
@@ -75,9 +79,7 @@ class ReconstructionConfig:
     # -- rendering ----------------------------------------------------------------------------
     background: Background = "black"
     """Colour where nothing was reconstructed: black or the mean training-image colour."""
-    seed: int = 0
-    """Seed of pycolmap's RANSAC and triangulation (same seed, same input: same model)."""
-    fill_holes: bool = False
+    inpaint_empty: bool = False
     """Inpaint pixels where nothing was drawn (OpenCV Telea) instead of showing the background."""
 
     def __post_init__(self) -> None:

@@ -1,4 +1,5 @@
-"""The dense stage: depth maps for the reference views, consistency filter, fusion."""
+"""The dense stage: depth maps of the reference views (plane sweep or SGBM against chosen
+neighbours), multi-view consistency filter, ground-plane completion, hole filling, fusion."""
 from __future__ import annotations
 
 import warnings
@@ -7,10 +8,11 @@ import numpy as np
 from tqdm import tqdm
 
 from backends.mesh.config import ReconstructionConfig
-from backends.mesh.depth import consistency_filter, fill_holes
+from backends.mesh.depth import backproject, consistency_filter, fill_holes
 from backends.mesh.stereo import sgbm_depth
 from backends.mesh.sweep import axis_families, fronto_family, street_axes, sweep_depth
 from backends.mesh.fusion import DenseModel, poisson_fuse, tsdf_fuse
+from backends.mesh.ground import apply_ground, ground_height
 from backends.mesh.views import View, depth_ranges, select_sources, source_scores
 
 
@@ -76,6 +78,22 @@ def consistency_partners(views: list[View], refs: list[int], sparse_xyz: np.ndar
     return out
 
 
+def with_ground(views: list[View], refs: list[int], depths: list[np.ndarray], ranges: np.ndarray,
+                sparse_xyz: np.ndarray) -> list[np.ndarray]:
+    """The depth maps completed by the planar ground prior (unchanged if no ground is found).
+
+    The ground height comes from the sparse points and the (consistency-filtered) dense points.
+    """
+    up = world_up(views)
+    dense = [backproject(views[i].camera, d)[0][::7] for i, d in zip(refs, depths)]  # thinned
+    height = ground_height(np.concatenate([sparse_xyz, *dense]), up, [v.camera for v in views],
+                           bin_size=0.01 * float(np.median(ranges[:, 2])))
+    if height is None:
+        return depths
+    return [apply_ground(d, views[i].camera, up, height, ranges[i, 1])
+            for i, d in zip(refs, depths)]
+
+
 def estimate_depths(views: list[View], sparse_xyz: np.ndarray, cfg: ReconstructionConfig,
                     progress: bool = False) -> tuple[list[int], list[np.ndarray], np.ndarray]:
     """(reference indices, filtered depth maps, per-view (near, far, median) [N, 3])."""
@@ -87,7 +105,9 @@ def estimate_depths(views: list[View], sparse_xyz: np.ndarray, cfg: Reconstructi
     partners = consistency_partners(views, refs, sparse_xyz, cfg)
     depths = consistency_filter([views[i].camera for i in refs], depths, partners,
                                 cfg.consistency_views, cfg.consistency_tol)
-    depths = [fill_holes(d, cfg.fill_holes_max) for d in depths]
+    if cfg.ground_prior:
+        depths = with_ground(views, refs, depths, ranges, sparse_xyz)
+    depths = [fill_holes(d, cfg.depth_fill_max) for d in depths]
     return refs, depths, ranges
 
 

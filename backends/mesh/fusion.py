@@ -39,7 +39,8 @@ def concat_models(models: list[DenseModel]) -> DenseModel:
     """One model holding all of `models` (e.g. one per scene)."""
     offsets = np.cumsum([0] + [len(m.vertices) for m in models[:-1]])
     return DenseModel(np.concatenate([m.vertices for m in models]).astype(np.float32),
-                      np.concatenate([m.faces + o for m, o in zip(models, offsets)]).astype(np.int32),
+                      np.concatenate([m.faces + o for m, o in zip(models, offsets)])
+                      .astype(np.int32),
                       np.concatenate([m.vertex_rgb for m in models]).astype(np.uint8),
                       np.concatenate([m.points for m in models]).astype(np.float32),
                       np.concatenate([m.point_rgb for m in models]).astype(np.uint8))

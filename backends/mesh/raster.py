@@ -18,7 +18,7 @@ NEAR_FRACTION = 1e-3
 
 
 def fill_empty(rgb: np.ndarray, depth: np.ndarray, radius: int = 3) -> np.ndarray:
-    """Inpaint rgb [H, W, 3] uint8 where depth [H, W] is 0 (nothing drawn); unchanged if all empty."""
+    """Inpaint rgb [H, W, 3] uint8 where depth [H, W] is 0 (nothing drawn); as is if all empty."""
     import cv2
 
     empty = (depth <= 0).astype(np.uint8)
@@ -32,7 +32,7 @@ class Raster:
 
     def __init__(self, positions: np.ndarray, colors: np.ndarray, faces: np.ndarray | None,
                  background: tuple[int, int, int], scale: float, point_size: float = 1.0,
-                 point_size_ref: int = 0, fill_holes: bool = False):
+                 point_size_ref: int = 0, inpaint_empty: bool = False):
         self.positions = positions  # [N, 3] float32
         self.colors = colors  # [N, 3] uint8
         self.faces = faces  # [F, 3] int32, None = points
@@ -40,7 +40,7 @@ class Raster:
         self.scale = scale
         self.point_size = point_size
         self.point_size_ref = point_size_ref  # image side at which point_size applies
-        self.fill_holes = fill_holes
+        self.inpaint_empty = inpaint_empty
         self._scene = self._renderer = self._pid = None
         self._size = (0, 0)
 
@@ -112,13 +112,14 @@ class Raster:
         finally:
             self._scene.remove_node(node)
         rgb = np.ascontiguousarray(rgb[..., :3])
-        return (fill_empty(rgb, depth) if self.fill_holes else rgb), depth.astype(np.float32)
+        return (fill_empty(rgb, depth) if self.inpaint_empty else rgb), depth.astype(np.float32)
 
     def render(self, cameras: list[Camera]) -> RenderOutput:
         if not cameras:
             raise ValueError("render needs at least one camera")
         sizes = {(c.width, c.height) for c in cameras}
         if len(sizes) > 1:
-            raise ValueError(f"all cameras of one render call must share a size, got {sorted(sizes)}")
+            raise ValueError("all cameras of one render call must share a size, "
+                             f"got {sorted(sizes)}")
         out = [self.render_one(c) for c in cameras]
         return RenderOutput(np.stack([o[0] for o in out]), np.stack([o[1] for o in out]))

@@ -32,10 +32,9 @@ def group_by_scene(frames: list) -> dict[str, list]:
     return groups
 
 
-def mean_colour(images: list[np.ndarray]) -> tuple[int, int, int]:
-    """Mean RGB of the images (each [H, W, 3] uint8), rounded."""
-    m = np.mean([im.reshape(-1, 3).mean(0) for im in images], axis=0)
-    return tuple(int(round(c)) for c in m)
+def mean_colour(images: list[np.ndarray]) -> list[float]:
+    """Mean RGB of the images (each [H, W, 3] uint8)."""
+    return [float(c) for c in np.mean([im.reshape(-1, 3).mean(0) for im in images], axis=0)]
 
 
 class _Reconstructed(Renderer):
@@ -52,37 +51,47 @@ class _Reconstructed(Renderer):
         self._raster = None
 
     # -- fitting -------------------------------------------------------------------------------
-    def fit(self, frames: Sequence | None, store, workdir: Path, progress: bool = True) -> FitReport:
+    def fit(self, frames: Sequence | None, store, workdir: Path,
+            progress: bool = True) -> FitReport:
         """Reconstruct from `frames` (default: the store's real train frames) into `workdir`.
 
-        Each scene (``Frame.scene``) is reconstructed on its own and the results are merged.
+        Each scene (``Frame.scene``) is reconstructed on its own and the results are merged; a
+        scene with fewer than 2 frames, or too little texture to triangulate, is skipped (and
+        named in ``info["skipped_scenes"]``) unless no scene is left.
         """
         t0 = time.perf_counter()
-        frames = list(frames) if frames is not None else store.frames(split="train", synthetic=False)
-        if len(frames) < 2:
-            raise UgnaError(f"{self.spec.name}: needs at least 2 posed training frames, got {len(frames)}")
+        if frames is None:
+            frames = store.frames(split="train", synthetic=False)
         workdir = Path(workdir)
         shutil.rmtree(workdir / MODEL_DIR, ignore_errors=True)
-        scenes = group_by_scene(frames)
-        parts, colours = [], []
-        for k, (scene, group) in enumerate(scenes.items()):
-            images = [store.image(f) for f in group]
-            colours.append(mean_colour(images))
-            parts.append(self._fit_scene(group, images, workdir / MODEL_DIR / f"{k:02d}", progress))
-        self._merge(list(scenes), parts, colours)
+        parts, skipped = {}, {}
+        for k, (scene, group) in enumerate(group_by_scene(list(frames)).items()):
+            try:
+                parts[scene] = self._fit_scene(group, store, workdir / MODEL_DIR / f"{k:02d}",
+                                               progress)
+            except UgnaError as e:
+                skipped[scene] = str(e)
+        if not parts:
+            raise UgnaError(f"{self.spec.name}: nothing could be reconstructed: "
+                            + "; ".join(f"{s}: {why}" for s, why in skipped.items()))
+        self._merge(parts, skipped)
         self._sparse_dir, self._raster = workdir / MODEL_DIR, None
-        self.info["fit_seconds"] = round(time.perf_counter() - t0, 3)
-        return FitReport(seconds=time.perf_counter() - t0, frames=len(frames), details=dict(self.info))
+        seconds = time.perf_counter() - t0
+        self.info["fit_seconds"] = round(seconds, 3)
+        return FitReport(seconds=seconds, frames=sum(p[2]["frames"] for p in parts.values()),
+                         details=dict(self.info))
 
-    def _fit_scene(self, frames: list, images: list[np.ndarray], model_dir: Path,
+    def _fit_scene(self, frames: list, store, model_dir: Path,
                    progress: bool) -> tuple[SparseModel, DenseModel, dict]:
-        """Sparse + dense reconstruction of one scene's frames."""
+        """Sparse + dense reconstruction of one scene's frames (model written to `model_dir`)."""
         from backends.mesh.dense import reconstruct_dense
         from backends.mesh.sparse import reconstruct_sparse
         from backends.mesh.views import resize_view
 
-        cfg = self.config
-        t0 = time.perf_counter()
+        if len(frames) < 2:
+            raise UgnaError(f"needs at least 2 posed frames, got {len(frames)}")
+        cfg, t0 = self.config, time.perf_counter()
+        images = [store.image(f) for f in frames]
         views = [resize_view(f.camera, im, cfg.sparse_max_size) for f, im in zip(frames, images)]
         scratch = model_dir.parent / f".colmap-{model_dir.name}"
         try:
@@ -93,26 +102,30 @@ class _Reconstructed(Renderer):
         t_sparse = time.perf_counter() - t0
         views = [resize_view(f.camera, im, cfg.dense_max_size) for f, im in zip(frames, images)]
         dense, stats = reconstruct_dense(views, sparse.xyz, cfg, progress)
-        stats.update(frames=len(frames), sparse_points=int(len(sparse.xyz)),
+        stats.update(frames=len(frames), model_dir=model_dir.name, mean_rgb=mean_colour(images),
+                     sparse_points=int(len(sparse.xyz)),
                      sparse_error_px=round(float(np.median(sparse.error)), 4),
                      sparse_seconds=round(t_sparse, 3),
                      dense_seconds=round(time.perf_counter() - t0 - t_sparse, 3))
         return sparse, dense, stats
 
-    def _merge(self, names: list[str], parts: list, colours: list[tuple[int, int, int]]) -> None:
+    def _merge(self, parts: dict[str, tuple], skipped: dict[str, str]) -> None:
+        """Concatenate the scenes' models; record the background colour and statistics."""
         from backends.mesh.fusion import concat_models
         from backends.mesh.sparse import concat_sparse
 
-        self.sparse = concat_sparse([p[0] for p in parts])
-        self.dense = concat_models([p[1] for p in parts])
-        weights = [p[2]["frames"] for p in parts]
-        mean = np.average(np.array(colours, float), axis=0, weights=weights)
+        sparse, dense, stats = zip(*parts.values())
+        self.sparse, self.dense = concat_sparse(list(sparse)), concat_models(list(dense))
+        mean = np.average([s["mean_rgb"] for s in stats], axis=0,
+                          weights=[s["frames"] for s in stats])
         bg = [int(round(c)) for c in mean] if self.config.background == "mean" else [0, 0, 0]
-        self.info = {"background": bg, "scene_scale": float(np.median([p[2]["scene_scale"] for p in parts])),
-                     "scenes": {n: p[2] for n, p in zip(names, parts)},
-                     "model_dirs": [f"{k:02d}" for k in range(len(parts))],
-                     "vertices": int(len(self.dense.vertices)), "triangles": int(len(self.dense.faces)),
-                     "points": int(len(self.dense.points)), "sparse_points": int(len(self.sparse.xyz))}
+        self.info = {"background": bg,
+                     "scene_scale": float(np.median([s["scene_scale"] for s in stats])),
+                     "scenes": dict(zip(parts, stats)), "skipped_scenes": skipped,
+                     "model_dirs": [s["model_dir"] for s in stats],
+                     "vertices": int(len(self.dense.vertices)),
+                     "triangles": int(len(self.dense.faces)), "points": int(len(self.dense.points)),
+                     "sparse_points": int(len(self.sparse.xyz))}
 
     # -- rendering -----------------------------------------------------------------------------
     def _geometry(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
@@ -125,9 +138,11 @@ class _Reconstructed(Renderer):
         pos, col, faces = self._geometry()
         return Raster(pos, col, faces, tuple(self.info["background"]), self.info["scene_scale"],
                       point_size=getattr(self.config, "point_size", 1.0),
-                      point_size_ref=self.config.dense_max_size, fill_holes=self.config.fill_holes)
+                      point_size_ref=self.config.dense_max_size,
+                      inpaint_empty=self.config.inpaint_empty)
 
-    def render(self, cameras: Sequence[Camera], appearance: Appearance | None = None) -> RenderOutput:
+    def render(self, cameras: Sequence[Camera],
+               appearance: Appearance | None = None) -> RenderOutput:
         """RGB and metric z-depth of each camera; `appearance` is ignored (static colours)."""
         if self.dense is None:
             raise UgnaError(f"{self.spec.name}: render called before fit or load")
@@ -139,6 +154,8 @@ class _Reconstructed(Renderer):
     def save(self, path: Path) -> None:
         """mesh.ply, points.ply, the COLMAP sparse model and reconstruction.json into `path`."""
         from backends.mesh.plyio import write_mesh_ply, write_points_ply
+        from ugna.data.imageio import atomic_write_bytes
+        from ugna.presets import config_to_dict
 
         if self.dense is None:
             raise UgnaError(f"{self.spec.name}: nothing to save (fit or load first)")
@@ -151,9 +168,6 @@ class _Reconstructed(Renderer):
         if src.resolve() != dst.resolve():
             shutil.rmtree(dst, ignore_errors=True)
             shutil.copytree(src, dst)
-        from ugna.data.imageio import atomic_write_bytes
-        from ugna.presets import config_to_dict
-
         doc = {"schema_version": SCHEMA_VERSION, "renderer": self.spec.name,
                "config": config_to_dict(self.config), "info": self.info}
         atomic_write_bytes(path / STATE_FILE, json.dumps(doc, indent=2).encode())
@@ -177,7 +191,8 @@ class _Reconstructed(Renderer):
         vertices, faces, vrgb = read_mesh_ply(path / MESH_FILE)
         points, prgb = read_points_ply(path / POINTS_FILE)
         obj.dense = DenseModel(vertices, faces, vrgb, points, prgb)
-        obj.sparse = concat_sparse([read_sparse(path / MODEL_DIR / d) for d in doc["info"]["model_dirs"]])
+        obj.sparse = concat_sparse([read_sparse(path / MODEL_DIR / d)
+                                    for d in doc["info"]["model_dirs"]])
         obj.info, obj._sparse_dir = doc["info"], path / MODEL_DIR
         return obj
 
@@ -189,7 +204,8 @@ class MeshRenderer(_Reconstructed):
         name="mesh",
         description="pycolmap known-pose SfM + OpenCV multi-view depth fused by open3d into a "
                     "vertex-coloured mesh, drawn with pyrender",
-        config=MeshConfig, requires=REQUIRES, system_check=gl_system_check, depth=True, appearance=False)
+        config=MeshConfig, requires=REQUIRES, system_check=gl_system_check, depth=True,
+        appearance=False)
 
     def _geometry(self):
         return self.dense.vertices, self.dense.vertex_rgb, self.dense.faces
@@ -202,7 +218,8 @@ class PointsRenderer(_Reconstructed):
         name="points",
         description="the mesh backend's fused coloured point cloud, drawn as pyrender point "
                     "splats",
-        config=PointsConfig, requires=REQUIRES, system_check=gl_system_check, depth=True, appearance=False)
+        config=PointsConfig, requires=REQUIRES, system_check=gl_system_check, depth=True,
+        appearance=False)
 
     def _geometry(self):
         return self.dense.points, self.dense.point_rgb, None

@@ -29,12 +29,17 @@ def _rectify(ref: Camera, src: Camera):
 
 def _disparity(left: np.ndarray, right: np.ndarray, dmin: float, dmax: float,
                block: int) -> np.ndarray:
-    """StereoSGBM disparity (float32 pixels, NaN = invalid) of the left image."""
+    """StereoSGBM disparity (float32 pixels, NaN = invalid) of the left image.
+
+    The search range [dmin, dmax] is clipped to at most half the image width.
+    """
     import cv2
 
     lo = int(np.floor(max(dmin, 0.0)))
-    num = int(np.ceil((dmax - lo + 1) / 16.0)) * 16
-    sgbm = cv2.StereoSGBM_create(minDisparity=lo, numDisparities=max(16, num), blockSize=block,
+    limit = max(16, (left.shape[1] // 2) // 16 * 16)
+    num = min(limit, max(16, int(np.ceil((dmax - lo + 1) / 16.0)) * 16))
+    lo = min(lo, max(0, left.shape[1] - num - block))
+    sgbm = cv2.StereoSGBM_create(minDisparity=lo, numDisparities=num, blockSize=block,
                                  P1=8 * block * block, P2=32 * block * block, disp12MaxDiff=1,
                                  uniquenessRatio=10, speckleWindowSize=50, speckleRange=2,
                                  mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
@@ -55,7 +60,7 @@ def lateral_baseline(ref: Camera, src: Camera) -> bool:
 
 
 def sgbm_depth(ref: Camera, ref_rgb: np.ndarray, src: Camera, src_rgb: np.ndarray,
-               near: float, far: float, block: int, max_disparity: int = 256) -> np.ndarray:
+               near: float, far: float, block: int) -> np.ndarray:
     """Depth of the reference from one rectified pair, float32 [H, W] (0 = unknown)."""
     import cv2
 
@@ -68,7 +73,7 @@ def sgbm_depth(ref: Camera, ref_rgb: np.ndarray, src: Camera, src_rgb: np.ndarra
     flip = P2[0, 3] > 0  # the source is on the left: mirror both so the reference is left
     if flip:
         rect = [np.ascontiguousarray(r[:, ::-1]) for r in rect]
-    dmin, dmax = f * baseline / far, min(f * baseline / near, max_disparity)
+    dmin, dmax = f * baseline / far, f * baseline / near
     disp = _disparity(rect[0], rect[1], dmin, dmax, block)
     if flip:
         disp = disp[:, ::-1]

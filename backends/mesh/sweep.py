@@ -56,7 +56,8 @@ def axis_families(ref: Camera, axis_world: np.ndarray, points: np.ndarray, plane
         if outer * side <= 0:
             continue
         # n . X = d with d = outer-ish on this side; uniform in 1/d over [0.1, 1.5] x outer
-        families.append(PlaneFamily(n, np.linspace(1.0 / (1.5 * outer), 1.0 / (0.1 * outer), planes)))
+        inv_d = np.linspace(1.0 / (1.5 * outer), 1.0 / (0.1 * outer), planes)
+        families.append(PlaneFamily(n, inv_d))
     return families
 
 
@@ -76,7 +77,8 @@ def _window_stats(img: np.ndarray, win: int) -> tuple[np.ndarray, np.ndarray]:
     return mu, var
 
 
-def _seen(H: np.ndarray, shape: tuple[int, int], src_shape: tuple[int, int], win: int) -> np.ndarray:
+def _seen(H: np.ndarray, shape: tuple[int, int], src_shape: tuple[int, int],
+          win: int) -> np.ndarray:
     """Reference pixels whose whole window maps inside the source image, bool [H, W]."""
     import cv2
 

@@ -54,6 +54,9 @@ class NerfConfig:
     """Optimiser steps per scene (one NeRF per scene of the dataset)."""
     batch_rays: int = 1024
     """Rays per optimiser step (paper: 4096)."""
+    train_chunk_rays: int = 256
+    """Rays per forward/backward pass inside one step (gradients accumulate over the batch;
+    small passes stay in the CPU caches). Same step either way, up to float rounding."""
     lr: float = 2e-3
     """Adam learning rate at the start."""
     lr_final: float = 1e-4
@@ -66,7 +69,7 @@ class NerfConfig:
     bit-reproducible)."""
     seed: int = 0
     """Seed of the run's torch generator (initialisation, ray batches, stratification)."""
-    threads: int = 2
+    threads: int = 1
     """Torch CPU threads while fitting and rendering (fixed, for reproducible numbers)."""
     checkpoint_every: int = 500
     """Write a resumable checkpoint every this many steps (0 = only at the end of a scene)."""
@@ -96,6 +99,7 @@ class NerfConfig:
         check(not (self.near and self.far) or self.near < self.far, "near must be below far")
         check(0 < self.near_rel < self.far_rel, "need 0 < near_rel < far_rel")
         check(self.iterations >= 1 and self.batch_rays >= 1, "iterations and batch_rays >= 1")
+        check(self.train_chunk_rays >= 1, "train_chunk_rays must be >= 1")
         check(self.lr > 0 and self.lr_final > 0, "learning rates must be > 0")
         check(0 < self.train_scale <= 1, "train_scale must be in (0, 1]")
         check(self.threads >= 1, "threads must be >= 1")

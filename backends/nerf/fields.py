@@ -39,7 +39,13 @@ class FieldShape:
 
 
 class NerfMLP(nn.Module):
-    """One NeRF network (coarse or fine); see the module docstring."""
+    """One NeRF network (coarse or fine); see the module docstring.
+
+    Inputs that are constant along a ray (encoded direction, appearance and transient codes)
+    are given per ray and enter through the per-ray part of their layer's weight, gathered to
+    the points afterwards: the same function as concatenating them to every point, with less
+    work. Likewise the skip layer multiplies trunk and encoding separately (`SplitLinear`).
+    """
 
     def __init__(self, shape: FieldShape):
         super().__init__()
@@ -47,44 +53,44 @@ class NerfMLP(nn.Module):
         w = shape.width
         self.skip = shape.depth // 2
         self.trunk = nn.ModuleList(
-            [nn.Linear(shape.pos_dim, w)]
-            + [nn.Linear(w + (shape.pos_dim if i == self.skip else 0), w) for i in range(1, shape.depth)])
+            [SplitLinear(shape.pos_dim, 0, w)]
+            + [SplitLinear(w, shape.pos_dim if i == self.skip else 0, w) for i in range(1, shape.depth)])
         self.sigma = nn.Linear(w, 1)
         self.feature = nn.Linear(w, w)
-        self.colour = nn.Sequential(nn.Linear(w + shape.dir_dim + shape.app_dim, w // 2), nn.ReLU(),
-                                    nn.Linear(w // 2, 3))
-        self.transient = _transient_head(shape) if shape.transient_dim else None
+        self.colour = SplitLinear(w, shape.dir_dim + shape.app_dim, w // 2)
+        self.rgb = nn.Linear(w // 2, 3)
+        self.transient = _TransientHead(shape) if shape.transient_dim else None
 
     @property
     def channels(self) -> int:
         return TRANSIENT_CHANNELS if self.transient is not None else STATIC_CHANNELS
 
-    def forward(self, x_enc: torch.Tensor, d_enc: torch.Tensor, app: torch.Tensor | None = None,
-                transient: torch.Tensor | None = None, noise_std: float = 0.0,
-                generator: torch.Generator | None = None,
+    def forward(self, x_enc: torch.Tensor, rows: torch.Tensor, d_enc: torch.Tensor,
+                app: torch.Tensor | None = None, transient: torch.Tensor | None = None,
+                noise_std: float = 0.0, generator: torch.Generator | None = None,
                 with_transient: bool = True) -> torch.Tensor:
-        """x_enc [P, pos_dim], d_enc [P, dir_dim], app [P, app_dim], transient [P, transient_dim]
-        -> packed outputs [P, channels] (float32); [P, 4] when `with_transient` is False.
-        `noise_std` perturbs the raw density (training regulariser)."""
+        """x_enc [P, pos_dim] encoded points, rows [P] long: the ray of each point; per ray:
+        d_enc [R, dir_dim], app [R, app_dim], transient [R, transient_dim] -> packed outputs
+        [P, channels] (float32), [P, 4] when `with_transient` is False. `noise_std` perturbs
+        the raw density (training regulariser)."""
         h = self._trunk(x_enc)
         sigma = self._density(self.sigma(h).float(), noise_std, generator)  # [P, 1]
         feat = self.feature(h)
-        colour_in = [feat, d_enc.to(feat.dtype)] + ([app.to(feat.dtype)] if self.shape.app_dim else [])
-        rgb = torch.sigmoid(self.colour(torch.cat(colour_in, dim=-1)).float())
+        per_ray = torch.cat([d_enc, app], dim=-1) if self.shape.app_dim else d_enc  # [R, D]
+        hidden = F.relu(self.colour(feat, per_ray, rows), inplace=True)
+        rgb = torch.sigmoid(self.rgb(hidden).float())
         if self.transient is None or not with_transient:
             return torch.cat([sigma, rgb], dim=-1)
-        return torch.cat([sigma, rgb, self._transient(feat, transient)], dim=-1)
+        return torch.cat([sigma, rgb, self.transient(feat, transient, rows)], dim=-1)
 
     def density(self, x_enc: torch.Tensor) -> torch.Tensor:
         """Static density only: x_enc [P, pos_dim] -> [P] (float32)."""
         return self._density(self.sigma(self._trunk(x_enc)).float(), 0.0, None)[:, 0]
 
     def _trunk(self, x_enc: torch.Tensor) -> torch.Tensor:
-        h = x_enc
-        for i, layer in enumerate(self.trunk):
-            if i == self.skip:
-                h = torch.cat([h, x_enc], dim=-1)
-            h = F.relu(layer(h))
+        h = F.relu(self.trunk[0](x_enc), inplace=True)
+        for i, layer in enumerate(self.trunk[1:], start=1):
+            h = F.relu(layer(h, x_enc if i == self.skip else None), inplace=True)
         return h
 
     def _density(self, raw: torch.Tensor, noise_std: float, generator) -> torch.Tensor:
@@ -92,16 +98,46 @@ class NerfMLP(nn.Module):
             raw = raw + noise_std * torch.randn(raw.shape, generator=generator)
         return F.softplus(raw) if self.shape.density_activation == "softplus" else F.relu(raw)
 
-    def _transient(self, feat: torch.Tensor, code: torch.Tensor) -> torch.Tensor:
-        body, heads = self.transient
-        out = heads(body(torch.cat([feat, code.to(feat.dtype)], dim=-1))).float()  # [P, 5]
+
+class SplitLinear(nn.Module):
+    """``Linear(a + b, out)`` applied to ``cat([x, y])`` without building the concatenation.
+
+    `y` is either per point (``rows`` None) or per ray, gathered to the points by ``rows``
+    after its product (the cheap order when many points share a ray). One weight
+    [out, a + b] and one bias, exactly as the concatenated Linear has.
+    """
+
+    def __init__(self, a: int, b: int, out: int):
+        super().__init__()
+        self.a = a
+        self.linear = nn.Linear(a + b, out)
+
+    def forward(self, x: torch.Tensor, y: torch.Tensor | None = None,
+                rows: torch.Tensor | None = None) -> torch.Tensor:
+        w, bias = self.linear.weight, self.linear.bias
+        if y is None:
+            return F.linear(x, w, bias)
+        y_part = F.linear(y, w[:, self.a:], bias)
+        if rows is not None:
+            y_part = y_part[rows]
+        return F.linear(x, w[:, : self.a]) + y_part
+
+
+class _TransientHead(nn.Module):
+    """NeRF-W's transient MLP: [feature, transient code] -> sigma_t, rgb_t, beta."""
+
+    def __init__(self, shape: FieldShape):
+        super().__init__()
+        self.first = SplitLinear(shape.width, shape.transient_dim, shape.transient_width)
+        self.body = nn.ModuleList([nn.Linear(shape.transient_width, shape.transient_width)
+                                   for _ in range(shape.transient_depth - 1)])
+        self.out = nn.Linear(shape.transient_width, 5)
+
+    def forward(self, feat: torch.Tensor, code: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
+        """feat [P, W], code [R, T] per ray, rows [P] -> [P, 5] (sigma_t, rgb_t, beta)."""
+        h = F.relu(self.first(feat, code, rows), inplace=True)
+        for layer in self.body:
+            h = F.relu(layer(h), inplace=True)
+        out = self.out(h).float()
         return torch.cat([F.softplus(out[:, :1]), torch.sigmoid(out[:, 1:4]),
                           F.softplus(out[:, 4:5])], dim=-1)
-
-
-def _transient_head(shape: FieldShape) -> nn.ModuleList:
-    layers, width_in = [], shape.width + shape.transient_dim
-    for _ in range(shape.transient_depth):
-        layers += [nn.Linear(width_in, shape.transient_width), nn.ReLU()]
-        width_in = shape.transient_width
-    return nn.ModuleList([nn.Sequential(*layers), nn.Linear(width_in, 5)])

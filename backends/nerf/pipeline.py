@@ -87,8 +87,7 @@ def _evaluate(model: SceneModel, net, origins, dirs, t, d_enc, settings: PassSet
     else:
         rows, cols = keep.nonzero(as_tuple=True)
         flat_pts = pts[rows, cols]
-    out = _run(model, net, flat_pts, d_enc[rows], None if app is None else app[rows],
-               None if transient is None else transient[rows], settings, generator)
+    out = _run(model, net, flat_pts, rows, d_enc, app, transient, settings, generator)
     if keep is None:
         return out.reshape(*pts.shape[:2], channels), out.shape[0]
     raw = torch.zeros(*pts.shape[:2], channels)
@@ -96,8 +95,10 @@ def _evaluate(model: SceneModel, net, origins, dirs, t, d_enc, settings: PassSet
     return raw, out.shape[0]
 
 
-def _run(model, net, pts, d_enc, app, transient, settings: PassSettings, generator) -> torch.Tensor:
-    """One network on flat points [P, 3] -> [P, C] float32. On the fast path the encodings are
+def _run(model, net, pts, rows, d_enc, app, transient, settings: PassSettings,
+         generator) -> torch.Tensor:
+    """One network on flat points [P, 3] of rays `rows` [P] (per-ray inputs d_enc [R, Dd],
+    app [R, A], transient [R, T]) -> [P, C] float32. On the fast path the encodings are
     cast to bf16 once, so that every concatenation inside the MLP stays in bf16."""
     if pts.shape[0] == 0:
         return torch.zeros(0, 9 if settings.transient else 4)
@@ -106,8 +107,8 @@ def _run(model, net, pts, d_enc, app, transient, settings: PassSettings, generat
     dtype = torch.bfloat16 if bf16 else torch.float32
     cast = lambda x: None if x is None else x.to(dtype)  # noqa: E731
     with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-        return net(cast(model.encode_points(pts)), cast(d_enc), cast(app), cast(transient), noise,
-                   generator, with_transient=settings.transient).float()
+        return net(cast(model.encode_points(pts)), rows, cast(d_enc), cast(app), cast(transient),
+                   noise, generator, with_transient=settings.transient).float()
 
 
 @torch.no_grad()

@@ -147,22 +147,28 @@ def train_scene(model: SceneModel, rays: TrainRays, cfg, recipe: Recipe,
 
 def _step(model, rays: TrainRays, cfg, recipe: Recipe, settings: PassSettings, opt,
           generator, hist_idx) -> tuple[float, int]:
-    """One optimiser step on a random batch -> (fine MSE, samples evaluated)."""
+    """One optimiser step on a random batch, in sub-batches of cfg.train_chunk_rays whose
+    gradients accumulate -> (fine MSE of the batch, samples evaluated)."""
     idx = torch.randint(rays.count, (cfg.batch_rays,), generator=generator)
-    fidx = rays.frame_of[idx]
-    target = rays.rgb[idx].float() / 255.0  # [B, 3]
-    app = transient = None
-    if hist_idx is not None:
-        app, transient = model.codes(hist_idx[fidx])
-    out = render_rays(model, rays.origins[fidx], rays.dirs[idx], settings, app, transient, generator)
-    if recipe.nerfw:
-        loss = nerfw_loss(out.coarse, out.fine, target, recipe.transient_weight)
-    else:
-        loss = nerf_loss(out.coarse, out.fine, target)
     opt.zero_grad(set_to_none=True)
-    loss.backward()
+    sq_err, samples = 0.0, 0
+    for part in idx.split(cfg.train_chunk_rays):
+        fidx = rays.frame_of[part]
+        target = rays.rgb[part].float() / 255.0  # [b, 3]
+        app = transient = None
+        if hist_idx is not None:
+            app, transient = model.codes(hist_idx[fidx])
+        out = render_rays(model, rays.origins[fidx], rays.dirs[part], settings, app, transient,
+                          generator)
+        if recipe.nerfw:
+            loss = nerfw_loss(out.coarse, out.fine, target, recipe.transient_weight)
+        else:
+            loss = nerf_loss(out.coarse, out.fine, target)
+        (loss * (part.numel() / idx.numel())).backward()
+        sq_err += float(((out.fine.rgb.detach() - target) ** 2).sum())
+        samples += out.samples
     opt.step()
-    return float(((out.fine.rgb.detach() - target) ** 2).mean()), out.samples
+    return sq_err / (3 * idx.numel()), samples
 
 
 def _maybe_update_grid(model: SceneModel, cfg, step: int, generator) -> None:

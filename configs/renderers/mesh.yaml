@@ -1,7 +1,6 @@
 # Presets of the `mesh` renderer: overrides of MeshConfig (backends/mesh/config.py).
 # `default` is the dataclass defaults. `tiny`: small images, few features and planes, so that
-# fitting the tiny embedded world (~30 train frames, 2 scenes) takes seconds; Poisson (coarse
-# octree) because TSDF keeps too little of such small, noisy depth maps.
+# fitting the tiny embedded world (~30 train frames, 2 scenes) takes seconds.
 tiny:
   sparse_max_size: 160
   max_features: 1024
@@ -11,6 +10,4 @@ tiny:
   ncc_window: 5
   sweep_planes: fronto
   voxel_rel: 0.01
-  fusion: poisson
-  poisson_depth: 7
   background: mean

@@ -10,7 +10,5 @@ tiny:
   ncc_window: 5
   sweep_planes: fronto
   voxel_rel: 0.01
-  fusion: poisson
-  poisson_depth: 7
   background: mean
   point_size: 5.0

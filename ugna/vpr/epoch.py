@@ -77,6 +77,15 @@ def mine_epoch(ctx: TrainContext, sets: TrainingSets,
     return remap, len(chosen)
 
 
+def shuffled_batches(n: int, batch_size: int, generator: torch.Generator) -> list[torch.Tensor]:
+    """Index batches of a seeded shuffle of range(n); none when n = 0 (every query already
+    satisfies the margin: nothing to train on this epoch)."""
+    if n == 0:
+        return []
+    return list(DataLoader(range(n), batch_size=batch_size, shuffle=True, generator=generator,
+                           num_workers=0))
+
+
 def train_epoch(ctx: TrainContext, hooks: EpochHooks, optimizer: torch.optim.Optimizer,
                 epoch: int) -> dict:
     """Mine, then train one epoch; returns the epoch's training statistics."""
@@ -84,12 +93,11 @@ def train_epoch(ctx: TrainContext, hooks: EpochHooks, optimizer: torch.optim.Opt
     queries = FrameImages(sets.queries, ctx.images)
     database = FrameImages(sets.database, ctx.images)
     triplets, considered = mine_epoch(ctx, sets, database)
-    loader = DataLoader(range(len(triplets)), batch_size=ctx.cfg.train.batch_queries,
-                        shuffle=True, generator=ctx.shuffle, num_workers=0)
-    bar = tqdm(total=len(loader), desc=f"epoch {epoch}/{ctx.cfg.train.epochs}", unit="batch",
+    batches = shuffled_batches(len(triplets), ctx.cfg.train.batch_queries, ctx.shuffle)
+    bar = tqdm(total=len(batches), desc=f"epoch {epoch}/{ctx.cfg.train.epochs}", unit="batch",
                disable=not ctx.progress)
     losses, weights = [], []
-    for step, idx in enumerate(loader):
+    for step, idx in enumerate(batches):
         batch = [triplets[int(i)] for i in idx]
         loss, n = train_step(ctx, optimizer, batch, queries, database)
         losses.append(loss)

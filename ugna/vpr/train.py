@@ -25,6 +25,7 @@ import json
 import math
 import random
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -177,7 +178,9 @@ def end_of_epoch(ctx: TrainContext, hooks: EpochHooks, state: LoopState, record:
                         model=ctx.model.state_dict(), val=record)
     record["best_val_recall@1"] = state.early.best
     if state.epoch > 0:
-        state.scheduler.step()
+        with warnings.catch_warnings():  # an epoch without triplets made no optimiser step
+            warnings.filterwarnings("ignore", message=r"Detected call of `lr_scheduler.step\(\)`")
+            state.scheduler.step()
         hooks.after_epoch(ctx, state.epoch, record)
     record["time_s"] = time.perf_counter() - t0
     state.history.append(record)
