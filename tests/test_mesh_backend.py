@@ -138,7 +138,8 @@ def test_sparse_model_keeps_the_known_poses(fitted, store):
     import pycolmap
 
     r, out, _ = fitted
-    frames = [f for f in store.frames(split="train", synthetic=False) if f.scene == list(r.info["scenes"])[0]]
+    first = next(iter(r.info["scenes"]))
+    frames = [f for f in store.frames(split="train", synthetic=False) if f.scene == first]
     rec = pycolmap.Reconstruction(out / "sparse" / "00")
     assert rec.num_reg_images() == len(frames) and rec.num_points3D() > 20
     by_name = sorted(rec.images.values(), key=lambda im: im.name)
@@ -203,9 +204,11 @@ def test_config_rejects_bad_values_naming_the_field():
 
 
 def test_importing_the_backend_is_light():
-    code = ("import sys, importlib.metadata as m; "
-            "[ep.load() for ep in m.entry_points(group='ugna.renderers') if ep.name in ('mesh', 'points')]; "
-            "print(sorted(k for k in ('pycolmap', 'open3d', 'pyrender', 'cv2', 'OpenGL') if k in sys.modules))")
+    code = ("import sys, importlib.metadata as m\n"
+            "for ep in m.entry_points(group='ugna.renderers'):\n"
+            "    if ep.name in ('mesh', 'points'): ep.load()\n"
+            "heavy = ('pycolmap', 'open3d', 'pyrender', 'cv2', 'OpenGL')\n"
+            "print(sorted(k for k in heavy if k in sys.modules))")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
                          timeout=60)
     assert res.returncode == 0, res.stderr

@@ -1,4 +1,4 @@
-"""Measure the `mesh` and `points` backends: fit time, render ms/frame at 224x224, held-out PSNR/SSIM.
+"""Benchmark `mesh` and `points`: fit time, render ms/frame at 224x224, held-out PSNR/SSIM.
 
     .venv/bin/python tools/bench_mesh.py DATA OUT [--set KEY=VALUE ...] [--max-test 24]
 
@@ -32,12 +32,11 @@ def heldout(store: FrameStore, max_test: int) -> list:
     return frames
 
 
-def as_points(mesh: MeshRenderer, point_size: float | None) -> PointsRenderer:
+def as_points(mesh: MeshRenderer, point_size: float) -> PointsRenderer:
     """A PointsRenderer sharing `mesh`'s reconstruction."""
     shared = {f.name: getattr(mesh.config, f.name) for f in fields(mesh.config)}
-    cfg = PointsConfig(**shared) if point_size is None else PointsConfig(**shared, point_size=point_size)
-    pts = PointsRenderer(cfg)
-    pts.dense, pts.sparse, pts.info, pts._sparse_dir = mesh.dense, mesh.sparse, dict(mesh.info), mesh._sparse_dir
+    pts = PointsRenderer(PointsConfig(**shared, point_size=point_size))
+    pts.dense, pts.sparse, pts.info = mesh.dense, mesh.sparse, dict(mesh.info)
     return pts
 
 
@@ -59,7 +58,8 @@ def evaluate(r, store: FrameStore, frames: list, background: list[int]) -> dict:
     return {"psnr": round(float(np.mean([p for p, _ in rows])), 2),
             "ssim": round(float(np.mean([s for _, s in rows])), 3), "n": len(rows),
             "render_ms_224": round(ms, 1),
-            "sessions": {k: round(float(np.mean([p for p, _ in v])), 2) for k, v in per_session.items()}}
+            "sessions": {k: round(float(np.mean([p for p, _ in v])), 2)
+                         for k, v in per_session.items()}}
 
 
 def main() -> None:
@@ -69,7 +69,7 @@ def main() -> None:
     ap.add_argument("--preset", default="default")
     ap.add_argument("--set", action="append", default=[], help="config override KEY=VALUE")
     ap.add_argument("--max-test", type=int, default=24)
-    ap.add_argument("--point-size", type=float, default=None)
+    ap.add_argument("--point-sizes", default="3", help="comma-separated splat sizes for points")
     args = ap.parse_args()
     overrides = {k: yaml.safe_load(v) for k, _, v in (s.partition("=") for s in args.set)}
     store = FrameStore.open(args.data)
@@ -78,11 +78,14 @@ def main() -> None:
     report = mesh.fit(None, store, Path(args.out), progress=False)
     fit_s = time.perf_counter() - t0
     frames = heldout(store, args.max_test)
+    train = store.frames(split="train", synthetic=False)
     mean = [int(round(c)) for c in np.mean([store.image(f).reshape(-1, 3).mean(0)
-                                            for f in store.frames(split="train", synthetic=False)], 0)]
-    for r in (mesh, as_points(mesh, args.point_size)):
+                                            for f in train], 0)]
+    sizes = [float(x) for x in args.point_sizes.split(",")]
+    for r in (mesh, *(as_points(mesh, size) for size in sizes)):
         for name, bg in (("black", [0, 0, 0]), ("mean", mean)):
-            print(json.dumps({"renderer": r.spec.name, "data": args.data, **overrides,
+            extra = {"point_size": r.config.point_size} if r.spec.name == "points" else {}
+            print(json.dumps({"renderer": r.spec.name, "data": args.data, **overrides, **extra,
                               "background": name, "fit_s": round(fit_s, 1),
                               "train_frames": report.frames, "vertices": report.details["vertices"],
                               "points": report.details["points"],

@@ -63,7 +63,7 @@ class ReconstructionConfig:
     """Inpaint depth-map holes up to this fraction of the image before fusion (0 = none)."""
     # -- fusion -------------------------------------------------------------------------------
     fusion: Fusion = "tsdf"
-    """Fuse depth maps into a mesh by TSDF (voxel-block grid) or Poisson on the fused cloud."""
+    """Fuse depth maps by TSDF (voxel-block grid) or screened Poisson on the merged cloud."""
     voxel_rel: float = 0.005
     """Voxel size as a fraction of the median sparse-point depth (TSDF voxel, cloud grid)."""
     sdf_trunc_voxels: float = 4.0
@@ -77,7 +77,7 @@ class ReconstructionConfig:
     min_component: float = 0.002
     """Drop mesh components with fewer than this fraction of the triangles (floaters)."""
     # -- rendering ----------------------------------------------------------------------------
-    background: Background = "black"
+    background: Background = "mean"
     """Colour where nothing was reconstructed: black or the mean training-image colour."""
     inpaint_empty: bool = False
     """Inpaint pixels where nothing was drawn (OpenCV Telea) instead of showing the background."""
@@ -106,11 +106,14 @@ class ReconstructionConfig:
 class MeshConfig(ReconstructionConfig):
     """The `mesh` backend: the fused, vertex-coloured mesh, drawn unlit."""
 
+    fusion: Fusion = "poisson"
+    """Fusion; Poisson gave the mesh a higher held-out PSNR than TSDF (fern, default world)."""
+
 
 @dataclass(frozen=True)
 class PointsConfig(ReconstructionConfig):
     """The `points` backend: the fused coloured point cloud, drawn as square splats."""
 
     point_size: float = 3.0
-    """Splat side in pixels at the reference resolution `dense_max_size` (scaled with output)."""
+    """Splat side in pixels at the fused images' resolution (scaled with the output size)."""
 

@@ -27,6 +27,13 @@ def fill_empty(rgb: np.ndarray, depth: np.ndarray, radius: int = 3) -> np.ndarra
     return cv2.inpaint(rgb, empty, radius, cv2.INPAINT_TELEA)
 
 
+def _box_corners(positions: np.ndarray) -> np.ndarray:
+    """The 8 corners [8, 3] of the axis-aligned box around positions [N, 3]."""
+    lo, hi = positions.min(0).astype(np.float64), positions.max(0).astype(np.float64)
+    return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                     for z in (lo[2], hi[2])])
+
+
 class Raster:
     """A pyrender scene of one vertex-coloured mesh or point cloud, rendered per camera."""
 
@@ -41,6 +48,7 @@ class Raster:
         self.point_size = point_size
         self.point_size_ref = point_size_ref  # image side at which point_size applies
         self.inpaint_empty = inpaint_empty
+        self._corners = _box_corners(positions) if len(positions) else None  # [8, 3]
         self._scene = self._renderer = self._pid = None
         self._size = (0, 0)
 
@@ -86,12 +94,9 @@ class Raster:
 
     def _clip_range(self, cam: Camera) -> tuple[float, float]:
         """(znear, zfar) covering the geometry from this camera."""
-        if not len(self.positions):
+        if self._corners is None:
             return NEAR_FRACTION * self.scale, self.scale
-        lo, hi = self.positions.min(0), self.positions.max(0)
-        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
-                            for z in (lo[2], hi[2])])
-        far = float(np.linalg.norm(corners - cam.center, axis=1).max()) * 1.05
+        far = float(np.linalg.norm(self._corners - cam.center, axis=1).max()) * 1.05
         near = NEAR_FRACTION * self.scale
         return near, max(far, 2 * near)
 

@@ -103,6 +103,7 @@ class _Reconstructed(Renderer):
         views = [resize_view(f.camera, im, cfg.dense_max_size) for f, im in zip(frames, images)]
         dense, stats = reconstruct_dense(views, sparse.xyz, cfg, progress)
         stats.update(frames=len(frames), model_dir=model_dir.name, mean_rgb=mean_colour(images),
+                     dense_size=max(views[0].camera.width, views[0].camera.height),
                      sparse_points=int(len(sparse.xyz)),
                      sparse_error_px=round(float(np.median(sparse.error)), 4),
                      sparse_seconds=round(t_sparse, 3),
@@ -121,6 +122,7 @@ class _Reconstructed(Renderer):
         bg = [int(round(c)) for c in mean] if self.config.background == "mean" else [0, 0, 0]
         self.info = {"background": bg,
                      "scene_scale": float(np.median([s["scene_scale"] for s in stats])),
+                     "dense_size": int(np.median([s["dense_size"] for s in stats])),
                      "scenes": dict(zip(parts, stats)), "skipped_scenes": skipped,
                      "model_dirs": [s["model_dir"] for s in stats],
                      "vertices": int(len(self.dense.vertices)),
@@ -138,7 +140,7 @@ class _Reconstructed(Renderer):
         pos, col, faces = self._geometry()
         return Raster(pos, col, faces, tuple(self.info["background"]), self.info["scene_scale"],
                       point_size=getattr(self.config, "point_size", 1.0),
-                      point_size_ref=self.config.dense_max_size,
+                      point_size_ref=self.info["dense_size"],
                       inpaint_empty=self.config.inpaint_empty)
 
     def render(self, cameras: Sequence[Camera],

@@ -31,6 +31,9 @@ class NerfConfig:
     """Positional-encoding frequencies of the viewing direction (paper: 4 -> 27-d)."""
     density_activation: DensityActivation = "softplus"
     """Density non-linearity: softplus (DFNet) or relu (Mildenhall et al.)."""
+    density_bias_init: float = 0.0
+    """Initial bias of the density output: negative starts from nearly empty space, so the
+    occupancy grid can skip free space early (0 = PyTorch's default initialisation)."""
     # -- sampling ----------------------------------------------------------------------------
     coarse_samples: int = 48
     """Stratified samples per ray for the coarse network (paper: 64)."""

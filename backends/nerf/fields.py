@@ -36,6 +36,7 @@ class FieldShape:
     transient_depth: int = 4
     transient_width: int = 64
     density_activation: str = "softplus"
+    density_bias_init: float = 0.0
 
 
 class NerfMLP(nn.Module):
@@ -56,6 +57,8 @@ class NerfMLP(nn.Module):
             [SplitLinear(shape.pos_dim, 0, w)]
             + [SplitLinear(w, shape.pos_dim if i == self.skip else 0, w) for i in range(1, shape.depth)])
         self.sigma = nn.Linear(w, 1)
+        if shape.density_bias_init:
+            nn.init.constant_(self.sigma.bias, shape.density_bias_init)
         self.feature = nn.Linear(w, w)
         self.colour = SplitLinear(w, shape.dir_dim + shape.app_dim, w // 2)
         self.rgb = nn.Linear(w // 2, 3)

@@ -35,7 +35,8 @@ class SceneModel(nn.Module):
         self.pos_freqs, self.dir_freqs = cfg.pos_freqs, cfg.dir_freqs
         base = dict(depth=cfg.depth, width=cfg.width, pos_dim=encoding_dim(3, cfg.pos_freqs),
                     dir_dim=encoding_dim(3, cfg.dir_freqs),
-                    density_activation=cfg.density_activation)
+                    density_activation=cfg.density_activation,
+                    density_bias_init=cfg.density_bias_init)
         self.coarse = NerfMLP(FieldShape(**base))
         self.codes = None
         fine = FieldShape(**base)

@@ -29,6 +29,8 @@ from backends.nerf.scene import SceneFrame
 from ugna.data.imageio import atomic_write_bytes
 
 PSNR_EMA = 0.98
+HISTORY_EVERY = 100
+"""Steps between entries of `TrainStats.history` (step, seconds, running PSNR, samples/ray)."""
 
 
 @dataclass
@@ -85,7 +87,7 @@ class TrainStats:
     psnr: float = float("nan")  # running training PSNR (fine) at the end
     grid_occupancy: float = 1.0
     resumed_from: int = 0
-    extra: dict = field(default_factory=dict)
+    history: list = field(default_factory=list)
 
 
 def seeded_model(build: Callable[[], SceneModel], seed: int) -> SceneModel:
@@ -114,6 +116,7 @@ def train_scene(model: SceneModel, rays: TrainRays, cfg, recipe: Recipe,
     settings = pass_settings(cfg, model, recipe, training=True)
     hist_idx = model.codes.indices(rays.histograms) if model.codes is not None else None
     ema, evaluated, t_start = state["ema"], 0, time.perf_counter() - state["elapsed"]
+    window = 0
     bar = tqdm(total=cfg.iterations, initial=stats.steps, desc=desc, disable=not progress,
                leave=False, dynamic_ncols=True)
     step, t_loop = stats.steps, time.perf_counter()
@@ -124,10 +127,14 @@ def train_scene(model: SceneModel, rays: TrainRays, cfg, recipe: Recipe,
             break
         _set_lr(opt, cfg.lr * (cfg.lr_final / cfg.lr) ** frac)
         mse, n = _step(model, rays, cfg, recipe, settings, opt, generator, hist_idx)
-        evaluated += n
+        evaluated, window = evaluated + n, window + n
         step += 1
         _maybe_update_grid(model, cfg, step, generator)
         ema = mse if math.isnan(ema) else PSNR_EMA * ema + (1 - PSNR_EMA) * mse
+        if step % HISTORY_EVERY == 0:
+            stats.history.append(_history_entry(model, step, time.perf_counter() - t_start, ema,
+                                                window / (HISTORY_EVERY * cfg.batch_rays)))
+            window = 0
         bar.update(1)
         if step % 25 == 0:
             bar.set_postfix(psnr=f"{_psnr(ema):.2f}", rays_s=f"{_rate(step - stats.resumed_from, cfg, t_loop):.0f}")
@@ -164,7 +171,8 @@ def _step(model, rays: TrainRays, cfg, recipe: Recipe, settings: PassSettings, o
             loss = nerfw_loss(out.coarse, out.fine, target, recipe.transient_weight)
         else:
             loss = nerf_loss(out.coarse, out.fine, target)
-        (loss * (part.numel() / idx.numel())).backward()
+        if loss.requires_grad:  # False only if the grid skipped every sample of the part
+            (loss * (part.numel() / idx.numel())).backward()
         sq_err += float(((out.fine.rgb.detach() - target) ** 2).sum())
         samples += out.samples
     opt.step()
@@ -181,6 +189,12 @@ def _maybe_update_grid(model: SceneModel, cfg, step: int, generator) -> None:
         grid.activate()
     elif step % cfg.grid_every == 0:
         grid.update(density, generator)
+
+
+def _history_entry(model, step: int, seconds: float, ema: float, samples: float) -> dict:
+    occ = model.grid.occupancy() if model.grid is not None and bool(model.grid.active) else 1.0
+    return {"step": step, "seconds": round(seconds, 2), "psnr": round(_psnr(ema), 3),
+            "samples_per_ray": round(samples, 1), "grid_occupancy": round(occ, 4)}
 
 
 def _set_lr(opt, lr: float) -> None:

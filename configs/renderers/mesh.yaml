@@ -1,6 +1,7 @@
 # Presets of the `mesh` renderer: overrides of MeshConfig (backends/mesh/config.py).
 # `default` is the dataclass defaults. `tiny`: small images, few features and planes, so that
-# fitting the tiny embedded world (~30 train frames, 2 scenes) takes seconds.
+# fitting the tiny embedded world (~30 train frames, 2 scenes) takes seconds; TSDF, because
+# Poisson closes such sparse, small depth maps into blobs around the cameras.
 tiny:
   sparse_max_size: 160
   max_features: 1024
@@ -8,6 +9,5 @@ tiny:
   neighbours: 2
   planes: 24
   ncc_window: 5
-  sweep_planes: fronto
   voxel_rel: 0.01
-  background: mean
+  fusion: tsdf

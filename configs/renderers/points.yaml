@@ -8,7 +8,5 @@ tiny:
   neighbours: 2
   planes: 24
   ncc_window: 5
-  sweep_planes: fronto
   voxel_rel: 0.01
-  background: mean
   point_size: 5.0
