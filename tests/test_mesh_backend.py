@@ -5,6 +5,7 @@ suite; this file checks what is specific to reconstruction: quality above a cons
 depth against the world's true depth, pixel-exact camera conventions in the render path, the
 known poses kept by the sparse model, and `load` never reconstructing.
 """
+import dataclasses
 import subprocess
 import sys
 from pathlib import Path
@@ -52,6 +53,14 @@ def aligned(store):
     return store.frames(split="test", session="test-aligned", synthetic=False)
 
 
+def out_copy(r, out: Path) -> Path:
+    """A saved copy of fitted renderer `r` (in a sibling folder of its fit directory)."""
+    dst = out.parent / f"{out.name}-copy"
+    if not dst.exists():
+        r.save(dst)
+    return dst
+
+
 def _mean_colour_image(store, shape):
     train = [store.image(f) for f in store.frames(split="train", synthetic=False)]
     mean = np.round(np.mean([t.reshape(-1, 3).mean(0) for t in train], axis=0)).astype(np.uint8)
@@ -92,7 +101,10 @@ def test_depth_is_positive_and_right_where_geometry_is(fitted, store, world):
 def test_render_path_matches_camera_project(fitted, store):
     """Geometry projected by `Camera.project` lands where pyrender draws it: the rendered depth
     at the projected pixel equals the vertex's camera z more often there than one pixel off."""
-    r, _, _ = fitted
+    r, out, _ = fitted
+    if r.spec.name == "points":  # one-pixel splats: each point covers exactly its own pixel
+        r = type(r).load(out_copy(r, out))
+        r.config = dataclasses.replace(r.config, point_size=1.0)
     cam = store.frames(split="train", synthetic=False)[0].camera
     depth = r.render([cam]).depth[0]
     pts = r.dense.points if r.spec.name == "points" else r.dense.vertices

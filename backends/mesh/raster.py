@@ -7,6 +7,7 @@ in the process that created it (GL contexts never cross a fork; pickling drops t
 from __future__ import annotations
 
 import os
+from functools import lru_cache
 
 import numpy as np
 
@@ -25,6 +26,57 @@ def fill_empty(rgb: np.ndarray, depth: np.ndarray, radius: int = 3) -> np.ndarra
     if not empty.any() or empty.all():
         return rgb
     return cv2.inpaint(rgb, empty, radius, cv2.INPAINT_TELEA)
+
+
+PROBE_STEPS = 64
+"""Sub-pixel positions k / PROBE_STEPS probed by `point_offset` along each axis."""
+
+
+def _switch_fraction(offsets: np.ndarray, frac: np.ndarray) -> float:
+    """Sub-pixel fraction at which the lit pixel moves on by one (between two probes)."""
+    moved = np.flatnonzero(offsets >= 1)
+    if not len(moved):
+        return 1.0
+    k = int(moved[0])
+    return float(frac[k]) if k == 0 else float(frac[k - 1] + frac[k]) / 2
+
+
+@lru_cache(maxsize=None)
+def point_offset(platform: str) -> tuple[float, float]:
+    """(dx, dy) pixels by which this process's GL draws points off their projection.
+
+    GL implementations differ in which pixel a point lands on (Mesa llvmpipe here: about
+    (0.09, -0.34) px under EGL, ~0 under OSMesa). Probed once per process: one-pixel points at
+    sub-pixel offsets k/64 along x (one row) and y (one column), 3 px apart; the offset at
+    which the lit pixel moves on gives the bias (lit pixel = round(u + dx), round(v + dy)).
+    """
+    from ugna.cameras import Camera, intrinsics_matrix
+    from ugna.gl import import_pyrender, offscreen, pyrender_camera
+
+    pr = import_pyrender(platform)
+    side = 3 * PROBE_STEPS + 8
+    c = (side - 1) / 2
+    cam = Camera(np.eye(4), intrinsics_matrix(float(side), float(side), c, c), side, side)
+    frac = np.arange(PROBE_STEPS) / PROBE_STEPS
+    cells = 4 + 3 * np.arange(PROBE_STEPS)
+    uv = np.concatenate([np.stack([cells + frac, np.full(PROBE_STEPS, 4.0)], 1),   # along x
+                         np.stack([np.full(PROBE_STEPS, 4.0), cells + frac], 1)])  # along y
+    uv = uv[(uv[:, 0] > 4) | (uv[:, 1] > 4) | (np.arange(len(uv)) == 0)]  # one point at (4, 4)
+    z = 4.0
+    pts = np.column_stack([(uv - c) / side * z, np.full(len(uv), z)]).astype(np.float32)
+    scene = pr.Scene(bg_color=[0, 0, 0, 1])
+    scene.add(pr.Mesh.from_points(pts, colors=np.full((len(pts), 3), 255, np.uint8)))
+    pcam, pose = pyrender_camera(cam, znear=0.1, zfar=10.0)
+    scene.add(pcam, pose=pose)
+    with offscreen(side, side, platform) as r:
+        r.point_size = 1.0
+        _, depth = r.render(scene, flags=pr.RenderFlags.FLAT)
+    lit = depth > 0
+    near_row = lambda x: np.argwhere(lit[3:6, x - 1:x + 2])  # noqa: E731  (3x3 around (4, x))
+    near_col = lambda y: np.argwhere(lit[y - 1:y + 2, 3:6])  # noqa: E731
+    dx = np.array([near_row(x)[0][1] - 1 if len(near_row(x)) else 0 for x in cells])
+    dy = np.array([near_col(y)[0][0] - 1 if len(near_col(y)) else 0 for y in cells])
+    return 0.5 - _switch_fraction(dx, frac), 0.5 - _switch_fraction(dy, frac)
 
 
 def _box_corners(positions: np.ndarray) -> np.ndarray:
@@ -100,6 +152,18 @@ class Raster:
         near = NEAR_FRACTION * self.scale
         return near, max(far, 2 * near)
 
+    def _gl_camera(self, cam: Camera) -> Camera:
+        """`cam`, with the principal point moved to cancel this GL's point bias (points only)."""
+        if self.faces is not None:
+            return cam
+        from ugna.gl import resolve_gl_platform
+
+        dx, dy = point_offset(resolve_gl_platform())
+        k = cam.K.copy()
+        k[0, 2] -= dx
+        k[1, 2] -= dy
+        return Camera(cam.c2w, k, cam.width, cam.height)
+
     def render_one(self, cam: Camera) -> tuple[np.ndarray, np.ndarray]:
         """(rgb [H, W, 3] uint8, depth [H, W] float32) of one camera."""
         from ugna.gl import import_pyrender, pyrender_camera
@@ -110,7 +174,7 @@ class Raster:
             renderer.point_size = max(1.0, self.point_size * max(cam.width, cam.height)
                                       / self.point_size_ref)
         near, far = self._clip_range(cam)
-        pcam, pose = pyrender_camera(cam, znear=near, zfar=far)
+        pcam, pose = pyrender_camera(self._gl_camera(cam), znear=near, zfar=far)
         node = self._scene.add(pcam, pose=pose)
         try:
             rgb, depth = renderer.render(self._scene, flags=pr.RenderFlags.FLAT)
