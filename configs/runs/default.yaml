@@ -1,0 +1,1 @@
+# Run preset `default`: the network preset as it is (no overrides).
