@@ -21,7 +21,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def tiny_config(world, network="cricavpr", epochs=3):
-    return resolve_config(network, "tiny", overrides={"data": str(world), "train": {"epochs": epochs}})
+    return resolve_config(network, "tiny", overrides={"data": str(world), "paradigm": "regular",
+                                                      "train": {"epochs": epochs}})
 
 
 def metrics(run_dir: Path) -> list[dict]:

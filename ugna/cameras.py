@@ -302,3 +302,27 @@ def viewing_angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Angle in degrees between viewing directions; a [..., 3], b [..., 3] (unit vectors)."""
     cos = np.clip(np.sum(np.asarray(a) * np.asarray(b), axis=-1), -1.0, 1.0)
     return np.degrees(np.arccos(cos))
+
+
+# -- pose sampling ------------------------------------------------------------------------------
+def rotation_xyz_deg(pitch: np.ndarray, yaw: np.ndarray, roll: np.ndarray) -> np.ndarray:
+    """Rotations [..., 3, 3] in a camera's own (OpenCV) axes: yaw about y (down: a level
+    camera turns left/right), pitch about x (right), roll about z (forward); R = Ry Rx Rz."""
+    p, y, r = (np.radians(np.asarray(a, np.float64)) for a in (pitch, yaw, roll))
+    cp, sp, cy, sy, cr, sr = np.cos(p), np.sin(p), np.cos(y), np.sin(y), np.cos(r), np.sin(r)
+    one, zero = np.ones_like(p), np.zeros_like(p)
+    rx = np.stack([one, zero, zero, zero, cp, -sp, zero, sp, cp], -1).reshape(*p.shape, 3, 3)
+    ry = np.stack([cy, zero, sy, zero, one, zero, -sy, zero, cy], -1).reshape(*p.shape, 3, 3)
+    rz = np.stack([cr, -sr, zero, sr, cr, zero, zero, zero, one], -1).reshape(*p.shape, 3, 3)
+    return ry @ rx @ rz
+
+
+def perturb_pose(c2w: np.ndarray, offset: np.ndarray, pitch: float, yaw: float,
+                 roll: float) -> np.ndarray:
+    """`c2w` moved by `offset` [3] (its own x right, y down, z forward) and turned by the
+    angles (degrees, `rotation_xyz_deg`) about its own centre -> a new camera-to-world."""
+    delta = np.eye(4)
+    delta[:3, :3] = rotation_xyz_deg(pitch, yaw, roll)
+    delta[:3, 3] = offset
+    out = np.asarray(c2w, np.float64) @ delta
+    return validate_pose(out)

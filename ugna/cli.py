@@ -193,6 +193,11 @@ _TRAIN_OPTIONS = {  # CLI option -> RunConfig key (dotted); help and default com
     "image_size": "model.image_size", "trunk": "model.trunk.arch",
     "weights": "model.trunk.weights", "train_from": "model.trunk.train_from",
     "threads": "train.num_threads",
+    "renderer": "synthesis.renderer", "renderer_preset": "synthesis.renderer_preset",
+    "renderer_dir": "synthesis.renderer_dir", "organisation": "synthesis.organisation",
+    "M": "synthesis.M", "K": "synthesis.K", "failures": "synthesis.failures",
+    "selection": "synthesis.selection", "retain": "synthesis.retain",
+    "ue_epoch": "synthesis.ue_epoch",
 }
 
 
@@ -239,28 +244,25 @@ def _train_overrides(args: argparse.Namespace) -> dict:
 
 
 def _cmd_train(args: argparse.Namespace) -> None:
-    from ugna.paradigms import create_paradigm
-    from ugna.vpr.config import RunConfig, load_run_config, resolve_config
+    from ugna.train import check_resume_args, resume, train
+    from ugna.vpr.config import RunConfig, resolve_config
     from ugna.vpr.evaluate import format_recall
-    from ugna.vpr.train import resume_run, start_run
 
     if args.resume:
-        given = [f"--{o.replace('_', '-')}" for o in (*_TRAIN_OPTIONS, "out", "set")
-                 if getattr(args, o) is not None] + (["--size"] if args.size != "default" else []) \
-            + (["--preset"] if args.preset != "default" else [])
-        if given:
-            raise UgnaError(f"--resume continues the run's saved config; drop {', '.join(given)}")
-        cfg = load_run_config(args.resume)
-        result = resume_run(args.resume, create_paradigm(cfg.paradigm), progress=not args.quiet)
+        check_resume_args([f"--{o.replace('_', '-')}" for o in (*_TRAIN_OPTIONS, "out", "set")
+                           if getattr(args, o) is not None]
+                          + (["--size"] if args.size != "default" else [])
+                          + (["--preset"] if args.preset != "default" else []))
+        result = resume(args.resume, progress=not args.quiet)
         print(format_recall(result))
+        print(f"run directory: {args.resume}")
         return
     network = args.backbone or RunConfig().model.network
     cfg = resolve_config(network, args.size, args.preset, _train_overrides(args))
-    paradigm = create_paradigm(cfg.paradigm)
-    out = Path(args.out or f"runs/{network}-{cfg.paradigm}-seed{cfg.seed}")
-    result = start_run(cfg, out, paradigm, progress=not args.quiet)
+    out = Path(args.out or f"runs/{network}-{cfg.paradigm}-{cfg.organisation()}-seed{cfg.seed}")
+    result = train(cfg, out, progress=not args.quiet)
     print(format_recall(result))
-    print(f"run directory: {out}")
+    print(f"run directory: {out} (report: {out / 'report.md'})")
 
 
 def _cmd_eval(args: argparse.Namespace) -> None:
@@ -280,13 +282,26 @@ def _add_vpr_commands(sub: argparse._SubParsersAction) -> None:
                                    "eval-test.json and recall-test.png. Resolution order: "
                                    "dataclass defaults < --size < --preset < options.")
     h = _field_help
-    p.add_argument("--paradigm", help=h("paradigm") + "; known: regular")
+    p.add_argument("--paradigm", choices=("regular", "yu", "zhou", "chen", "feldmann", "ugna"),
+                   help=h("paradigm"))
+    p.add_argument("--renderer", help=h("synthesis.renderer"))
+    p.add_argument("--renderer-preset", help=h("synthesis.renderer_preset"))
+    p.add_argument("--renderer-dir", metavar="DIR", help=h("synthesis.renderer_dir"))
+    p.add_argument("--organisation", choices=("auto", "regular", "ugna"),
+                   help=h("synthesis.organisation"))
+    p.add_argument("--M", type=int, help=h("synthesis.M"))
+    p.add_argument("--K", type=int, help=h("synthesis.K"))
+    p.add_argument("--failures", type=int, help=h("synthesis.failures"))
+    p.add_argument("--selection", choices=("ue", "random"), help=h("synthesis.selection"))
+    p.add_argument("--retain", action=argparse.BooleanOptionalAction, default=None,
+                   help=h("synthesis.retain"))
+    p.add_argument("--ue-epoch", type=int, help=h("synthesis.ue_epoch"))
     p.add_argument("--backbone", choices=("mixvpr", "eigenplaces", "cricavpr"),
                    help=h("model.network"))
     p.add_argument("--data", help="dataset directory (frame store); default: the embedded world "
                    "(generated and cached on first use)")
     p.add_argument("--out", help="run directory to create "
-                   "(default: runs/NETWORK-PARADIGM-seedSEED)")
+                   "(default: runs/NETWORK-PARADIGM-ORGANISATION-seedSEED)")
     p.add_argument("--size", default="default", help="network preset from "
                    "configs/vpr/NETWORK.yaml: tiny | default | paper (default: %(default)s)")
     p.add_argument("--preset", default="default", help="run preset from configs/runs/: "

@@ -1,25 +1,80 @@
-"""Training paradigms: strategy objects that the VPR epoch loop calls (`ugna.vpr.train.EpochHooks`).
+"""Training paradigms and data organisation: strategy objects the VPR epoch loop calls
+(`ugna.vpr.hooks.EpochHooks`).
 
-Owns: the `Paradigm` base, the registry of paradigms by name (`PARADIGMS`, `create_paradigm`)
-and the paradigms themselves. So far only ``regular`` (the baseline: real training frames
-only); the synthesis paradigms of the paper (``yu``, ``zhou``, ``chen``, ``feldmann``, ``ugna``)
-add views to the store from their hooks (`before_training` / `after_epoch`) and change the
-frames an epoch trains on (`training_sets`).
-Does not own: the epoch loop, mining or evaluation (`ugna.vpr`), renderers, the UE network.
+Paradigms (the paper's section IV-B; same synthetic budget, `SynthesisConfig.budget` =
+failures x K views per synthesis event, for all):
+
+============  ================================================================================
+regular       real training frames only (the baseline)
+yu            image augmentation before training: flip / rotation / translation of random real
+              training images (Yu et al.), `budget` views, kept for the whole run
+zhou          random renders near random training poses before training, `budget`, kept
+chen          random renders each epoch, discarded the next epoch (DFNet's scheme)
+feldmann      random renders each epoch, retained to the end (NeRFmentation)
+ugna          after each epoch: the training queries the network fails on -> M candidate poses
+              around each -> the UE network ranks them without rendering -> the top K are
+              rendered with the failing query's appearance (`selection: random` = the paper's
+              "without UE" ablation; `retain` keeps earlier epochs' views)
+============  ================================================================================
+
+"Same budget" is read as: every synthesis event adds the same number of views (`budget`), and
+a paradigm that synthesises per epoch starts after epoch `ue_epoch` (when the first failures
+are known), so chen / feldmann / ugna render in the same epochs. yu / zhou synthesise one
+budget before training (what chen and ugna-without-retain hold at any time).
+
+Data organisation (`RunConfig.organisation()`): ``regular`` — queries are the real training
+queries, the database the real training database plus the paradigm's views; ``ugna`` — every
+real training image (database and query sessions) is a query, the database holds only
+synthetic views: renders at every real training pose (made once before training, with that
+frame's own appearance) plus the paradigm's views.
+
+Views live in the run's own store (`ugna.views`), with provenance (renderer, epoch, source
+query, uncertainty). Randomness comes only from the run's seeded generator (`ctx.rng`).
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+from pathlib import Path
 from typing import ClassVar
 
+import numpy as np
+
+from ugna.candidates import sample_candidates
+from ugna.data.frame import Frame, Provenance
+from ugna.data.positives import positives
 from ugna.errors import UgnaError
-from ugna.vpr.hooks import EpochHooks
+from ugna.vpr.hooks import EpochHooks, TrainContext, TrainingSets
+from ugna.views import RunStore, ViewRequest, camera_at, render_views
+
+BASE_PREFIX = "base/"
+"""Names of the organisation's renders at the real training poses."""
+
+
+@dataclass
+class Synthesis:
+    """What a synthesising paradigm is given: the fitted renderer and its name (None for
+    paradigms that render nothing), and the UE network's directory (the ugna paradigm)."""
+
+    renderer: object | None = None
+    renderer_name: str = ""
+    ue_dir: Path | None = None
 
 
 class Paradigm(EpochHooks):
-    """A training paradigm: named epoch hooks. Subclasses must set `name` and `description`."""
+    """A training paradigm: named epoch hooks. Subclasses must set `name` and `description`.
+
+    The base class implements the data organisation and the view bookkeeping; subclasses add
+    views in `prepare` (before training) and/or `synthesise` (after an epoch).
+    """
 
     name: ClassVar[str]
     description: ClassVar[str]
+    renders: ClassVar[bool] = False
+    """Whether the paradigm itself needs a renderer (the ugna organisation always does)."""
+    per_epoch: ClassVar[bool] = False
+    """Whether it synthesises after epochs (from `ue_epoch` on)."""
+    keeps_views: ClassVar[bool | None] = None
+    """Whether an epoch's views survive into the next (None: the config's `retain`)."""
 
     def __init_subclass__(cls, **kwargs) -> None:
         super().__init_subclass__(**kwargs)
@@ -27,23 +82,321 @@ class Paradigm(EpochHooks):
             if not isinstance(getattr(cls, attr, None), str):
                 raise TypeError(f"paradigm {cls.__name__} must define the class attribute {attr!r}")
 
+    def __init__(self, synthesis: Synthesis | None = None):
+        self.synthesis = synthesis or Synthesis()
+        self.epoch = 0
+
+    # -- the hooks ------------------------------------------------------------------------
+    def before_training(self, ctx: TrainContext) -> None:
+        views = _views(ctx)
+        if views is not None:  # a fresh start: drop a killed attempt's paradigm views
+            stale = [f for f in views.frames() if not f.name.startswith(BASE_PREFIX)]
+            ctx.images.forget(stale)
+            views.discard(stale)
+        if ctx.cfg.organisation() == "ugna":
+            self._render_base(ctx)
+        self.prepare(ctx)
+
+    def training_sets(self, ctx: TrainContext) -> TrainingSets:
+        store = ctx.store
+        views = [f for f in store.frames(split="train", synthetic=True) if self._in_use(ctx, f)]
+        if ctx.cfg.organisation() == "ugna":
+            return TrainingSets(store.frames(split="train", synthetic=False), views)
+        extra = [f for f in views if not f.name.startswith(BASE_PREFIX)]
+        return TrainingSets(store.frames(split="train", role="query", synthetic=False),
+                            store.frames(split="train", role="database", synthetic=False) + extra)
+
+    def _keeps(self, ctx: TrainContext) -> bool:
+        return ctx.cfg.synthesis.retain if self.keeps_views is None else self.keeps_views
+
+    def _in_use(self, ctx: TrainContext, frame: Frame) -> bool:
+        """Whether a stored view belongs to the coming epoch's training set: base renders and
+        views made up to the last finished epoch; without retaining, per-epoch views only of
+        that epoch. (Views of a killed attempt's later epochs never are.)"""
+        made = frame.provenance.epoch or 0
+        if frame.name.startswith(BASE_PREFIX) or not self.per_epoch:
+            return made <= self.epoch
+        return made == self.epoch if not self._keeps(ctx) else made <= self.epoch
+
+    def after_epoch(self, ctx: TrainContext, epoch: int, record: dict) -> None:
+        """Synthesise the next epoch's views. Nothing the resumable state still needs is
+        deleted before the epoch's checkpoint: without retaining, views two epochs old go."""
+        if self.per_epoch and epoch >= ctx.cfg.synthesis.ue_epoch:
+            views = _views(ctx)
+            old = [f for f in views.frames() if not f.name.startswith(BASE_PREFIX)
+                   and ((f.provenance.epoch or 0) >= epoch
+                        or (not self._keeps(ctx) and (f.provenance.epoch or 0) < epoch - 1))]
+            ctx.images.forget(old)
+            views.discard(old)
+            requests = self.synthesise(ctx, epoch, record)
+            record["views_added"] = len(self._add(ctx, requests))
+        self.epoch = epoch
+        if _views(ctx) is not None:
+            record["synthetic_views"] = sum(f.synthetic for f in self.training_sets(ctx).database)
+
+    def state_dict(self) -> dict:
+        return {"epoch": self.epoch}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.epoch = int(state.get("epoch", 0))
+
+    # -- for subclasses -------------------------------------------------------------------
+    def prepare(self, ctx: TrainContext) -> None:
+        """Views made once before training (yu, zhou)."""
+
+    def synthesise(self, ctx: TrainContext, epoch: int, record: dict) -> list[ViewRequest]:
+        """Views to render after `epoch` (chen, feldmann, ugna)."""
+        return []
+
+    # -- shared machinery -----------------------------------------------------------------
+    def renderer(self):
+        if self.synthesis.renderer is None:
+            raise UgnaError(f"paradigm {self.name!r} needs a renderer but none was prepared")
+        return self.synthesis.renderer
+
+    def _add(self, ctx: TrainContext, requests: list[ViewRequest]) -> list[Frame]:
+        if not requests:
+            return []
+        size = tuple(ctx.cfg.model.image_size)
+        images = render_views(self.renderer(), ctx.store, requests, size)
+        return _views(ctx).add(list(zip(requests, images)))
+
+    def _render_base(self, ctx: TrainContext) -> None:
+        """Renders at every real training pose (the ugna organisation's database), each with
+        its own frame's appearance; poses already rendered (a resumed start) are skipped."""
+        have = _views(ctx).names()
+        size = tuple(ctx.cfg.model.image_size)
+        todo = [f for f in ctx.store.frames(split="train", synthetic=False)
+                if BASE_PREFIX + f.name not in have]
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(todo), desc="render training poses", unit="view",
+                   disable=not ctx.progress or not todo)
+        for chunk in _chunks(todo, 16):
+            reqs = [ViewRequest(BASE_PREFIX + f.name, camera_at(f.camera, f.camera.c2w, size),
+                                f.scene, f, self._provenance(0, f, None, kind="training-pose"))
+                    for f in chunk]
+            self._add(ctx, reqs)
+            bar.update(len(chunk))
+        bar.close()
+
+    def _provenance(self, epoch: int, source: Frame, uncertainty: float | None,
+                    kind: str) -> Provenance:
+        return Provenance(self.synthesis.renderer_name or self.name, epoch, source.id,
+                          uncertainty, {"paradigm": self.name, "kind": kind,
+                                        "source": source.name})
+
+    def _random_renders(self, ctx: TrainContext, epoch: int, n: int) -> list[ViewRequest]:
+        """n renders at candidate poses around random real training frames (zhou/chen/feldmann)."""
+        frames = ctx.store.frames(split="train", synthetic=False)
+        pick = ctx.rng.choice(len(frames), size=n, replace=n > len(frames))
+        centres = _scene_centres(frames)
+        size = tuple(ctx.cfg.model.image_size)
+        out = []
+        for j, i in enumerate(sorted(int(i) for i in pick)):
+            f = frames[i]
+            pose = sample_candidates(f.camera.c2w, 1, ctx.cfg.synthesis.candidates,
+                                     ctx.thresholds.pos_dist, centres[f.scene], ctx.rng)[0]
+            out.append(ViewRequest(f"e{epoch:03d}/{j:04d}-{_stem(f)}", camera_at(f.camera, pose, size),
+                                   f.scene, f, self._provenance(epoch, f, None, "random")))
+        return out
+
 
 class Regular(Paradigm):
-    """Train on the real training frames only: the defaults of every hook."""
+    """Train on the real training frames only."""
 
     name = "regular"
     description = "real training queries and database only (the baseline)"
 
 
-PARADIGMS: dict[str, type[Paradigm]] = {cls.name: cls for cls in (Regular,)}
+class Yu(Paradigm):
+    """Yu et al.: classic image augmentation (flip, rotation, translation) before training."""
+
+    name = "yu"
+    description = "flip/rotation/translation augmentation of real images before training"
+    max_rotation_deg: ClassVar[float] = 10.0
+    max_shift: ClassVar[float] = 0.1  # of the image size
+
+    def prepare(self, ctx: TrainContext) -> None:
+        frames = ctx.store.frames(split="train", synthetic=False)
+        n = ctx.cfg.synthesis.budget
+        pick = sorted(int(i) for i in ctx.rng.choice(len(frames), size=n, replace=n > len(frames)))
+        size = tuple(ctx.cfg.model.image_size)
+        items = []
+        for j, i in enumerate(pick):
+            f = frames[i]
+            image = augment_image(ctx.images.get(f), ctx.rng, self.max_rotation_deg, self.max_shift)
+            req = ViewRequest(f"e000/{j:04d}-{_stem(f)}", camera_at(f.camera, f.camera.c2w, size),
+                              f.scene, f, Provenance("augment", 0, f.id, None,
+                                                     {"paradigm": self.name, "kind": "augment",
+                                                      "source": f.name}))
+            items.append((req, image))
+        _views(ctx).add(items)
+
+
+def augment_image(image: np.ndarray, rng: np.random.Generator, max_rot: float,
+                  max_shift: float) -> np.ndarray:
+    """A horizontal flip (p = 0.5), a rotation in +-max_rot degrees and a shift in
+    +-max_shift of the size, about the centre, reflecting at the borders; uint8 [H, W, 3]."""
+    import cv2
+
+    h, w = image.shape[:2]
+    out = image[:, ::-1] if rng.random() < 0.5 else image
+    angle = rng.uniform(-max_rot, max_rot)
+    tx, ty = rng.uniform(-max_shift, max_shift, size=2) * (w, h)
+    m = cv2.getRotationMatrix2D(((w - 1) / 2, (h - 1) / 2), angle, 1.0)
+    m[:, 2] += (tx, ty)
+    return cv2.warpAffine(np.ascontiguousarray(out), m, (w, h), flags=cv2.INTER_LINEAR,
+                          borderMode=cv2.BORDER_REFLECT)
+
+
+class Zhou(Paradigm):
+    """Zhou et al.: random renders near training poses, once before training."""
+
+    name = "zhou"
+    description = "random renders near training poses before training (kept)"
+    renders = True
+
+    def prepare(self, ctx: TrainContext) -> None:
+        self._add(ctx, self._random_renders(ctx, 0, ctx.cfg.synthesis.budget))
+
+
+class Chen(Paradigm):
+    """Chen et al. (DFNet): random renders every epoch, discarded the next."""
+
+    name = "chen"
+    description = "random renders each epoch, discarded the next epoch"
+    renders, per_epoch, keeps_views = True, True, False
+
+    def synthesise(self, ctx, epoch, record):
+        return self._random_renders(ctx, epoch, ctx.cfg.synthesis.budget)
+
+
+class Feldmann(Paradigm):
+    """Feldmann et al. (NeRFmentation): random renders every epoch, all kept."""
+
+    name = "feldmann"
+    description = "random renders each epoch, retained to the end"
+    renders, per_epoch, keeps_views = True, True, True
+
+    def synthesise(self, ctx, epoch, record):
+        return self._random_renders(ctx, epoch, ctx.cfg.synthesis.budget)
+
+
+class Ugna(Paradigm):
+    """UGNA-VPR: failures -> M candidates -> UE ranks them -> the top K are rendered."""
+
+    name = "ugna"
+    description = "uncertainty-guided: render the top-K UE-ranked candidates around failures"
+    renders, per_epoch = True, True
+
+    def __init__(self, synthesis: Synthesis | None = None):
+        super().__init__(synthesis)
+        self._ue = None
+
+    def synthesise(self, ctx, epoch, record):
+        s = ctx.cfg.synthesis
+        sets = self.training_sets(ctx)  # what the epoch just trained on
+        failing = find_failures(ctx, sets)
+        record["failures"] = len(failing)
+        chosen = choose_failures(failing, len(sets.queries), s.failures, ctx.rng)
+        scorer = self.scorer(ctx) if s.selection == "ue" else None
+        frames = ctx.store.frames(split="train", synthetic=False)
+        centres = _scene_centres(frames)
+        size = tuple(ctx.cfg.model.image_size)
+        out, scores = [], []
+        for j, qi in enumerate(chosen):
+            q = sets.queries[qi]
+            poses = sample_candidates(q.camera.c2w, s.M, s.candidates, ctx.thresholds.pos_dist,
+                                      centres[q.scene], ctx.rng)
+            cams = [camera_at(q.camera, p, size) for p in poses]
+            if scorer is not None:
+                u = np.asarray(scorer.score(cams, q.scene), np.float64)
+                top = np.argsort(-u, kind="stable")[: s.K]
+            else:
+                u = None
+                top = np.sort(ctx.rng.choice(s.M, size=s.K, replace=False))
+            for rank, c in enumerate(top):
+                unc = None if u is None else float(u[c])
+                if unc is not None:
+                    scores.append(unc)
+                out.append(ViewRequest(f"e{epoch:03d}/{j:04d}-{rank}-{_stem(q)}", cams[c], q.scene,
+                                       q, self._provenance(epoch, q, unc, "ugna-" + s.selection)))
+        if scores:
+            record["mean_uncertainty"] = float(np.mean(scores))
+        return out
+
+    def scorer(self, ctx: TrainContext):
+        """The UE network: trained once (after epoch `ue_epoch`) against a frozen copy of the
+        VPR network, cached in the run directory, loaded again on resume."""
+        if self._ue is None:
+            from ugna.ue import load_or_train_ue
+
+            ue_dir = self.synthesis.ue_dir or (ctx.run_dir / "ue")
+            self._ue = load_or_train_ue(ctx, ue_dir)
+        return self._ue
+
+
+def find_failures(ctx: TrainContext, sets: TrainingSets) -> list[int]:
+    """Indices of the training queries whose top-1 database frame (current network, exact L2)
+    is not a positive; queries without any positive cannot fail and are skipped."""
+    from ugna.vpr.data import FrameImages
+    from ugna.vpr.evaluate import embed, knn
+
+    batch = ctx.cfg.train.eval_batch
+    q = embed(ctx.model, FrameImages(sets.queries, ctx.images), batch)
+    db = embed(ctx.model, FrameImages(sets.database, ctx.images), batch)
+    _, ranked = knn(db, q, 1)
+    pos = positives(sets.queries, sets.database, ctx.thresholds)
+    return [i for i, p in enumerate(pos) if len(p) and int(ranked[i, 0]) not in set(p.tolist())]
+
+
+def choose_failures(failing: list[int], n_queries: int, n: int,
+                    rng: np.random.Generator) -> list[int]:
+    """Exactly `n` query indices: a random subset of the failures if there are more, all of
+    them plus repeats if fewer (so the budget stays failures x K), random queries if none."""
+    pool = list(failing) if failing else list(range(n_queries))
+    if len(pool) >= n:
+        return sorted(int(i) for i in rng.choice(pool, size=n, replace=False))
+    extra = rng.choice(pool, size=n - len(pool), replace=True)
+    return sorted(pool + [int(i) for i in extra])
+
+
+def _views(ctx: TrainContext):
+    return ctx.store.views if isinstance(ctx.store, RunStore) else None
+
+
+def _scene_centres(frames: list[Frame]) -> dict[str, np.ndarray]:
+    out: dict[str, list] = {}
+    for f in frames:
+        out.setdefault(f.scene, []).append(f.camera.center)
+    return {k: np.asarray(v) for k, v in out.items()}
+
+
+def _stem(frame: Frame) -> str:
+    return frame.name.replace("/", "_").rsplit(".", 1)[0]
+
+
+def _chunks(items: list, n: int):
+    for i in range(0, len(items), n):
+        yield items[i:i + n]
+
+
+PARADIGMS: dict[str, type[Paradigm]] = {cls.name: cls for cls in (Regular, Yu, Zhou, Chen,
+                                                                    Feldmann, Ugna)}
 
 
 def paradigm_names() -> list[str]:
-    return sorted(PARADIGMS)
+    return list(PARADIGMS)
 
 
-def create_paradigm(name: str) -> Paradigm:
-    """A new paradigm object by name; an unknown name lists the known ones."""
+def paradigm_class(name: str) -> type[Paradigm]:
+    """The paradigm class by name; an unknown name lists the known ones."""
     if name not in PARADIGMS:
         raise UgnaError(f"unknown paradigm {name!r}; known: {', '.join(paradigm_names())}")
-    return PARADIGMS[name]()
+    return PARADIGMS[name]
+
+
+def create_paradigm(name: str, synthesis: Synthesis | None = None) -> Paradigm:
+    """A new paradigm object by name; an unknown name lists the known ones."""
+    return paradigm_class(name)(synthesis)

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 
 def _cell(v) -> str:
+    if v is None:
+        return ""
     if isinstance(v, float):
         return f"{v:.2f}" if abs(v) < 1e5 else f"{v:.3g}"
     return str(v)

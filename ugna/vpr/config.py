@@ -169,12 +169,96 @@ class TrainConfig:
         _check(self.num_threads >= 1, "train.num_threads must be >= 1")
 
 
+ORGANISATIONS = ("auto", "regular", "ugna")
+SELECTIONS = ("ue", "random")
+
+
+@dataclass(frozen=True)
+class CandidateConfig:
+    """Candidate poses around a failing query (paper section III-C), in the query camera's own
+    axes (x right, y down, z forward); distances are multiples of the dataset's positive radius
+    ``pos_dist`` so that one setting fits every dataset (the embedded world: 6 m)."""
+
+    lateral: float = 0.4
+    """Sideways offset drawn uniformly in +-lateral x pos_dist."""
+    forward: float = 0.4
+    """Offset along the viewing direction, uniformly in +-forward x pos_dist."""
+    vertical: float = 0.02
+    """Up/down offset, uniformly in +-vertical x pos_dist."""
+    yaw_deg: float = 45.0
+    """Turn left/right, uniformly in +-yaw_deg degrees."""
+    pitch_deg: float = 3.0
+    """Tilt up/down, uniformly in +-pitch_deg degrees."""
+    roll_deg: float = 2.0
+    """Roll, uniformly in +-roll_deg degrees."""
+    max_from_train: float = 0.5
+    """Valid region: a candidate's centre must lie within max_from_train x pos_dist of a real
+    training camera of its scene (drawn again until it does)."""
+
+    def validate(self) -> None:
+        for key in ("lateral", "forward", "vertical", "yaw_deg", "pitch_deg", "roll_deg"):
+            _check(getattr(self, key) >= 0, f"synthesis.candidates.{key} must be >= 0")
+        _check(self.max_from_train > 0, "synthesis.candidates.max_from_train must be > 0")
+
+
+@dataclass(frozen=True)
+class SynthesisConfig:
+    """View synthesis during training: renderer, budget, candidate selection, organisation."""
+
+    renderer: str = "nerf-h"
+    """Synthesis backend (`ugna renderers` lists them); fitted on the real training frames
+    once and cached (see renderer_dir)."""
+    renderer_preset: str = "default"
+    """Preset of the renderer (configs/renderers/NAME.yaml)."""
+    renderer_dir: str = ""
+    """Where the fitted renderer is kept ('' = $UGNA_CACHE or ~/.cache/ugna, under
+    renderers/, keyed by the dataset path; reused by later runs on the same data)."""
+    organisation: str = "auto"
+    """Data organisation: regular (synthetic views join the training database) | ugna (every
+    real training image is a query; the database holds only synthetic views: renders at the
+    training poses plus the paradigm's views) | auto (ugna for the ugna paradigm, else regular)."""
+    failures: int = 20
+    """Failing queries handled per epoch; the per-epoch synthetic budget of every paradigm is
+    failures x K views (fewer failures: some are used more than once; none: random queries)."""
+    M: int = 20
+    """Candidate poses sampled per failure (the paper's best: 20)."""
+    K: int = 3
+    """Most uncertain candidates rendered per failure (the paper: 3)."""
+    selection: str = "ue"
+    """ue (rank the M candidates by the UE network's uncertainty) | random (the paper's
+    'without UE' ablation: K of the M at random)."""
+    retain: bool = False
+    """Keep earlier epochs' synthetic views (the paper's Table II: not keeping them is as good)."""
+    ue_epoch: int = 1
+    """The UE network is trained after this epoch, against a frozen copy of the VPR network of
+    that moment (cached in RUN_DIR/ue; the first failures are handled after the same epoch)."""
+    candidates: CandidateConfig = field(default_factory=CandidateConfig)
+    """How candidate poses are drawn around a failure."""
+
+    def validate(self) -> None:
+        _check(self.organisation in ORGANISATIONS,
+               f"synthesis.organisation must be one of {ORGANISATIONS}, got {self.organisation!r}")
+        _check(self.selection in SELECTIONS,
+               f"synthesis.selection must be one of {SELECTIONS}, got {self.selection!r}")
+        _check(self.failures >= 1 and self.M >= 1 and self.K >= 1,
+               "synthesis.failures, synthesis.M and synthesis.K must be >= 1")
+        _check(self.K <= self.M, f"synthesis.K={self.K} exceeds synthesis.M={self.M}: cannot "
+               "select more candidates than are sampled")
+        _check(self.ue_epoch >= 1, "synthesis.ue_epoch must be >= 1")
+        self.candidates.validate()
+
+    @property
+    def budget(self) -> int:
+        """Synthetic views each paradigm adds per epoch (failures x K)."""
+        return self.failures * self.K
+
+
 @dataclass(frozen=True)
 class RunConfig:
     """One training run: data, paradigm, network, optimisation, seed."""
 
-    paradigm: str = "regular"
-    """Training paradigm (see ugna.paradigms)."""
+    paradigm: str = "ugna"
+    """Training paradigm: regular | yu | zhou | chen | feldmann | ugna (see ugna.paradigms)."""
     data: str = ""
     """Dataset directory (frame store); empty = the embedded default world."""
     seed: int = 0
@@ -183,6 +267,15 @@ class RunConfig:
     """The VPR network."""
     train: TrainConfig = field(default_factory=TrainConfig)
     """Optimisation and mining."""
+    synthesis: SynthesisConfig = field(default_factory=SynthesisConfig)
+    """View synthesis (renderer, budget, candidates, organisation); unused by `regular`."""
+
+    def organisation(self) -> str:
+        """The data organisation in effect (resolves ``auto``)."""
+        org = self.synthesis.organisation
+        if org == "auto":
+            return "ugna" if self.paradigm == "ugna" else "regular"
+        return org
 
 
 def _check(ok: bool, message: str) -> None:

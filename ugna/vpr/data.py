@@ -46,13 +46,23 @@ class ImageCache:
         self.size = tuple(size)
         self._images: dict[int, np.ndarray] = {}
 
+    @staticmethod
+    def key(frame: Frame) -> tuple:
+        """Real and synthetic frames live in different stores: their ids may coincide."""
+        return (frame.synthetic, frame.id if frame.id is not None else frame.name)
+
     def get(self, frame: Frame) -> np.ndarray:  # -> uint8 [h, w, 3]
-        key = frame.id if frame.id is not None else frame.name
+        key = self.key(frame)
         image = self._images.get(key)
         if image is None:
             image = resize_image(self.store.image(frame), self.size)
             self._images[key] = image
         return image
+
+    def forget(self, frames) -> None:
+        """Drop frames from the cache (synthetic views removed from the run)."""
+        for f in frames:
+            self._images.pop(self.key(f), None)
 
 
 class FrameImages(Dataset):

@@ -242,8 +242,9 @@ def run_summary(cfg: RunConfig, history: list[dict], epoch: int, checkpoint: str
 
 
 def _execute(cfg: RunConfig, run_dir: Path, hooks: EpochHooks, progress: bool,
-             resume: bool) -> dict:
-    with FrameStore.open(cfg.data) as store:
+             resume: bool, open_store=None) -> dict:
+    opener = open_store or (lambda data, run: FrameStore.open(data))
+    with opener(cfg.data, run_dir) as store:
         ctx = make_context(cfg, run_dir, store, progress, load_weights=not resume)
         state = make_loop_state(ctx)
         if resume:
@@ -253,26 +254,39 @@ def _execute(cfg: RunConfig, run_dir: Path, hooks: EpochHooks, progress: bool,
         return final_evaluation(ctx, state)
 
 
-def start_run(cfg: RunConfig, run_dir: str | Path, hooks: EpochHooks,
-              progress: bool = True) -> dict:
-    """Train a new run into `run_dir` (must be new or empty); returns the test result."""
-    run_dir = Path(run_dir)
+def check_new_run_dir(run_dir: Path) -> None:
+    """A new run needs a new or empty directory (one clear error otherwise)."""
     if run_dir.exists() and any(run_dir.iterdir()):
         hint = " (resume it with --resume)" if (run_dir / CONFIG_FILE).is_file() else ""
         raise UgnaError(f"run directory {run_dir} is not empty{hint}; choose another --out")
+
+
+def resolve_data(cfg: RunConfig, progress: bool = True) -> RunConfig:
+    """`cfg` with its dataset as an absolute path; empty = the embedded default world
+    (generated and cached on first use)."""
     if not cfg.data:
         from ugna.data.synth import default_world
 
         cfg = with_data(cfg, str(default_world(progress=progress)))
-    cfg = with_data(cfg, str(Path(cfg.data).resolve()))
+    return with_data(cfg, str(Path(cfg.data).resolve()))
+
+
+def start_run(cfg: RunConfig, run_dir: str | Path, hooks: EpochHooks,
+              progress: bool = True, open_store=None) -> dict:
+    """Train a new run into `run_dir` (must be new or empty); returns the test result.
+    `open_store(data, run_dir)`: how the loop opens its store (default: the dataset's)."""
+    run_dir = Path(run_dir)
+    check_new_run_dir(run_dir)
+    cfg = resolve_data(cfg, progress)
     run_dir.mkdir(parents=True, exist_ok=True)
     save_run_config(cfg, run_dir)
-    return _execute(cfg, run_dir, hooks, progress, resume=False)
+    return _execute(cfg, run_dir, hooks, progress, resume=False, open_store=open_store)
 
 
-def resume_run(run_dir: str | Path, hooks: EpochHooks, progress: bool = True) -> dict:
+def resume_run(run_dir: str | Path, hooks: EpochHooks, progress: bool = True,
+               open_store=None) -> dict:
     """Continue the run in `run_dir` from its last checkpoint (or start it if it has none)."""
     run_dir = Path(run_dir)
     cfg = load_run_config(run_dir)
     resume = checkpoint_path(run_dir, "last").is_file()
-    return _execute(cfg, run_dir, hooks, progress, resume=resume)
+    return _execute(cfg, run_dir, hooks, progress, resume=resume, open_store=open_store)

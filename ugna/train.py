@@ -1,0 +1,157 @@
+"""`ugna train`: the whole pipeline of one run, wired together.
+
+1. the dataset (`--data`, else the embedded default world, generated and cached once);
+2. the renderer, when the paradigm or the data organisation synthesises views: fitted on the
+   real training frames once and cached outside the run (`SynthesisConfig.renderer_dir`), so
+   every later run on the same data and preset reuses it;
+3. the paradigm (`ugna.paradigms`) with the run's own store of synthetic views
+   (``RUN_DIR/views``, overlaid on the dataset: `ugna.views.RunStore`);
+4. the VPR epoch loop (`ugna.vpr.train`): early stopping, checkpoints, exact resume; the UE
+   network is trained inside the loop when the ugna paradigm first needs it (``RUN_DIR/ue``);
+5. the test evaluation and ``report.md`` (config, timings, Recall@N table, plot, views made).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from pathlib import Path
+
+from ugna.errors import UgnaError
+from ugna.paradigms import Synthesis, paradigm_class
+from ugna.views import RunStore, SyntheticViews
+from ugna.vpr.config import RunConfig, load_run_config
+from ugna.vpr.train import check_new_run_dir, resolve_data, resume_run, start_run
+
+REPORT = "report.md"
+RUN_INFO = "run-info.json"
+
+
+def needs_renderer(cfg: RunConfig) -> bool:
+    return paradigm_class(cfg.paradigm).renders or cfg.organisation() == "ugna"
+
+
+def renderer_cache_dir(cfg: RunConfig) -> Path:
+    """Where the run's fitted renderer lives: ``renderer_dir`` if set, else the cache, keyed
+    by the dataset path, the renderer and its preset."""
+    s = cfg.synthesis
+    if s.renderer_dir:
+        return Path(s.renderer_dir)
+    root = Path(os.environ.get("UGNA_CACHE") or Path.home() / ".cache" / "ugna")
+    key = hashlib.sha256(str(Path(cfg.data).resolve()).encode()).hexdigest()[:12]
+    return root / "renderers" / key / f"{s.renderer}-{s.renderer_preset}"
+
+
+def prepare_synthesis(cfg: RunConfig, progress: bool = True) -> tuple[Synthesis, dict]:
+    """Fit or load the renderer the run needs (none for regular/yu with regular organisation)."""
+    if not needs_renderer(cfg):
+        return Synthesis(), {}
+    from ugna.data.store import FrameStore
+    from ugna.render_eval import fit_or_load
+
+    out = renderer_cache_dir(cfg)
+    with FrameStore.open(cfg.data) as store:
+        if progress:
+            print(f"renderer {cfg.synthesis.renderer} ({cfg.synthesis.renderer_preset}): {out}",
+                  flush=True)
+        renderer, fit_s = fit_or_load(cfg.synthesis.renderer, store, out,
+                                      cfg.synthesis.renderer_preset, refit=False, progress=progress)
+    return (Synthesis(renderer, cfg.synthesis.renderer),
+            {"renderer_dir": str(out), "renderer_fit_s": fit_s})
+
+
+def _run_store_opener(info: dict):
+    """How the loop opens its store: the dataset with the run's views overlaid (and the run's
+    renderer facts recorded in RUN_DIR/run-info.json, once the directory exists)."""
+    def open_store(data: str, run_dir: Path) -> RunStore:
+        from ugna.data.store import FrameStore
+
+        _write_info(Path(run_dir), info)
+        base = FrameStore.open(data)
+        return RunStore(base, SyntheticViews(run_dir, base.meta))
+    return open_store
+
+
+def train(cfg: RunConfig, out: str | Path, progress: bool = True) -> dict:
+    """Run `cfg` into the new run directory `out`; returns the test result."""
+    out = Path(out)
+    check_new_run_dir(out)
+    t0 = time.perf_counter()
+    cfg = resolve_data(cfg, progress)
+    synthesis, info = prepare_synthesis(cfg, progress)
+    paradigm = paradigm_class(cfg.paradigm)(synthesis)
+    result = start_run(cfg, out, paradigm, progress, open_store=_run_store_opener(info))
+    return _finish(out, cfg, result, time.perf_counter() - t0)
+
+
+def resume(run_dir: str | Path, progress: bool = True) -> dict:
+    """Continue a killed run (`ugna train --resume`); nothing finished is redone."""
+    run_dir = Path(run_dir)
+    cfg = load_run_config(run_dir)
+    t0 = time.perf_counter()
+    synthesis, info = prepare_synthesis(cfg, progress)
+    paradigm = paradigm_class(cfg.paradigm)(synthesis)
+    result = resume_run(run_dir, paradigm, progress, open_store=_run_store_opener(info))
+    return _finish(run_dir, cfg, result, time.perf_counter() - t0)
+
+
+def _write_info(run_dir: Path, info: dict) -> None:
+    from ugna.data.imageio import atomic_write_bytes
+
+    path = run_dir / RUN_INFO
+    old = json.loads(path.read_text()) if path.is_file() else {}
+    atomic_write_bytes(path, json.dumps({**old, **info}, indent=2).encode())
+
+
+def _finish(run_dir: Path, cfg: RunConfig, result: dict, seconds: float) -> dict:
+    from ugna.data.imageio import atomic_write_bytes
+
+    path = run_dir / RUN_INFO
+    info = json.loads(path.read_text()) if path.is_file() else {}
+    info["wall_s_last_invocation"] = seconds
+    atomic_write_bytes(path, json.dumps(info, indent=2).encode())
+    atomic_write_bytes(run_dir / REPORT, run_report(run_dir, cfg, result, info).encode())
+    return result
+
+
+def run_report(run_dir: Path, cfg: RunConfig, result: dict, info: dict) -> str:
+    """A short Markdown report of a finished run."""
+    from ugna.metrics import RECALL_NS
+    from ugna.report.tables import markdown_table
+    from ugna.vpr.evaluate import short_thresholds
+
+    rows = [{"group": g, "queries": v["queries"],
+             **{f"R@{n}": v["recall"][str(n)] for n in RECALL_NS}, "chance R@1": v["chance"]["1"]}
+            for g, v in result["groups"].items()]
+    history = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    epochs = [{"epoch": r["epoch"], "loss": r.get("loss"), "val R@1": r.get("val_recall@1"),
+               "failures": r.get("failures"), "views added": r.get("views_added"),
+               "synthetic in db": r.get("synthetic_views"), "s": r.get("time_s")}
+              for r in history]
+    s = cfg.synthesis
+    lines = [
+        f"# Run {run_dir.name}", "",
+        f"- paradigm **{cfg.paradigm}**, data organisation **{cfg.organisation()}**, network "
+        f"**{cfg.model.network}** ({cfg.model.trunk.arch}, {cfg.model.image_size[0]}x"
+        f"{cfg.model.image_size[1]}), seed {cfg.seed}",
+        f"- data: `{cfg.data}`",
+        (f"- renderer **{s.renderer}** ({s.renderer_preset}), cached at `{info.get('renderer_dir')}`"
+         f" (fit {info.get('renderer_fit_s', float('nan')):.0f} s when it was made)"
+         if info.get("renderer_dir") else "- renderer: none (this run synthesises nothing)"),
+        f"- budget {s.budget} views per synthesis event (failures {s.failures} x K {s.K}), M {s.M}, "
+        f"selection {s.selection}, retain {s.retain}",
+        f"- best checkpoint: epoch {result['epoch']} of {result['epochs_run']} "
+        f"(stopped: {result.get('stop_reason')}); training {result['train_seconds'] / 60:.1f} min",
+        "",
+        f"## Test Recall@N ({short_thresholds(result['thresholds'])}, "
+        f"{result['database']} database frames)", "",
+        markdown_table(rows), "", "![Recall@N](recall-test.png)", "",
+        "## Epochs", "", markdown_table(epochs), "",
+    ]
+    return "\n".join(lines)
+
+
+def check_resume_args(given: list[str]) -> None:
+    if given:
+        raise UgnaError(f"--resume continues the run's saved config; drop {', '.join(given)}")

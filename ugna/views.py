@@ -1,0 +1,146 @@
+"""Synthetic views of one training run: their own frame store inside the run directory, and
+the dataset seen through it.
+
+A run never writes into its dataset (the embedded world is shared by every run): the views a
+paradigm synthesises go to ``RUN_DIR/views/``, a `FrameStore` of synthetic frames only, each
+with its provenance (renderer, epoch, source query, uncertainty). `RunStore` overlays it on the
+dataset's store: real frames come from the dataset, synthetic ones from the run, and frame
+keys are ``(synthetic, id)`` so ids of the two stores never collide in the image cache.
+
+Epoch bookkeeping: a view made by the paradigm's ``after_epoch(e)`` hook carries ``epoch=e``
+(views made before training carry 0). A run killed while rendering resumes from the
+checkpoint of epoch ``c``; `SyntheticViews.discard_after(c)` first removes the views of any
+later epoch, so the resumed run renders them again from the same seeded state.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from ugna.cameras import Camera
+from ugna.data.frame import Frame, Provenance
+from ugna.data.store import MANIFEST, FrameStore
+from ugna.render import Appearance, Renderer
+
+VIEWS_DIR = "views"
+
+
+@dataclass(frozen=True)
+class ViewRequest:
+    """One view to synthesise: where, in whose appearance, and why."""
+
+    name: str  # unique frame name in the run's view store
+    camera: Camera
+    scene: str
+    appearance_of: Frame  # the real frame whose appearance (image, session) is rendered
+    provenance: Provenance
+
+
+class SyntheticViews:
+    """The run's store of synthetic frames (``RUN_DIR/views``)."""
+
+    def __init__(self, run_dir: Path, meta: dict):
+        root = Path(run_dir) / VIEWS_DIR
+        self.store = (FrameStore.open(root) if (root / MANIFEST).is_file()
+                      else FrameStore.create(root, meta=_views_meta(meta)))
+
+    def frames(self, split: str | None = None) -> list[Frame]:
+        return self.store.frames(split=split)
+
+    def names(self) -> set[str]:
+        return {f.name for f in self.store.frames()}
+
+    def add(self, items: Sequence[tuple[ViewRequest, np.ndarray]], role: str = "database") -> list[Frame]:
+        """Store rendered images [H, W, 3] uint8 as synthetic train frames of `role`."""
+        frames = [(Frame(name=r.name, camera=r.camera, scene=r.scene,
+                         session=r.appearance_of.session, split="train", role=role,
+                         synthetic=True, provenance=r.provenance), img) for r, img in items]
+        return self.store.add(frames)
+
+    def discard(self, frames: Sequence[Frame]) -> int:
+        return self.store.remove(frames)
+
+    def discard_after(self, epoch: int) -> int:
+        """Remove views made after `epoch` (a killed run's unfinished work)."""
+        late = [f for f in self.store.frames()
+                if f.provenance is not None and (f.provenance.epoch or 0) > epoch]
+        return self.store.remove(late) if late else 0
+
+    def close(self) -> None:
+        self.store.close()
+
+
+def _views_meta(meta: dict) -> dict:
+    keep = ("pos_dist", "neg_dist", "pos_angle", "scenes", "sessions", "viewpoint_groups")
+    return {k: meta[k] for k in keep if k in meta}
+
+
+class RunStore:
+    """The dataset's store with the run's synthetic views overlaid (what the loop reads).
+
+    Real frames (``synthetic=False``) come from `base`, synthetic ones from `views`; `meta`
+    and `root` are the dataset's. Only the reading half of `FrameStore` is offered.
+    """
+
+    def __init__(self, base: FrameStore, views: SyntheticViews):
+        self.base = base
+        self.views = views
+
+    @property
+    def root(self) -> Path:
+        return self.base.root
+
+    @property
+    def meta(self) -> dict:
+        return self.base.meta
+
+    def frames(self, split: str | None = None, role: str | None = None,
+               session: str | None = None, scene: str | None = None,
+               synthetic: bool | None = None) -> list[Frame]:
+        out = []
+        if synthetic in (None, False):
+            out += self.base.frames(split, role, session, scene, synthetic=False)
+        if synthetic in (None, True):
+            out += self.views.store.frames(split, role, session, scene, synthetic=True)
+        return out
+
+    def image(self, frame: Frame) -> np.ndarray:
+        return (self.views.store if frame.synthetic else self.base).image(frame)
+
+    def close(self) -> None:
+        self.views.close()
+        self.base.close()
+
+    def __enter__(self) -> "RunStore":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def render_views(renderer: Renderer, store, requests: Sequence[ViewRequest],
+                 size: tuple[int, int]) -> list[np.ndarray]:
+    """Render each request at `size` (H, W) with its source frame's appearance (image and
+    session); requests sharing a source frame are rendered in one call."""
+    h, w = size
+    out: list[np.ndarray | None] = [None] * len(requests)
+    groups: dict[object, list[int]] = {}
+    for i, r in enumerate(requests):
+        groups.setdefault((r.appearance_of.synthetic, r.appearance_of.id, r.appearance_of.name), []).append(i)
+    for idx in groups.values():
+        src = requests[idx[0]].appearance_of
+        app = Appearance(image=store.image(src), session=src.session)
+        cams = [requests[i].camera for i in idx]
+        rgb = renderer.render(cams, appearance=app).rgb
+        for j, i in enumerate(idx):
+            out[i] = rgb[j]
+    return out  # type: ignore[return-value]
+
+
+def camera_at(camera: Camera, c2w: np.ndarray, size: tuple[int, int]) -> Camera:
+    """`camera`'s intrinsics scaled to `size` (H, W), at pose `c2w`."""
+    h, w = size
+    return camera.scaled(w, h).with_pose(c2w)
