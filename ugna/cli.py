@@ -339,6 +339,31 @@ def _add_vpr_commands(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_eval)
 
 
+def _cmd_experiment(args: argparse.Namespace) -> None:
+    from ugna.experiment import run_experiment
+
+    run_experiment(args.spec, args.out, seeds=args.seeds, only=args.only, data=args.data,
+                   progress=not args.quiet)
+    print((Path(args.out) / "table.md").read_text())
+
+
+def _add_experiment_command(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("experiment", help="run a grid of training runs (rows x seeds) and "
+                       "write its table",
+                       description="Run every row x seed of an experiment spec (YAML, see "
+                                   "configs/experiments/) into OUT/ROW/seedK (finished runs are "
+                                   "reused, killed ones resumed) and write OUT/table.md/.json/"
+                                   ".csv and recall.png: test Recall@1/5, mean +- std over seeds.")
+    p.add_argument("spec", help="experiment spec, e.g. configs/experiments/paradigms.yaml")
+    p.add_argument("--out", required=True, help="experiment directory (created or continued)")
+    p.add_argument("--seeds", type=int, nargs="+", help="seeds to run (default: the spec's)")
+    p.add_argument("--only", nargs="+", metavar="LABEL", help="run only these rows")
+    p.add_argument("--data", help="dataset for every run (default: the spec's, else the "
+                   "embedded world)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=_cmd_experiment)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="ugna", description="Uncertainty-guided view synthesis for visual place recognition.")
@@ -347,6 +372,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_data_commands(sub)
     _add_render_commands(sub)
     _add_vpr_commands(sub)
+    _add_experiment_command(sub)
     return parser
 
 

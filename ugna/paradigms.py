@@ -52,11 +52,12 @@ BASE_PREFIX = "base/"
 
 @dataclass
 class Synthesis:
-    """What a synthesising paradigm is given: the fitted renderer and its name (None for
-    paradigms that render nothing), and the UE network's directory (the ugna paradigm)."""
+    """What a synthesising paradigm is given: the fitted renderer, its name and directory
+    (None for paradigms that render nothing), and the UE network's directory (ugna)."""
 
     renderer: object | None = None
     renderer_name: str = ""
+    renderer_dir: Path | None = None
     ue_dir: Path | None = None
 
 
@@ -163,22 +164,35 @@ class Paradigm(EpochHooks):
 
     def _render_base(self, ctx: TrainContext) -> None:
         """Renders at every real training pose (the ugna organisation's database), each with
-        its own frame's appearance; poses already rendered (a resumed start) are skipped."""
+        its own frame's appearance. They depend only on the fitted renderer, so they are kept
+        beside it (`Synthesis.renderer_dir`) and copied into later runs; poses already in the
+        run (a resumed start) are skipped."""
+        from tqdm import tqdm
+
         have = _views(ctx).names()
         size = tuple(ctx.cfg.model.image_size)
         todo = [f for f in ctx.store.frames(split="train", synthetic=False)
                 if BASE_PREFIX + f.name not in have]
-        from tqdm import tqdm
-
+        cache = _base_cache(self.synthesis, ctx.store.meta, size)
         bar = tqdm(total=len(todo), desc="render training poses", unit="view",
                    disable=not ctx.progress or not todo)
-        for chunk in _chunks(todo, 16):
-            reqs = [ViewRequest(BASE_PREFIX + f.name, camera_at(f.camera, f.camera.c2w, size),
-                                f.scene, f, self._provenance(0, f, None, kind="training-pose"))
-                    for f in chunk]
-            self._add(ctx, reqs)
-            bar.update(len(chunk))
-        bar.close()
+        try:
+            for chunk in _chunks(todo, 16):
+                reqs = [ViewRequest(BASE_PREFIX + f.name, camera_at(f.camera, f.camera.c2w, size),
+                                    f.scene, f, self._provenance(0, f, None, kind="training-pose"))
+                        for f in chunk]
+                cached = cache.lookup([r.name for r in reqs]) if cache else {}
+                missing = [r for r in reqs if r.name not in cached]
+                images = render_views(self.renderer(), ctx.store, missing, size) if missing else []
+                if cache and missing:
+                    cache.add(list(zip(missing, images)))
+                rendered = dict(zip((r.name for r in missing), images))
+                _views(ctx).add([(r, cached.get(r.name, rendered.get(r.name))) for r in reqs])
+                bar.update(len(chunk))
+        finally:
+            bar.close()
+            if cache:
+                cache.close()
 
     def _provenance(self, epoch: int, source: Frame, uncertainty: float | None,
                     kind: str) -> Provenance:
@@ -360,6 +374,15 @@ def choose_failures(failing: list[int], n_queries: int, n: int,
         return sorted(int(i) for i in rng.choice(pool, size=n, replace=False))
     extra = rng.choice(pool, size=n - len(pool), replace=True)
     return sorted(pool + [int(i) for i in extra])
+
+
+def _base_cache(synthesis: Synthesis, meta: dict, size: tuple[int, int]):
+    """The training-pose renders kept beside the fitted renderer, or None without a dir."""
+    if synthesis.renderer_dir is None:
+        return None
+    from ugna.views import RenderCache
+
+    return RenderCache(Path(synthesis.renderer_dir) / f"training-poses-{size[0]}x{size[1]}", meta)
 
 
 def _views(ctx: TrainContext):

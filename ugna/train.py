@@ -57,7 +57,7 @@ def prepare_synthesis(cfg: RunConfig, progress: bool = True) -> tuple[Synthesis,
                   flush=True)
         renderer, fit_s = fit_or_load(cfg.synthesis.renderer, store, out,
                                       cfg.synthesis.renderer_preset, refit=False, progress=progress)
-    return (Synthesis(renderer, cfg.synthesis.renderer),
+    return (Synthesis(renderer, cfg.synthesis.renderer, out),
             {"renderer_dir": str(out), "renderer_fit_s": fit_s})
 
 

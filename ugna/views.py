@@ -78,6 +78,22 @@ def _views_meta(meta: dict) -> dict:
     return {k: meta[k] for k in keep if k in meta}
 
 
+class RenderCache(SyntheticViews):
+    """Renders that depend only on the fitted renderer (the training poses), kept in a frame
+    store beside it so that every run on the same renderer copies instead of rendering."""
+
+    def __init__(self, root: Path, meta: dict):
+        root = Path(root)
+        self.store = (FrameStore.open(root) if (root / MANIFEST).is_file()
+                      else FrameStore.create(root, meta=_views_meta(meta)))
+
+    def lookup(self, names: Sequence[str]) -> dict[str, bytes]:
+        """name -> encoded image bytes of the cached renders among `names`."""
+        wanted = set(names)
+        return {f.name: self.store.image_path(f).read_bytes()
+                for f in self.store.frames() if f.name in wanted}
+
+
 class RunStore:
     """The dataset's store with the run's synthetic views overlaid (what the loop reads).
 
