@@ -83,7 +83,8 @@ STALL = textwrap.dedent("""
                 Path(sys.argv[3]).write_text("in epoch 2")
                 time.sleep(600)
 
-    cfg = resolve_config("cricavpr", "tiny", overrides={"data": sys.argv[1], "train": {"epochs": 3}})
+    cfg = resolve_config("cricavpr", "tiny", overrides={"data": sys.argv[1], "paradigm": "regular",
+                                                        "train": {"epochs": 3}})
     start_run(cfg, sys.argv[2], StallInEpoch2(), progress=False)
 """)
 

@@ -339,6 +339,52 @@ def _add_vpr_commands(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_eval)
 
 
+def _cmd_ue_train(args: argparse.Namespace) -> None:
+    from ugna.data.store import FrameStore
+    from ugna.ue import resolve_ue_config, train_ue
+    from ugna.vpr.checkpoint import checkpoint_path, load_checkpoint
+    from ugna.vpr.config import load_run_config
+    from ugna.vpr.data import ImageCache
+    from ugna.vpr.model import build_model
+    from ugna.vpr.train import set_determinism
+
+    run = Path(args.run)
+    cfg = load_run_config(run)
+    ue_cfg = resolve_ue_config(args.size, _parse_overrides(args.set))
+    set_determinism(cfg.seed, cfg.train.num_threads)
+    model = build_model(cfg.model, load_weights=False)
+    model.load_state_dict(load_checkpoint(checkpoint_path(run, args.checkpoint))["model"])
+    out = Path(args.out or run / "ue")
+    with FrameStore.open(args.data or cfg.data) as store:
+        ue = train_ue(model, store, store.frames(split="train", synthetic=False), ue_cfg, out,
+                      ImageCache(store, tuple(cfg.model.image_size)), progress=not args.quiet)
+    print(f"UE network in {out}: {json.dumps(ue.stats)}")
+
+
+def _add_ue_commands(sub: argparse._SubParsersAction) -> None:
+    ue = sub.add_parser("ue", help="the uncertainty-estimation network")
+    usub = ue.add_subparsers(dest="ue_command", required=True, metavar="{train}")
+    p = usub.add_parser("train", help="train the UE network against a run's frozen VPR network",
+                        description="Self-supervised UE training (paper III-B): every real "
+                                    "training frame is a target, its N nearest other real frames "
+                                    "the references, the label the frozen VPR descriptor. "
+                                    "`ugna train` does this itself (after synthesis.ue_epoch); "
+                                    "this command trains one for an existing run. Cached: an "
+                                    "OUT holding the same finished training is loaded, a killed "
+                                    "one resumed.")
+    p.add_argument("run", help="run directory written by `ugna train` (its VPR network)")
+    p.add_argument("--checkpoint", default="best", choices=("best", "last"),
+                   help="which VPR checkpoint (default: %(default)s)")
+    p.add_argument("--data", help="dataset directory instead of the one saved in the run")
+    p.add_argument("--out", help="UE directory (default: RUN/ue)")
+    p.add_argument("--size", default="default", help="UE preset from configs/ue/: default | "
+                   "quick (default: %(default)s)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override a UEConfig field, e.g. --set epochs=5 (repeatable)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=_cmd_ue_train)
+
+
 def _cmd_experiment(args: argparse.Namespace) -> None:
     from ugna.experiment import run_experiment
 
@@ -372,6 +418,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_data_commands(sub)
     _add_render_commands(sub)
     _add_vpr_commands(sub)
+    _add_ue_commands(sub)
     _add_experiment_command(sub)
     return parser
 

@@ -89,7 +89,7 @@ class Paradigm(EpochHooks):
 
     # -- the hooks ------------------------------------------------------------------------
     def before_training(self, ctx: TrainContext) -> None:
-        views = _views(ctx)
+        views = _views(ctx, required=False)
         if views is not None:  # a fresh start: drop a killed attempt's paradigm views
             stale = [f for f in views.frames() if not f.name.startswith(BASE_PREFIX)]
             ctx.images.forget(stale)
@@ -132,7 +132,7 @@ class Paradigm(EpochHooks):
             requests = self.synthesise(ctx, epoch, record)
             record["views_added"] = len(self._add(ctx, requests))
         self.epoch = epoch
-        if _views(ctx) is not None:
+        if _views(ctx, required=False) is not None:
             record["synthetic_views"] = sum(f.synthetic for f in self.training_sets(ctx).database)
 
     def state_dict(self) -> dict:
@@ -344,11 +344,29 @@ class Ugna(Paradigm):
         """The UE network: trained once (after epoch `ue_epoch`) against a frozen copy of the
         VPR network, cached in the run directory, loaded again on resume."""
         if self._ue is None:
-            from ugna.ue import load_or_train_ue
-
-            ue_dir = self.synthesis.ue_dir or (ctx.run_dir / "ue")
-            self._ue = load_or_train_ue(ctx, ue_dir)
+            self._ue = load_or_train_ue(ctx, self.synthesis.ue_dir or (ctx.run_dir / "ue"))
         return self._ue
+
+
+def load_or_train_ue(ctx: TrainContext, ue_dir: Path):
+    """The run's UE network: loaded when `ue_dir` holds a finished one (a resumed run keeps
+    the UE it trained, although its VPR network has moved on), else trained now on the real
+    training frames against the current VPR network, frozen. Training draws from its own
+    seeded generators and leaves the run's RNG and thread count as they were."""
+    import torch
+
+    from ugna.ue import load_ue, train_ue
+    from ugna.ue.train import finished_signature
+
+    if finished_signature(ue_dir) is not None:
+        return load_ue(ue_dir, ctx.model)
+    threads = torch.get_num_threads()
+    with torch.random.fork_rng(devices=[]):
+        try:
+            return train_ue(ctx.model, ctx.store, ctx.store.frames(split="train", synthetic=False),
+                            ctx.cfg.ue, Path(ue_dir), ctx.images, progress=ctx.progress)
+        finally:
+            torch.set_num_threads(threads)
 
 
 def find_failures(ctx: TrainContext, sets: TrainingSets) -> list[int]:
@@ -385,8 +403,15 @@ def _base_cache(synthesis: Synthesis, meta: dict, size: tuple[int, int]):
     return RenderCache(Path(synthesis.renderer_dir) / f"training-poses-{size[0]}x{size[1]}", meta)
 
 
-def _views(ctx: TrainContext):
-    return ctx.store.views if isinstance(ctx.store, RunStore) else None
+def _views(ctx: TrainContext, required: bool = True):
+    """The run's view store (None for a loop run on the bare dataset, where nothing is made)."""
+    if isinstance(ctx.store, RunStore):
+        return ctx.store.views
+    if required:
+        raise UgnaError(f"paradigm {ctx.cfg.paradigm!r} with the {ctx.cfg.organisation()!r} "
+                        "organisation makes synthetic views: run it with ugna.train.train "
+                        "(`ugna train`), which gives the loop a store for them")
+    return None
 
 
 def _scene_centres(frames: list[Frame]) -> dict[str, np.ndarray]:

@@ -20,6 +20,7 @@ from pathlib import Path
 import yaml
 
 from ugna.errors import UgnaError
+from ugna.ue.config import UEConfig
 from ugna.presets import (apply_overrides, build_config, config_dir, config_to_plain, load_yaml,
                           preset_path)
 
@@ -269,6 +270,8 @@ class RunConfig:
     """Optimisation and mining."""
     synthesis: SynthesisConfig = field(default_factory=SynthesisConfig)
     """View synthesis (renderer, budget, candidates, organisation); unused by `regular`."""
+    ue: UEConfig = field(default_factory=UEConfig)
+    """The uncertainty-estimation network (used by the ugna paradigm with selection ue)."""
 
     def organisation(self) -> str:
         """The data organisation in effect (resolves ``auto``)."""

@@ -1,0 +1,142 @@
+"""UE configuration: every default once, on its dataclass field (no torch imported here).
+
+Resolution (later wins): the dataclass defaults; a preset ``configs/ue/<size>.yaml`` (``default``
+is the dataclass defaults sized for a 2-core CPU, ``quick`` a few-second version for tests and
+smoke runs); overrides (e.g. from the command line). See `resolve_ue_config`.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from ugna.errors import UgnaError
+from ugna.presets import apply_overrides, config_dir, load_yaml, preset_path
+
+UNCERTAINTY_METHODS = ("delta", "mc")
+
+
+@dataclass(frozen=True)
+class UEConfig:
+    """The uncertainty-estimation network (paper section III-A) and its self-supervised training
+    (section III-B)."""
+
+    # -- references and geometry ------------------------------------------------------------
+    references: int = 5
+    """N: reference frames per candidate, the N nearest real training frames (the paper: 5)."""
+    rotation_weight: float = 0.25
+    """Reference ranking distance = centre distance + this x scene_scale x (viewing angle / pi)."""
+    plane_depth: float = 0.0
+    """Depth (world units) of the fronto-parallel plane the warp assumes in front of the
+    candidate; 0 = auto: the median camera-z depth of the store's ``sparse_points.npz`` seen by
+    the training cameras, else `depth_fallback` x scene_scale."""
+    depth_fallback: float = 2.5
+    """Plane depth in units of scene_scale when the store has no sparse points (2.5 x pos_dist:
+    15 m in the embedded world, whose street facades and ends lie 8-40 m ahead)."""
+    scene_scale: float = 0.0
+    """World units that relative translations are divided by before encoding; 0 = the
+    dataset's positive radius ``pos_dist``."""
+    far_references: float = 0.25
+    """Share of training samples whose N references are taken further down the target's
+    distance ranking (skip 1..2N nearest), so that the network also learns from poorly covered
+    views, as candidates metres away from a failure are; 0 = always the N nearest."""
+
+    # -- network ----------------------------------------------------------------------------
+    pe_frequencies: int = 6
+    """Positional-encoding frequencies of the relative translation: sin/cos(2^k pi t),
+    k = 0..L-1, i.e. {1, 2, ..., 32} pi for L = 6 (the paper's {2..64} shifted down one octave
+    because translations are scale-normalised), plus the raw input."""
+    feat_width: int = 128
+    """Width of MLP_feat and of its per-reference outputs f and w (the paper: 128)."""
+    image_feature_width: int = 256
+    """Width of the image feature: Dropout + Linear((C+1) h w -> this) of a warped reference map."""
+    out_width: int = 256
+    """Width of MLP_out's residual blocks (the paper: 256)."""
+    dropout: float = 0.2
+    """Dropout on the flattened warped feature map (the paper: 0.2)."""
+    logvar_clamp: float = 10.0
+    """Log-variance range +-c as c tanh(x / c), a smooth clamp. The paper's +-5 binds here: the
+    bijective map gives logits ~ 2d, whose per-dimension variance over images is ~e^-5..e^-6
+    for 64..512-d descriptors, so -5 would forbid even the unconditional fit."""
+    eps: float = 1e-4
+    """y = clamp((d + 1) / 2, eps, 1 - eps): the descriptor mapped into (0, 1), in training and
+    scoring."""
+    train_from: str = "last"
+    """First trainable stage of the encoder (a copy of the VPR trunk); earlier stages are frozen.
+    A stage name (stem | layer1 .. layer4) or ``last`` (only the trunk's final stage trains)."""
+
+    # -- training ---------------------------------------------------------------------------
+    epochs: int = 10
+    """Training epochs over the real training frames (~2 min for 280 frames at 96x128 on 2
+    cores with the default ResNet-18 trunk)."""
+    batch_size: int = 16
+    """Target frames per optimiser step (each brings its N references)."""
+    lr: float = 1e-3
+    """Adam learning rate. The released code's 1e-4 (the paper's text: 1e-5) assumes many GPU
+    epochs; 1e-3 is a choice for freshly initialised MLPs on a ~10-epoch CPU budget."""
+    lr_gamma: float = 0.999
+    """ExponentialLR decay per epoch (the paper: 0.999)."""
+    colour_jitter: float = 0.1
+    """Brightness, contrast and saturation jitter of reference images in training (+-10%)."""
+    label_batch: int = 32
+    """Images per forward pass of the frozen VPR network for the labels (CricaVPR's descriptors
+    depend on it; keep it equal to the VPR run's eval_batch)."""
+
+    # -- scoring ----------------------------------------------------------------------------
+    uncertainty: Literal["delta", "mc"] = "delta"
+    """Candidate uncertainty scalar: mean over the D dims of std(sigmoid(X)), X ~ N(mu, s2),
+    by the delta method (sigmoid'(mu) s; deterministic) or by `mc_samples` Monte-Carlo draws."""
+    mc_samples: int = 100
+    """Monte-Carlo draws per candidate when uncertainty = mc (the released code: 100)."""
+    score_batch: int = 256
+    """Candidates per forward pass when scoring."""
+
+    # -- reproducibility --------------------------------------------------------------------
+    seed: int = 0
+    """Seed of the initialisation, shuffling, reference choice, jitter, dropout and MC draws."""
+    threads: int = 2
+    """torch CPU threads while training and scoring (results depend on it)."""
+
+    def validate(self) -> None:
+        _check(self.references >= 2, f"references must be >= 2 (a variance over references "
+               f"needs two), got {self.references}")
+        _check(self.rotation_weight >= 0, "rotation_weight must be >= 0")
+        _check(self.plane_depth >= 0, "plane_depth must be >= 0 (0 = auto)")
+        _check(self.depth_fallback > 0, "depth_fallback must be positive")
+        _check(self.scene_scale >= 0, "scene_scale must be >= 0 (0 = pos_dist)")
+        _check(0 <= self.far_references <= 1, "far_references must be in [0, 1]")
+        _check(self.pe_frequencies >= 0, "pe_frequencies must be >= 0")
+        _check(min(self.feat_width, self.image_feature_width, self.out_width) >= 1,
+               "feat_width, image_feature_width and out_width must be positive")
+        _check(0 <= self.dropout < 1, "dropout must be in [0, 1)")
+        _check(self.logvar_clamp > 0, "logvar_clamp must be positive")
+        _check(0 < self.eps < 0.5, "eps must be in (0, 0.5)")
+        _check(self.epochs >= 1 and self.batch_size >= 1 and self.label_batch >= 1,
+               "epochs, batch_size and label_batch must be >= 1")
+        _check(self.lr > 0 and 0 < self.lr_gamma <= 1, "need lr > 0 and 0 < lr_gamma <= 1")
+        _check(0 <= self.colour_jitter < 1, "colour_jitter must be in [0, 1)")
+        _check(self.uncertainty in UNCERTAINTY_METHODS,
+               f"uncertainty must be one of {UNCERTAINTY_METHODS}, got {self.uncertainty!r}")
+        _check(self.mc_samples >= 2 and self.score_batch >= 1,
+               "mc_samples must be >= 2 and score_batch >= 1")
+        _check(self.threads >= 1, "threads must be >= 1")
+
+
+def _check(ok: bool, message: str) -> None:
+    if not ok:
+        raise UgnaError(f"UE config: {message}")
+
+
+def ue_presets() -> list[str]:
+    """Preset names in ``configs/ue/`` (``default`` always exists)."""
+    folder = config_dir() / "ue"
+    return sorted({"default", *(p.stem for p in folder.glob("*.yaml"))} if folder.is_dir()
+                  else {"default"})
+
+
+def resolve_ue_config(size: str = "default", overrides: dict | None = None) -> UEConfig:
+    """UEConfig with preset `size` (``configs/ue/<size>.yaml``, or a YAML path), then `overrides`."""
+    cfg = UEConfig()
+    if size != "default" or (config_dir() / "ue" / "default.yaml").is_file():
+        path = preset_path("ue", size)
+        cfg = apply_overrides(cfg, load_yaml(path), str(path))
+    return apply_overrides(cfg, overrides or {}, "overrides")
