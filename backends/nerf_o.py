@@ -7,8 +7,10 @@ PE 10 / 4, 64 + 128 samples, 4096 rays per step, Adam 5e-4 -> 5e-5, ReLU density
 for the conformance suite. Every preset keeps the method; only sizes and the shared
 accelerations (occupancy grid, bf16 matmuls) differ. Renders ignore the appearance (NeRF-O
 has no appearance control) and return z-depth. Differences from the reference code, stated:
-world-space sampling linear in inverse depth instead of NDC for forward-facing captures (so
-that views facing other ways render too); OpenCV camera axes throughout (`backends.nerf.rays`).
+world-space sampling linear in inverse depth instead of NDC for forward-facing (LLFF) captures
+(so that views facing other ways render too), linear in depth elsewhere; OpenCV camera axes
+throughout (`backends.nerf.rays`); the CPU default starts from a nearly empty density
+(`NerfConfig.density_bias_init`), the ``paper`` preset from PyTorch's initialisation.
 """
 from __future__ import annotations
 

@@ -143,8 +143,8 @@ def test_trains_on_an_imported_store(tmp_path, capsys):
     assert main(["data", "import", "nerfstudio", str(fox), str(data), "--split", "val=every:3:1",
                  "--split", "test=every:3:2"]) == 0
     out = tmp_path / "run"
-    assert main(["train", "--backbone", "eigenplaces", "--size", "tiny", "--data", str(data),
-                 "--out", str(out), "--epochs", "1", "--quiet"]) == 0
+    assert main(["train", "--paradigm", "regular", "--backbone", "eigenplaces", "--size", "tiny",
+                 "--data", str(data), "--out", str(out), "--epochs", "1", "--quiet"]) == 0
     result = json.loads((out / "eval-test.json").read_text())
     assert set(result["groups"]) == {"all"} and result["groups"]["all"]["queries"] > 0
 

@@ -1,7 +1,7 @@
 """`NerfConfig`: the knobs `nerf-o` and `nerf-h` share, each default once on its field.
 
 The defaults are the **CPU default** (small MLPs, few samples, reduced training resolution,
-occupancy grid, bf16 matmuls): a faithful NeRF at an honest size for a 2-core CPU. The
+occupancy grid, bf16 matmuls, a 10-minute cap): a faithful NeRF at an honest size for a 2-core CPU. The
 published sizes are the ``paper`` presets in ``configs/renderers/nerf-o.yaml`` / ``nerf-h.yaml``.
 No torch here: the class is read by ``ugna renderers`` without loading the backend.
 """
@@ -25,23 +25,28 @@ class NerfConfig:
     """Layers of the density trunk; the encoded input re-joins after depth // 2 (paper: 8)."""
     width: int = 96
     """Width of the trunk layers; the colour branch has width // 2 (paper: 256)."""
-    pos_freqs: int = 10
-    """Positional-encoding frequencies of the 3-D position (paper: 10 -> 63-d)."""
+    pos_freqs: int = 8
+    """Positional-encoding frequencies of the 3-D position (paper: 10 -> 63-d). With the
+    scene's unit of length = its typical viewing depth, 8 already resolves about a pixel of a
+    256-pixel-wide training image at that depth; higher ones mostly fit noise on a short fit."""
     dir_freqs: int = 4
     """Positional-encoding frequencies of the viewing direction (paper: 4 -> 27-d)."""
     density_activation: DensityActivation = "softplus"
     """Density non-linearity: softplus (DFNet) or relu (Mildenhall et al.)."""
-    density_bias_init: float = 0.0
-    """Initial bias of the density output: negative starts from nearly empty space, so the
-    occupancy grid can skip free space early (0 = PyTorch's default initialisation)."""
+    density_bias_init: float = -2.0
+    """Initial bias of the density output (0 = PyTorch's default initialisation). Negative
+    starts from nearly empty space (softplus(-2) = 0.13 per unit length), so that early
+    gradients reach every depth of a ray instead of piling colour onto a sheet just in front
+    of each camera, and the occupancy grid can skip free space early."""
     # -- sampling ----------------------------------------------------------------------------
     coarse_samples: int = 48
     """Stratified samples per ray for the coarse network (paper: 64)."""
     fine_samples: int = 32
     """Importance samples per ray added for the fine network (paper: 128)."""
     spacing: Spacing = "auto"
-    """Stratified spacing: linear in depth, linear in inverse depth, or auto (inverse depth
-    when far / near >= 3)."""
+    """Stratified spacing: linear in depth, linear in inverse depth, or auto: inverse depth for
+    scenes bounded by LLFF depth bounds (forward-facing captures, where the reference code
+    samples linearly in NDC, i.e. in inverse depth) and linear in depth otherwise."""
     density_noise: float = 0.0
     """Std of the noise added to the raw density while training (Mildenhall et al.: 1 on LLFF)."""
     near: float = 0.0
@@ -50,7 +55,7 @@ class NerfConfig:
     """Far bound in world units (0 = from the data: sparse points, LLFF bounds, else far_rel)."""
     near_rel: float = 0.05
     """Without points or bounds: near = near_rel x the radius of the camera positions."""
-    far_rel: float = 4.0
+    far_rel: float = 3.0
     """Without points or bounds: far = far_rel x the radius of the camera positions."""
     # -- training ----------------------------------------------------------------------------
     iterations: int = 6000
@@ -66,10 +71,11 @@ class NerfConfig:
     """Learning rate at the end (exponential decay; paper: 5e-4 -> 5e-5)."""
     train_scale: float = 0.5
     """Training images are downscaled by this factor (area filter); renders are at any size."""
-    max_seconds: float = 0.0
+    max_seconds: float = 600.0
     """Wall-clock cap on a whole fit, shared by the scenes in proportion to their frames; the
     schedule follows the larger of step and time progress (0 = none; a capped fit is not
-    bit-reproducible)."""
+    bit-reproducible). Default: 10 minutes, so `ugna train` with a NeRF stays within half an
+    hour on a 2-core CPU."""
     seed: int = 0
     """Seed of the run's torch generator (initialisation, ray batches, stratification)."""
     threads: int = 1

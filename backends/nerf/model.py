@@ -26,14 +26,34 @@ class HistogramSpec:
     transient_width: int
 
 
+class FrequencyEncoding(nn.Module):
+    """NeRF's positional encoding of positions (no parameters)."""
+
+    def __init__(self, freqs: int):
+        super().__init__()
+        self.freqs = freqs
+        self.dim = encoding_dim(3, freqs)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return positional_encoding(x, self.freqs)
+
+
+def point_encoding(cfg, frame: SceneFrame) -> nn.Module:
+    """The position encoding of one network (NeRF's positional encoding; one module per
+    network, so that an encoding with parameters could be swapped in)."""
+    return FrequencyEncoding(cfg.pos_freqs)
+
+
 class SceneModel(nn.Module):
     """Coarse + fine NeRF of one scene (NeRF-H: + histogram codes, transient head on the fine)."""
 
     def __init__(self, cfg, frame: SceneFrame, histogram: HistogramSpec | None = None):
         super().__init__()
         self.frame = frame
-        self.pos_freqs, self.dir_freqs = cfg.pos_freqs, cfg.dir_freqs
-        base = dict(depth=cfg.depth, width=cfg.width, pos_dim=encoding_dim(3, cfg.pos_freqs),
+        self.dir_freqs = cfg.dir_freqs
+        self.encoders = nn.ModuleDict({"coarse": point_encoding(cfg, frame),
+                                       "fine": point_encoding(cfg, frame)})
+        base = dict(depth=cfg.depth, width=cfg.width, pos_dim=self.encoders["coarse"].dim,
                     dir_dim=encoding_dim(3, cfg.dir_freqs),
                     density_activation=cfg.density_activation,
                     density_bias_init=cfg.density_bias_init)
@@ -51,9 +71,9 @@ class SceneModel(nn.Module):
                                    cfg.grid_threshold) if cfg.occupancy_grid else None)
         self.register_buffer("mean_app", torch.zeros(self.codes.app_dim if self.codes else 0))
 
-    def encode_points(self, x: torch.Tensor) -> torch.Tensor:
-        """Unit-coordinate points [P, 3] -> encoded [P, pos_dim]."""
-        return positional_encoding(x, self.pos_freqs)
+    def encode_points(self, x: torch.Tensor, which: str = "coarse") -> torch.Tensor:
+        """Unit-coordinate points [P, 3] -> encoded [P, pos_dim] for the `which` network."""
+        return self.encoders[which](x)
 
     def encode_dirs(self, d: torch.Tensor) -> torch.Tensor:
         """Ray directions [R, 3] (any length) -> encoded unit directions [R, dir_dim]."""

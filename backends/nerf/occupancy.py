@@ -5,9 +5,13 @@ network's density is so low that the cell is (nearly) transparent — opacity ov
 length below `threshold` — so it would have contributed (almost) nothing to the composite.
 Cells hold a running maximum of the coarse density (decayed by `DECAY` per update, so cells
 that emptied during training are released); each update re-measures a random quarter of the
-cells at jittered positions (Instant-NGP's scheme, simplified). Samples outside the box are
-always kept. Until `activate` is called the grid keeps everything; training measures every
-cell once before activating it.
+cells at jittered positions (Instant-NGP's scheme, simplified). A cell also counts as occupied
+when a neighbour is (one-cell dilation), because one jittered measurement per cell can miss a
+thin or partly covered surface. As in Instant-NGP, the density threshold is lowered to the
+mean cell density when that is smaller, so that a field still nearly empty everywhere (early
+in training) never loses all its samples and with them every gradient. Samples outside the
+box are always kept. Until `activate` is called the grid keeps everything; training measures
+every cell once before activating it.
 """
 from __future__ import annotations
 
@@ -16,6 +20,7 @@ from typing import Callable
 
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 DECAY = 0.95
 UPDATE_FRACTION = 0.25
@@ -34,6 +39,7 @@ class OccupancyGrid(nn.Module):
         self.register_buffer("box_max", lo + extent)
         self.register_buffer("cells", cells)
         self.register_buffer("density", torch.full(tuple(cells.tolist()), float("inf")))
+        self.register_buffer("bits", torch.ones(tuple(cells.tolist()), dtype=torch.bool))
         self.register_buffer("active", torch.tensor(False))
         cell_len = float((extent / cells).min())
         self.sigma_threshold = -math.log(1.0 - threshold) / cell_len
@@ -50,12 +56,11 @@ class OccupancyGrid(nn.Module):
         inside = ((idx >= 0) & (idx < self.cells)).all(dim=-1)
         idx = torch.minimum(idx.clamp_min(0), self.cells - 1)
         flat = (idx[..., 0] * self.cells[1] + idx[..., 1]) * self.cells[2] + idx[..., 2]
-        full = self.density.flatten()[flat] > self.sigma_threshold
-        return full | ~inside
+        return self.bits.flatten()[flat] | ~inside
 
     def occupancy(self) -> float:
-        """Share of cells currently occupied."""
-        return float((self.density > self.sigma_threshold).float().mean())
+        """Share of cells currently occupied (after dilation)."""
+        return float(self.bits.float().mean())
 
     @torch.no_grad()
     def update(self, density_fn: Callable[[torch.Tensor], torch.Tensor],
@@ -74,3 +79,8 @@ class OccupancyGrid(nn.Module):
         old = flat[pick]
         old = torch.where(torch.isinf(old), torch.zeros_like(old), old)
         flat[pick] = torch.maximum(old * DECAY, sigma.float())
+        measured = self.density[torch.isfinite(self.density)]
+        mean = float(measured.mean()) if measured.numel() else float("inf")
+        threshold = min(self.sigma_threshold, mean)  # never empties the whole grid
+        dense = (self.density > threshold).float()[None, None]
+        self.bits.copy_(F.max_pool3d(dense, 3, stride=1, padding=1)[0, 0] > 0)

@@ -8,8 +8,11 @@ static field only.
 
 Two paths with the same maths: the **fast** path skips samples in empty occupancy-grid cells
 (they get density 0 without evaluating the networks) and runs the MLPs under bf16 autocast;
-the **reference** path evaluates every sample in float32. `tests/test_nerf.py` checks that
-they agree.
+when rendering (``prune``) it also stops evaluating a ray's coarse samples once its
+transmittance is below `TERMINATE_T` (early ray termination) and does not re-evaluate, in
+the fine pass, coarse samples whose coarse weight is below `PRUNE_WEIGHT` (free or occluded
+space: they keep density 0). The **reference** path evaluates every sample in float32.
+`tests/test_nerf.py` checks that they agree.
 """
 from __future__ import annotations
 
@@ -17,10 +20,16 @@ from dataclasses import dataclass
 
 import torch
 
+from backends.nerf.fields import STATIC_CHANNELS
 from backends.nerf.model import SceneModel
 from backends.nerf.rays import points_at_depth
 from backends.nerf.sampling import importance_samples, stratified_samples
-from backends.nerf.volume import Composite, composite, composite_transient
+from backends.nerf.volume import Composite, composite, composite_transient, deltas
+
+TERMINATE_T = 1e-3
+"""Rendering: a ray whose transmittance fell below this skips its remaining coarse samples."""
+PRUNE_WEIGHT = 1e-4
+"""Rendering: coarse samples with a coarse weight below this are not re-evaluated by the fine net."""
 
 
 @dataclass(frozen=True)
@@ -32,6 +41,7 @@ class PassSettings:
     disparity: bool
     fast: bool = True  # occupancy-grid skipping + bf16 autocast
     bf16: bool = True
+    prune: bool = False  # rendering: early ray termination and fine-pass pruning (fast only)
     density_noise: float = 0.0
     transient: bool = False  # composite NeRF-W's transient head (training NeRF-H)
     beta_min: float = 0.1
@@ -58,12 +68,20 @@ def render_rays(model: SceneModel, origins: torch.Tensor, dirs: torch.Tensor,
     dir_norm = dirs.norm(dim=-1)
     d_enc = model.encode_dirs(dirs)
     t_c = stratified_samples(near, far, settings.coarse_samples, settings.disparity, generator)
-    raw_c, n_c = _evaluate(model, model.coarse, origins, dirs, t_c, d_enc, settings, generator)
+    prune = settings.fast and settings.prune
+    if prune:
+        raw_c, n_c = _coarse_terminating(model, origins, dirs, t_c, d_enc, dir_norm, settings)
+    else:
+        raw_c, n_c = _evaluate(model, "coarse", origins, dirs, t_c, d_enc, settings, generator)
     coarse = composite(raw_c[..., 0], raw_c[..., 1:4], t_c, dir_norm)
     t_f = importance_samples(t_c, coarse.weights, settings.fine_samples, generator)
-    t_all = torch.sort(torch.cat([t_c, t_f], dim=-1), dim=-1).values
-    raw_f, n_f = _evaluate(model, model.fine, origins, dirs, t_all, d_enc, settings, generator,
-                           app, transient)
+    t_all, order = torch.sort(torch.cat([t_c, t_f], dim=-1), dim=-1)
+    keep = None
+    if prune:
+        keep = torch.cat([coarse.weights > PRUNE_WEIGHT, torch.ones_like(t_f, dtype=torch.bool)],
+                         dim=-1).gather(1, order)
+    raw_f, n_f = _evaluate(model, "fine", origins, dirs, t_all, d_enc, settings, generator,
+                           app, transient, keep)
     if settings.transient:
         fine = composite_transient(raw_f[..., 0], raw_f[..., 1:4], raw_f[..., 4],
                                    raw_f[..., 5:8], raw_f[..., 8], t_all, dir_norm,
@@ -73,21 +91,40 @@ def render_rays(model: SceneModel, origins: torch.Tensor, dirs: torch.Tensor,
     return PassOutput(coarse, fine, n_c + n_f)
 
 
-def _evaluate(model: SceneModel, net, origins, dirs, t, d_enc, settings: PassSettings,
-              generator, app=None, transient=None) -> tuple[torch.Tensor, int]:
-    """Packed network outputs [R, N, C] at depths t [R, N]; skipped samples are all zeros
-    (density 0). Returns (outputs, number of samples evaluated)."""
+def _coarse_terminating(model: SceneModel, origins, dirs, t, d_enc, dir_norm,
+                        settings: PassSettings) -> tuple[torch.Tensor, int]:
+    """The coarse network on the first half of the samples, then on the second half only for
+    rays still transmitting more than TERMINATE_T -> ([R, N, C] outputs, samples evaluated)."""
+    half = t.shape[1] // 2
+    first, n1 = _evaluate(model, "coarse", origins, dirs, t[:, :half], d_enc, settings, None)
+    optical = first[..., 0] * deltas(t, dir_norm)[:, :half]
+    alive = torch.exp(-optical.sum(dim=-1)) > TERMINATE_T  # [R]
+    keep = alive[:, None].expand(-1, t.shape[1] - half)
+    second, n2 = _evaluate(model, "coarse", origins, dirs, t[:, half:], d_enc, settings, None,
+                           keep=keep)
+    return torch.cat([first, second], dim=1), n1 + n2
+
+
+def _evaluate(model: SceneModel, which: str, origins, dirs, t, d_enc, settings: PassSettings,
+              generator, app=None, transient=None,
+              keep: torch.Tensor | None = None) -> tuple[torch.Tensor, int]:
+    """Packed outputs [R, N, C] of the `which` network ("coarse" | "fine") at depths t [R, N];
+    skipped samples (empty grid cells, or False in `keep` [R, N]) are all zeros (density 0).
+    Returns (outputs, samples evaluated)."""
+    net = getattr(model, which)
     pts = points_at_depth(origins, dirs, t)  # [R, N, 3]
     use_grid = settings.fast and model.grid is not None and bool(model.grid.active)
-    keep = model.grid.occupied(pts) if use_grid else None  # [R, N] bool
-    channels = 9 if settings.transient else 4
+    if use_grid:
+        occupied = model.grid.occupied(pts)  # [R, N] bool
+        keep = occupied if keep is None else keep & occupied
+    channels = _channels(net, settings)
     if keep is None:
         rows = torch.arange(pts.shape[0]).repeat_interleave(pts.shape[1])
         flat_pts = pts.reshape(-1, 3)
     else:
         rows, cols = keep.nonzero(as_tuple=True)
         flat_pts = pts[rows, cols]
-    out = _run(model, net, flat_pts, rows, d_enc, app, transient, settings, generator)
+    out = _run(model, which, flat_pts, rows, d_enc, app, transient, settings, generator)
     if keep is None:
         return out.reshape(*pts.shape[:2], channels), out.shape[0]
     raw = torch.zeros(*pts.shape[:2], channels)
@@ -95,20 +132,25 @@ def _evaluate(model: SceneModel, net, origins, dirs, t, d_enc, settings: PassSet
     return raw, out.shape[0]
 
 
-def _run(model, net, pts, rows, d_enc, app, transient, settings: PassSettings,
+def _run(model, which: str, pts, rows, d_enc, app, transient, settings: PassSettings,
          generator) -> torch.Tensor:
     """One network on flat points [P, 3] of rays `rows` [P] (per-ray inputs d_enc [R, Dd],
     app [R, A], transient [R, T]) -> [P, C] float32. On the fast path the encodings are
     cast to bf16 once, so that every concatenation inside the MLP stays in bf16."""
+    net = getattr(model, which)
     if pts.shape[0] == 0:
-        return torch.zeros(0, 9 if settings.transient else 4)
+        return torch.zeros(0, _channels(net, settings))
     noise = settings.density_noise if generator is not None else 0.0
     bf16 = settings.fast and settings.bf16
     dtype = torch.bfloat16 if bf16 else torch.float32
     cast = lambda x: None if x is None else x.to(dtype)  # noqa: E731
     with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-        return net(cast(model.encode_points(pts)), rows, cast(d_enc), cast(app), cast(transient),
+        return net(cast(model.encode_points(pts, which)), rows, cast(d_enc), cast(app), cast(transient),
                    noise, generator, with_transient=settings.transient).float()
+
+
+def _channels(net, settings: PassSettings) -> int:
+    return net.channels if settings.transient else STATIC_CHANNELS
 
 
 @torch.no_grad()

@@ -160,7 +160,9 @@ class NerfRendererBase(Renderer):
         rgb, depth = render_image_rays(model, origins, dirs, settings, self.config.chunk_rays,
                                        self.appearance_code(model, appearance))
         image = (rgb.numpy() * 255.0 + 0.5).astype(np.uint8).reshape(cam.height, cam.width, 3)
-        z = (depth.numpy() / model.frame.scale).astype(np.float32).reshape(cam.height, cam.width)
+        # float64 division whatever the type of `scale`, so a loaded model gives the same bits
+        z = (depth.numpy().astype(np.float64) / float(model.frame.scale)).astype(np.float32)
+        z = z.reshape(cam.height, cam.width)
         return image, z
 
     def appearance_code(self, model, appearance: Appearance | None):

@@ -1,9 +1,12 @@
 """`SceneFrame`: the normalised coordinates one NeRF works in, and its near/far.
 
 Normalisation (as DFNet: centred on the average camera, scaled into a small box): world
-points map to ``(x - centre) * scale``; rotations are unchanged. `scale` makes the *content
-box* (the region the scene's geometry occupies) fit in [-1, 1] along its longest side, so
-the positional encoding's frequencies mean the same thing in every scene.
+points map to ``(x - centre) * scale``; rotations are unchanged. The unit of length is the
+scene's typical viewing depth, ``sqrt(near * far)`` (the middle of the near-far range in
+inverse depth), so the positional encoding's frequencies resolve what the cameras see at the
+same level of detail in every scene, and one sample interval needs a density of order one to
+become opaque. The *content box* (unit coordinates; the occupancy grid covers it) bounds the
+region the geometry can occupy.
 
 Where near/far and the content box come from, in order (`SceneFrame.source` says which):
 
@@ -82,12 +85,11 @@ def scene_frame(cameras: Sequence[Camera], cfg, points: np.ndarray | None = None
         content = np.concatenate([centres, np.stack([lo, hi])])
     else:
         content = np.concatenate([centres, _frustum_corners(cameras, far)])
-    lo, hi = content.min(axis=0), content.max(axis=0)
-    half = max(float((hi - lo).max()) / 2, 1e-9)
-    scale = 1.0 / (half * 1.05)
-    box_min, box_max = (lo - centre) * scale, (hi - centre) * scale
-    pad = 0.02 * (box_max - box_min).max()
-    return SceneFrame(centre, scale, near * scale, far * scale, box_min - pad, box_max + pad, source)
+    scale = float(1.0 / np.sqrt(near * far))  # a Python float, as `from_dict` gives
+    lo, hi = (content.min(axis=0) - centre) * scale, (content.max(axis=0) - centre) * scale
+    pad = 0.02 * float((hi - lo).max())
+    return SceneFrame(centre, scale, float(near * scale), float(far * scale), lo - pad, hi + pad,
+                      source)
 
 
 def _bounds(cameras, centres, centre, cfg, points, bounds) -> tuple[float, float, str]:

@@ -99,17 +99,19 @@ def seeded_model(build: Callable[[], SceneModel], seed: int) -> SceneModel:
 
 def pass_settings(cfg, model: SceneModel, recipe: Recipe, training: bool) -> PassSettings:
     disparity = cfg.spacing == "disparity" or (
-        cfg.spacing == "auto" and model.frame.far >= 3 * model.frame.near)
+        cfg.spacing == "auto" and model.frame.source == "bounds")
     return PassSettings(cfg.coarse_samples, cfg.fine_samples, disparity, True, cfg.bf16,
-                        cfg.density_noise if training else 0.0,
+                        prune=not training, density_noise=cfg.density_noise if training else 0.0,
                         transient=recipe.nerfw and training, beta_min=recipe.beta_min)
 
 
 def train_scene(model: SceneModel, rays: TrainRays, cfg, recipe: Recipe,
                 generator: torch.Generator, checkpoint: Path | None, signature: str,
-                budget_s: float = 0.0, progress: bool = True, desc: str = "nerf") -> TrainStats:
+                budget_s: float = 0.0, progress: bool = True, desc: str = "nerf",
+                stop_after: int | None = None) -> TrainStats:
     """Optimise `model` on `rays` for cfg.iterations steps (or the time budget), resuming
-    from `checkpoint` if it holds this `signature`'s state; returns statistics."""
+    from `checkpoint` if it holds this `signature`'s state; returns statistics.
+    `stop_after`: leave off after this many steps (the checkpoint lets a later call finish)."""
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     state = _resume(checkpoint, signature, model, opt, generator)
     stats = TrainStats(steps=state["step"], resumed_from=state["step"])
@@ -120,7 +122,8 @@ def train_scene(model: SceneModel, rays: TrainRays, cfg, recipe: Recipe,
     bar = tqdm(total=cfg.iterations, initial=stats.steps, desc=desc, disable=not progress,
                leave=False, dynamic_ncols=True)
     step, t_loop = stats.steps, time.perf_counter()
-    while step < cfg.iterations:
+    last = cfg.iterations if stop_after is None else min(cfg.iterations, stop_after)
+    while step < last:
         elapsed = time.perf_counter() - t_start
         frac = max(step / cfg.iterations, elapsed / budget_s if budget_s > 0 else 0.0)
         if frac >= 1.0:
