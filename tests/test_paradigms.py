@@ -232,3 +232,23 @@ def test_killed_while_rendering_resumes_to_the_uninterrupted_numbers(tiny_world,
     resume(run_dir, progress=False)
     assert metrics(run_dir) == metrics(reference)
     assert sorted(f.name for f in views(run_dir)) == sorted(f.name for f in views(reference))
+
+
+def test_ugna_loop_with_the_ue_network_end_to_end(tiny_world, renderer_dir, tmp_path):
+    """Failures -> M candidates -> UE scores (no rendering) -> top K rendered, in seconds."""
+    run = tmp_path / "ours-ue"
+    cfg = config(tiny_world, renderer_dir, "ugna", epochs=2)
+    from ugna.presets import apply_overrides
+    cfg = apply_overrides(cfg, {"ue": {"epochs": 2, "feat_width": 16, "image_feature_width": 32,
+                                       "out_width": 32, "threads": 1}})
+    t0 = time.perf_counter()
+    result = train(cfg, run, progress=False)
+    assert time.perf_counter() - t0 < 60
+    assert (run / "ue" / "ue.json").is_file() and (run / "report.md").is_file()
+    made = [f for f in views(run) if not f.name.startswith(BASE_PREFIX)]
+    assert [sum(f.provenance.epoch == e for f in made) for e in (1, 2)] == [6, 6]
+    assert all(f.provenance.uncertainty is not None for f in made)
+    assert all(f.provenance.extra["kind"] == "ugna-ue" for f in made)
+    rows = metrics(run)
+    assert rows[1]["views_added"] == 6 and "mean_uncertainty" in rows[1]
+    assert result["paradigm"] == "ugna" and "Test Recall@N" in (run / "report.md").read_text()

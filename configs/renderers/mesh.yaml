@@ -2,7 +2,7 @@
 # `default` is the dataclass defaults. `tiny`: small images, few features and planes, so that
 # fitting the tiny embedded world (~30 train frames, 2 scenes) takes seconds; TSDF, because
 # Poisson closes such sparse, small depth maps into blobs around the cameras.
-tiny:
+tiny: &tiny
   sparse_max_size: 160
   max_features: 1024
   dense_max_size: 128
@@ -11,3 +11,5 @@ tiny:
   ncc_window: 5
   voxel_rel: 0.01
   fusion: tsdf
+# `quick` (`ugna train --preset quick`): the tiny reconstruction settings, for a fast run.
+quick: *tiny

@@ -1,2 +1,3 @@
 # The oracle has nothing to size: every preset renders the ground truth.
 tiny: {}
+quick: {}

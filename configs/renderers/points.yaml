@@ -1,7 +1,7 @@
 # Presets of the `points` renderer: overrides of PointsConfig (backends/mesh/config.py).
 # `default` is the dataclass defaults. `tiny`: as mesh's tiny (seconds on the tiny world),
 # with larger splats for the sparser cloud.
-tiny:
+tiny: &tiny
   sparse_max_size: 160
   max_features: 1024
   dense_max_size: 128
@@ -10,3 +10,5 @@ tiny:
   ncc_window: 5
   voxel_rel: 0.01
   point_size: 5.0
+# `quick` (`ugna train --preset quick`): the tiny reconstruction settings, for a fast run.
+quick: *tiny
