@@ -109,8 +109,9 @@ def runs(tiny_world, renderer_dir, tmp_path_factory):
     for name in PARADIGMS:
         sel = {"selection": "random"} if name == "ugna" else {}
         out[name] = root / name
-        train(config(tiny_world, renderer_dir, name, organisation="regular", **sel), out[name],
-              progress=False)
+        epochs = 3 if name in ("chen", "feldmann", "ugna") else 2
+        train(config(tiny_world, renderer_dir, name, epochs, organisation="regular", **sel),
+              out[name], progress=False)
     out["ours"] = root / "ours"
     train(config(tiny_world, renderer_dir, "ugna", selection="random"), out["ours"], progress=False)
     out["chen-ours"] = root / "chen-ours"
@@ -123,7 +124,7 @@ def test_every_synthesis_event_adds_the_same_budget(runs):
     budget = 3 * 2  # failures x K
     for name in ("chen", "feldmann", "ugna"):
         added = [r.get("views_added") for r in metrics(runs[name])]
-        assert added == [None, budget, budget], name  # after ue_epoch = 1 on
+        assert added == [None, budget, budget, None], name  # from ue_epoch = 1, not after the last
     for name in ("yu", "zhou"):
         made = [f for f in views(runs[name])]
         assert len(made) == budget and all(f.provenance.epoch == 0 for f in made), name
@@ -131,8 +132,8 @@ def test_every_synthesis_event_adds_the_same_budget(runs):
 
 
 def test_chen_discards_and_feldmann_retains(runs):
-    assert [r.get("synthetic_views") for r in metrics(runs["chen"])][1:] == [6, 6]
-    assert [r.get("synthetic_views") for r in metrics(runs["feldmann"])][1:] == [6, 12]
+    assert [r.get("synthetic_views") for r in metrics(runs["chen"])][1:] == [0, 6, 6]
+    assert [r.get("synthetic_views") for r in metrics(runs["feldmann"])][1:] == [0, 6, 12]
 
 
 def test_views_carry_their_provenance(runs):
@@ -246,7 +247,7 @@ def test_ugna_loop_with_the_ue_network_end_to_end(tiny_world, renderer_dir, tmp_
     assert time.perf_counter() - t0 < 60
     assert (run / "ue" / "ue.json").is_file() and (run / "report.md").is_file()
     made = [f for f in views(run) if not f.name.startswith(BASE_PREFIX)]
-    assert [sum(f.provenance.epoch == e for f in made) for e in (1, 2)] == [6, 6]
+    assert [sum(f.provenance.epoch == e for f in made) for e in (1, 2)] == [6, 0]  # 2 = last
     assert all(f.provenance.uncertainty is not None for f in made)
     assert all(f.provenance.extra["kind"] == "ugna-ue" for f in made)
     rows = metrics(run)

@@ -120,9 +120,14 @@ class Paradigm(EpochHooks):
         return made == self.epoch if not self._keeps(ctx) else made <= self.epoch
 
     def after_epoch(self, ctx: TrainContext, epoch: int, record: dict) -> None:
-        """Synthesise the next epoch's views. Nothing the resumable state still needs is
-        deleted before the epoch's checkpoint: without retaining, views two epochs old go."""
-        if self.per_epoch and epoch >= ctx.cfg.synthesis.ue_epoch:
+        """Synthesise the next epoch's views (none after the last epoch: nothing would use
+        them). Nothing the resumable state still needs is deleted before the epoch's
+        checkpoint: without retaining, views two epochs old go. ``synthetic_views`` records
+        how many synthetic views the epoch just trained on had in its database."""
+        if _views(ctx, required=False) is not None:
+            record["synthetic_views"] = sum(f.synthetic for f in self.training_sets(ctx).database)
+        last = epoch >= ctx.cfg.train.epochs
+        if self.per_epoch and ctx.cfg.synthesis.ue_epoch <= epoch and not last:
             views = _views(ctx)
             old = [f for f in views.frames() if not f.name.startswith(BASE_PREFIX)
                    and ((f.provenance.epoch or 0) >= epoch
@@ -132,8 +137,6 @@ class Paradigm(EpochHooks):
             requests = self.synthesise(ctx, epoch, record)
             record["views_added"] = len(self._add(ctx, requests))
         self.epoch = epoch
-        if _views(ctx, required=False) is not None:
-            record["synthetic_views"] = sum(f.synthetic for f in self.training_sets(ctx).database)
 
     def state_dict(self) -> dict:
         return {"epoch": self.epoch}
