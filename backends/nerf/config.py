@@ -87,7 +87,7 @@ class NerfConfig:
     """Skip samples in empty cells of an occupancy grid fitted to the coarse density."""
     grid_resolution: int = 128
     """Cells along the longest side of the scene box (others in proportion)."""
-    grid_warmup: int = 300
+    grid_warmup: int = 100
     """Steps before the grid starts skipping samples (it is all-occupied until then)."""
     grid_every: int = 32
     """Steps between grid updates."""

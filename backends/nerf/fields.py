@@ -21,6 +21,11 @@ from torch.nn import functional as F
 
 STATIC_CHANNELS = 4
 TRANSIENT_CHANNELS = 9
+TRANSIENT_DENSITY_BIAS = -4.0
+"""Initial bias of the transient density: with softplus(0) = 0.69 per unit length the transient
+field would start as a fog in front of every camera and explain the images before the static
+field has any geometry (seen: NeRF-H surfaces at 0.3-0.4x their depth); it starts empty instead,
+so the static scene is learned first and the transient head takes what it cannot explain."""
 
 
 @dataclass(frozen=True)
@@ -135,6 +140,8 @@ class _TransientHead(nn.Module):
         self.body = nn.ModuleList([nn.Linear(shape.transient_width, shape.transient_width)
                                    for _ in range(shape.transient_depth - 1)])
         self.out = nn.Linear(shape.transient_width, 5)
+        with torch.no_grad():  # the transient field starts (nearly) empty: softplus(-4) = 0.018
+            self.out.bias[0] = TRANSIENT_DENSITY_BIAS
 
     def forward(self, feat: torch.Tensor, code: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
         """feat [P, W], code [R, T] per ray, rows [P] -> [P, 5] (sigma_t, rgb_t, beta)."""

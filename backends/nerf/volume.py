@@ -6,9 +6,12 @@ infinite (1e10), so a ray's remaining transmittance lands on its last sample —
 background — as in the reference code. Weights ``w_i = T_i (1 - exp(-sigma_i delta_i))`` with
 ``T_i = prod_{j<i} exp(-sigma_j delta_j)`` sum to at most 1.
 
-Depth: the expected termination ``sum_i w_i t_i`` divided by the accumulated opacity; since
-``t`` is z-depth already, this *is* the z-depth (world units after dividing by the scene
-scale). Rays with opacity below `MIN_OPACITY` report depth 0 (nothing hit).
+Depth: the median termination, the depth of the first sample at which the accumulated
+weight reaches half the ray's opacity (a surface's depth even while the weights are still
+spread over several depths, where the expected termination ``sum_i w_i t_i / opacity`` would
+average a surface with the floaters in front of it); since ``t`` is z-depth already, this
+*is* the z-depth (world units after dividing by the scene scale). Rays with opacity below
+`MIN_OPACITY` report depth 0 (nothing hit). Depth is an output only: no loss uses it.
 """
 from __future__ import annotations
 
@@ -47,8 +50,12 @@ def transmittance(optical: torch.Tensor) -> torch.Tensor:
 
 
 def _depth(weights: torch.Tensor, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(opacity [R], median termination depth [R]): the first sample at which the accumulated
+    weight reaches half the ray's opacity (0 where opacity < MIN_OPACITY)."""
     opacity = weights.sum(dim=-1)
-    depth = (weights * t).sum(dim=-1) / opacity.clamp_min(1e-8)
+    cum = torch.cumsum(weights, dim=-1)
+    idx = torch.searchsorted(cum.detach().contiguous(), (0.5 * opacity)[:, None].detach())
+    depth = t.gather(1, idx.clamp_max(t.shape[1] - 1))[:, 0]
     return opacity, torch.where(opacity >= MIN_OPACITY, depth, torch.zeros_like(depth))
 
 

@@ -1,0 +1,51 @@
+# Presets of the `nerf-h` renderer: overrides of NerfHConfig (backends/nerf_h.py).
+# `default` is the dataclass defaults: the CPU default (4 x 96 MLPs, 48 + 32 samples, 1024 rays,
+# half-resolution training, occupancy grid, bf16 matmuls), capped at 600 s of fitting; the
+# histogram codes (10 bins, Embedding(1000, 5) / (1000, 2)) and the 4 x 64 transient head are
+# DFNet's at every preset.
+#
+# `paper`: DFNet's NeRF-Hist (Chen et al., ECCV 2022): 8 x 128 MLPs with the skip at layer 4,
+# PE 10 / 4, softplus density, 64 stratified + 64 importance samples, 1536 rays per step, Adam
+# 5e-4 (constant), the 10-bin histogram codes and the 4 x 64 transient head. DFNet trains
+# Cambridge at 1/4 resolution: import the dataset at that size (train_scale 1 here). The
+# accelerations that do not change the method stay on (occupancy-grid skipping, bf16 matmuls):
+# occupancy_grid=false bf16=false gives the reference arithmetic. For comparison on a CPU only.
+paper:
+  depth: 8
+  width: 128
+  pos_freqs: 10
+  dir_freqs: 4
+  density_bias_init: 0.0
+  density_activation: softplus
+  coarse_samples: 64
+  fine_samples: 64
+  batch_rays: 1536
+  lr: 5.0e-4
+  lr_final: 5.0e-4
+  iterations: 600000
+  train_scale: 1.0
+  max_seconds: 0
+
+# `tiny`: for the conformance suite on the tiny embedded world (~28 frames of 160 x 120, two
+# scenes): 150 steps of 256 rays per scene, ~20 s per fit on 2 busy cores. Lower frequencies,
+# linear spacing, no direction frequencies and a nearly empty start, so that so short a fit
+# already puts the surfaces at roughly the right depth instead of in front of each camera.
+tiny:
+  depth: 4
+  width: 64
+  pos_freqs: 6
+  dir_freqs: 0
+  density_bias_init: -2.0
+  coarse_samples: 24
+  fine_samples: 16
+  spacing: linear
+  far_rel: 3.0
+  batch_rays: 256
+  iterations: 400
+  lr: 5.0e-3
+  lr_final: 5.0e-4
+  grid_warmup: 100
+  grid_every: 16
+  grid_resolution: 64
+  checkpoint_every: 0
+  max_seconds: 0

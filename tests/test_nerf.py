@@ -1,0 +1,299 @@
+"""The shared NeRF machinery (backends/nerf/) against its specification. The backends' fit /
+render / save / load behaviour is covered by the conformance suite (test_renderer_conformance)."""
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from backends.nerf.appearance import HistogramCodes, luminance_histogram  # noqa: E402
+from backends.nerf.config import NerfConfig  # noqa: E402
+from backends.nerf.encoding import encoding_dim, positional_encoding  # noqa: E402
+from backends.nerf.losses import nerfw_loss  # noqa: E402
+from backends.nerf.model import SceneModel  # noqa: E402
+from backends.nerf.pipeline import PassSettings, render_rays  # noqa: E402
+from backends.nerf.rays import camera_rays, points_at_depth  # noqa: E402
+from backends.nerf.sampling import importance_samples, stratified_samples  # noqa: E402
+from backends.nerf.scene import SceneFrame, scene_frame  # noqa: E402
+from backends.nerf.volume import Composite, composite, composite_transient  # noqa: E402
+from ugna.cameras import Camera, intrinsics_matrix, look_at  # noqa: E402
+from ugna.errors import UgnaError  # noqa: E402
+
+
+def _camera(w=40, h=30, eye=(1.0, -2.0, 0.5), target=(0.0, 0.0, 0.0)) -> Camera:
+    K = intrinsics_matrix(35.0, 33.0, (w - 1) / 2 + 1.3, (h - 1) / 2 - 0.7)
+    return Camera(look_at(eye, target, up=(0, 0, 1)), K, w, h)
+
+
+def _unit_frame(near=0.1, far=3.0) -> SceneFrame:
+    return SceneFrame(np.zeros(3), 1.0, near, far, -np.ones(3) * 2, np.ones(3) * 2, "config")
+
+
+# -- rays -------------------------------------------------------------------------------------
+def test_rays_land_on_their_pixels_and_t_is_z_depth():
+    cam = _camera()
+    frame = SceneFrame(np.array([0.3, -0.2, 0.1]), 0.5, 0.1, 3.0, -np.ones(3), np.ones(3), "config")
+    origins, dirs = camera_rays(cam, frame)
+    assert origins.shape == dirs.shape == (cam.width * cam.height, 3)
+    t = torch.full((origins.shape[0], 1), 1.7)  # unit coordinates
+    unit = points_at_depth(origins.double(), dirs.double(), t.double())[:, 0].numpy()
+    world = unit / frame.scale + frame.centre
+    uv, z = cam.project(world)
+    u, v = np.meshgrid(np.arange(cam.width), np.arange(cam.height))
+    np.testing.assert_allclose(uv[:, 0], u.ravel(), atol=1e-4)
+    np.testing.assert_allclose(uv[:, 1], v.ravel(), atol=1e-4)
+    np.testing.assert_allclose(z, 1.7 / frame.scale, rtol=1e-5)
+
+
+# -- encoding ---------------------------------------------------------------------------------
+def test_positional_encoding_dims_and_values():
+    assert encoding_dim(3, 10) == 63 and encoding_dim(3, 4) == 27
+    x = torch.tensor([[0.25, -0.5, 1.0]])
+    enc = positional_encoding(x, 4)
+    assert enc.shape == (1, 27)
+    torch.testing.assert_close(enc[:, :3], x)
+    torch.testing.assert_close(enc[0, 3], torch.sin(torch.tensor(np.pi * 0.25)))  # freq 2^0, x
+    torch.testing.assert_close(enc[0, 3 + 3 * 4 + 3 * 3], torch.cos(torch.tensor(8 * np.pi)))
+    assert positional_encoding(x, 0).shape == (1, 3)
+
+
+# -- sampling ---------------------------------------------------------------------------------
+@pytest.mark.parametrize("disparity", [False, True])
+def test_stratified_samples_one_per_bin_sorted_within_bounds(disparity):
+    near, far = torch.full((64,), 0.5), torch.full((64,), 4.0)
+    g = torch.Generator().manual_seed(0)
+    t = stratified_samples(near, far, 16, disparity, g)
+    assert t.shape == (64, 16)
+    assert torch.all(t >= 0.5) and torch.all(t <= 4.0) and torch.all(t[:, 1:] > t[:, :-1])
+    s = (1 / t - 1 / 0.5) / (1 / 4.0 - 1 / 0.5) if disparity else (t - 0.5) / 3.5
+    bins = torch.floor(s * 16).long()
+    assert torch.equal(bins, torch.arange(16).expand(64, 16))
+    mid = stratified_samples(near[:2], far[:2], 16, disparity)  # no generator: bin centres
+    assert torch.equal(mid[0], mid[1])
+    assert torch.equal(stratified_samples(near, far, 16, disparity, torch.Generator().manual_seed(0)), t)
+
+
+def test_importance_samples_concentrate_near_a_peak():
+    t = torch.linspace(0.0, 1.0, 65).expand(8, 65).contiguous()
+    w = torch.zeros(8, 65)
+    w[:, 40] = 1.0  # a surface at t = 0.625
+    samples = importance_samples(t, w, 128, torch.Generator().manual_seed(0))
+    assert samples.shape == (8, 128) and torch.all(samples[:, 1:] >= samples[:, :-1])
+    near_peak = ((samples - 0.625).abs() <= 1.0 / 64).float().mean()
+    assert near_peak > 0.95
+    det = importance_samples(t, w, 32)
+    assert torch.equal(det, importance_samples(t, w, 32))
+
+
+# -- volume rendering -------------------------------------------------------------------------
+def test_weights_sum_at_most_one_and_opaque_surface_takes_all():
+    g = torch.Generator().manual_seed(0)
+    t = torch.sort(torch.rand(32, 24, generator=g) * 3, dim=-1).values
+    sigma = torch.rand(32, 24, generator=g) * 5
+    rgb = torch.rand(32, 24, 3, generator=g)
+    out = composite(sigma, rgb, t, torch.ones(32))
+    assert torch.all(out.weights >= 0) and torch.all(out.weights.sum(-1) <= 1 + 1e-6)
+    sigma = torch.zeros(4, 10)
+    sigma[:, 3] = 1e6
+    t = torch.linspace(1, 2, 10).expand(4, 10)
+    out = composite(sigma, torch.rand(4, 10, 3, generator=g), t, torch.full((4,), 2.0))
+    torch.testing.assert_close(out.weights[:, 3], torch.ones(4))
+    torch.testing.assert_close(out.depth, t[:, 3])
+    empty = composite(torch.zeros(2, 5), torch.rand(2, 5, 3), t[:2, :5], torch.ones(2))
+    assert torch.all(empty.weights[:, :-1] == 0)  # all of it lands on the background sample
+
+
+def test_transient_composite_reduces_to_static_without_transient_density():
+    g = torch.Generator().manual_seed(1)
+    t = torch.sort(torch.rand(6, 12, generator=g), dim=-1).values
+    sigma, rgb = torch.rand(6, 12, generator=g) * 4, torch.rand(6, 12, 3, generator=g)
+    static = composite(sigma, rgb, t, torch.ones(6))
+    both = composite_transient(sigma, rgb, torch.zeros(6, 12), torch.rand(6, 12, 3),
+                               torch.rand(6, 12), t, torch.ones(6), beta_min=0.1)
+    torch.testing.assert_close(both.rgb, static.rgb)
+    torch.testing.assert_close(both.beta, torch.full((6,), 0.1))
+
+
+def test_nerfw_loss_on_known_inputs():
+    target = torch.tensor([[0.5, 0.5, 0.5], [1.0, 0.0, 0.0]])
+    coarse = Composite(torch.tensor([[0.5, 0.5, 0.7], [1.0, 0.0, 0.0]]), None, None, None)
+    fine = Composite(torch.tensor([[0.5, 0.5, 0.5], [0.8, 0.0, 0.0]]), None, None, None,
+                     beta=torch.tensor([0.1, 0.2]), transient_sigma=torch.tensor([[1.0, 3.0]]))
+    coarse_term = 0.5 * (0.2 ** 2) / 6
+    colour_term = (0.2 ** 2 / (2 * 0.2 ** 2)) / 6
+    expected = coarse_term + colour_term + 3 + (np.log(0.1) + np.log(0.2)) / 2 + 0.01 * 2.0
+    assert nerfw_loss(coarse, fine, target).item() == pytest.approx(expected, rel=1e-5)
+
+
+# -- appearance -------------------------------------------------------------------------------
+def test_luminance_histogram_as_rounded_percentages():
+    img = np.zeros((10, 10, 3), np.uint8)
+    img[:, 5:] = 255
+    img[0, 0] = (128, 128, 128)  # luminance 0.502 -> bin 5
+    hist = luminance_histogram(img)
+    assert hist.dtype == np.int64 and hist.shape == (10,)
+    assert hist.tolist() == [49, 0, 0, 0, 0, 1, 0, 0, 0, 50]
+    codes = HistogramCodes(10, 1000, 5, 2)
+    idx = codes.indices(np.array([hist, np.full(10, 2000)]))
+    assert idx[0].tolist() == hist.tolist() and idx[1].max() == 999
+    app, tr = codes(idx)
+    assert app.shape == (2, 50) and tr.shape == (2, 20)
+    torch.testing.assert_close(app[0, :5], codes.appearance.weight[49])
+    torch.testing.assert_close(tr[0, 18:], codes.transient.weight[50])
+
+
+def test_unused_embedding_rows_are_interpolated_between_used_ones():
+    codes = HistogramCodes(2, 200, 3, 2)
+    used = torch.tensor([[10, 30]])
+    before = codes.appearance.weight.detach().clone()
+    codes.infill_unused(used)
+    w = codes.appearance.weight.detach()
+    torch.testing.assert_close(w[10], before[10])
+    torch.testing.assert_close(w[30], before[30])
+    torch.testing.assert_close(w[20], 0.5 * (before[10] + before[30]))
+    torch.testing.assert_close(w[0], before[10])
+    torch.testing.assert_close(w[150], before[30])
+
+
+# -- scene normalisation ----------------------------------------------------------------------
+def _cams():
+    return [Camera(look_at((x, 0.0, 1.5), (x + 10.0, 5.0, 1.5)), intrinsics_matrix(50, 50, 31.5, 23.5),
+                   64, 48) for x in np.linspace(0, 8, 5)]
+
+
+def test_scene_frame_sources_and_stated_bounds():
+    cams = _cams()
+    cfg = NerfConfig()
+    f = scene_frame(cams, cfg, bounds=[(2.0, 20.0)] * len(cams))
+    assert f.source == "bounds"
+    assert f.near / f.scale == pytest.approx(1.8) and f.far / f.scale == pytest.approx(22.0)
+    assert np.all(np.abs(f.to_unit(np.stack([c.center for c in cams]))) <= 1.0)
+    g = scene_frame(cams, cfg)
+    assert g.source == "cameras" and g.near / g.scale == pytest.approx(cfg.near_rel * 4.0)
+    h = scene_frame(cams, NerfConfig(near=0.5, far=50.0))
+    assert h.source == "config" and h.far / h.scale == pytest.approx(50.0)
+    rng = np.random.default_rng(0)
+    pts = np.array([10.0, 5.0, 1.5]) + rng.normal(size=(500, 3))
+    p = scene_frame(cams, cfg, points=pts)
+    assert p.source == "points" and 0 < p.near < p.far
+    assert SceneFrame.from_dict(p.to_dict()).to_dict() == p.to_dict()
+    with pytest.raises(UgnaError, match="one position"):
+        scene_frame([cams[0]] * 3, cfg)
+
+
+# -- fast path vs reference path --------------------------------------------------------------
+class _Ball(torch.nn.Module):
+    """A known field: density 40 inside a ball of radius 0.4 at the origin, colour = position."""
+
+    def forward(self, x_enc, rows, d_enc, app=None, transient=None, noise_std=0.0,
+                generator=None, with_transient=True):
+        x = x_enc[:, :3].float()  # the encoding keeps the raw input first
+        return torch.cat([self.density(x_enc)[:, None], (x + 1) / 2], dim=-1)
+
+    def density(self, x_enc):
+        return 40.0 * (x_enc[:, :3].float().norm(dim=-1) < 0.4).float()
+
+
+def _ball_model():
+    cfg = NerfConfig(grid_resolution=32)
+    model = SceneModel(cfg, _unit_frame(0.2, 4.0))
+    model.coarse, model.fine = _Ball(), _Ball()
+    model.grid.update(lambda x: model.coarse_density(x, False), torch.Generator().manual_seed(0), 1.0)
+    model.grid.activate()
+    return model
+
+
+def test_occupancy_grid_skips_samples_without_changing_the_render():
+    model = _ball_model()
+    assert 0.0 < model.grid.occupancy() < 0.1
+    cam = Camera(look_at((0.0, -1.1, 0.2), (0.0, 0.0, 0.0)), intrinsics_matrix(20, 20, 15.5, 11.5), 32, 24)
+    o, d = camera_rays(cam, model.frame)
+    fast = render_rays(model, o, d, PassSettings(48, 32, False, fast=True, bf16=False, prune=True))
+    ref = render_rays(model, o, d, PassSettings(48, 32, False, fast=False))
+    assert fast.samples < 0.5 * ref.samples
+    torch.testing.assert_close(fast.fine.rgb, ref.fine.rgb, atol=2e-3, rtol=0)
+    torch.testing.assert_close(fast.fine.depth, ref.fine.depth, atol=1e-2, rtol=0)
+    assert (ref.fine.opacity > 0.5).float().mean() > 0.1  # the ball is in view
+
+
+def test_bf16_fast_path_matches_the_fp32_reference():
+    cfg = NerfConfig(width=64)
+    torch.manual_seed(0)
+    model = SceneModel(cfg, _unit_frame())
+    g = torch.Generator().manual_seed(3)
+    o = torch.zeros(256, 3)
+    d = torch.cat([torch.rand(256, 2, generator=g) - 0.5, torch.ones(256, 1)], dim=-1)
+    ref = render_rays(model, o, d, PassSettings(32, 16, True, fast=False))
+    for prune in (False, True):
+        fast = render_rays(model, o, d, PassSettings(32, 16, True, fast=True, bf16=True, prune=prune))
+        assert (fast.fine.rgb - ref.fine.rgb).abs().max() < 0.03
+        assert (fast.fine.opacity - ref.fine.opacity).abs().max() < 0.03
+
+
+# -- training ---------------------------------------------------------------------------------
+def _toy_rays(n=4096):
+    from backends.nerf.train import TrainRays
+
+    g = torch.Generator().manual_seed(5)
+    d = torch.cat([torch.rand(n, 2, generator=g) - 0.5, torch.ones(n, 1)], dim=-1)
+    rgb = (torch.rand(n, 3, generator=g) * 255).to(torch.uint8)
+    return TrainRays(torch.zeros(2, 3), torch.arange(n) % 2, d, rgb, np.zeros((2, 10), np.int64))
+
+
+def _train(cfg, ckpt=None, stop_after=None):
+    from backends.nerf.train import Recipe, seeded_model, train_scene
+
+    model = seeded_model(lambda: SceneModel(cfg, _unit_frame()), 7)
+    gen = torch.Generator().manual_seed(7)
+    stats = train_scene(model, _toy_rays(), cfg, Recipe(), gen, ckpt, "sig", progress=False,
+                        stop_after=stop_after)
+    return model, stats
+
+
+def test_killed_fit_resumes_to_the_same_numbers(tmp_path):
+    cfg = NerfConfig(width=32, depth=2, coarse_samples=8, fine_samples=8, batch_rays=64,
+                     iterations=12, checkpoint_every=4, grid_warmup=4, grid_every=2,
+                     grid_resolution=16)
+    full, _ = _train(cfg)
+    ckpt = tmp_path / "scene.pt"
+    _, part = _train(cfg, ckpt, stop_after=6)  # "killed" after step 6
+    assert part.steps == 6
+    resumed, stats = _train(cfg, ckpt)  # fresh model and generator, same checkpoint
+    assert stats.resumed_from == 6 and stats.steps == 12
+    for k, v in full.state_dict().items():
+        assert torch.equal(v, resumed.state_dict()[k]), k
+    _, other = _train(cfg, tmp_path / "none.pt")
+    assert other.resumed_from == 0
+
+
+def test_import_of_the_backend_modules_loads_no_torch():
+    code = ("import sys, backends.nerf_o, backends.nerf_h, backends.nerf.config; "
+            "print('torch' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
+def test_occupancy_grid_never_empties_a_nearly_empty_field():
+    from backends.nerf.occupancy import OccupancyGrid
+
+    grid = OccupancyGrid(-np.ones(3), np.ones(3), 16, threshold=0.01)
+    # far below the threshold everywhere, a little denser in one corner
+    faint = lambda x: 1e-4 * (1.0 + (x > 0.5).all(dim=-1).float())  # noqa: E731
+    grid.update(faint, torch.Generator().manual_seed(0), fraction=1.0)
+    assert 0.0 < grid.occupancy() < 0.5
+
+
+def test_auto_spacing_is_inverse_depth_only_for_llff_bounds():
+    from backends.nerf.train import Recipe, pass_settings
+
+    cfg = NerfConfig()
+    for source, disparity in (("bounds", True), ("cameras", False), ("points", False)):
+        frame = SceneFrame(np.zeros(3), 1.0, 0.1, 10.0, -np.ones(3), np.ones(3), source)
+        model = SceneModel(cfg, frame)
+        assert pass_settings(cfg, model, Recipe(), training=True).disparity is disparity
+    lin = NerfConfig(spacing="linear")
+    assert not pass_settings(lin, model, Recipe(), training=False).disparity

@@ -1,0 +1,168 @@
+"""Benchmark `nerf-o` and `nerf-h`: training speed, render time and held-out quality per budget.
+
+    .venv/bin/python tools/bench_nerf.py [--world DIR] [--fern DIR] [--budget 600] [--steps 30]
+
+In one run it prints (as a table, and one JSON line per measurement with --json):
+
+(a) training rays/s of the CPU default (``default`` preset) and of the published recipe
+    (``paper`` preset) for each of nerf-o and nerf-h, with their ratio: `--steps` optimiser steps
+    of the default and `--paper-steps` of the paper preset (its steps take tens of seconds on a
+    CPU) on the first scene of the world, after one warm-up step, fixed seed, no checkpoints;
+(b) render seconds per 224 x 224 frame of the CPU default (the fits of (c), first held-out view);
+(c) PSNR / SSIM (`ugna.metrics`) on held-out views after a fit capped at `--budget` wall-clock
+    seconds (the default preset with ``max_seconds = budget``, on the real ``train`` frames):
+    on the embedded world, `--views` aligned test queries evenly spread (rendered with the held-out
+    image's appearance: NeRF-H takes its histogram, NeRF-O ignores it); on fern (an LLFF import),
+    the held-out test views (import with ``--split test=every:8``: views 0, 8, 16).
+    The world's sessions differ in lighting, so its rows are also the NeRF-H vs NeRF-O comparison.
+
+Timings depend on the machine's load: note it beside the numbers. Fits write into `--out`.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ugna.data.store import FrameStore
+from ugna.metrics import psnr, ssim
+from ugna.render import Appearance, create_renderer, renderer_config
+
+NAMES = ("nerf-o", "nerf-h")
+
+
+def default_world_path() -> Path:
+    from ugna.data.synth import default_world
+
+    return Path(default_world())
+
+
+def train_rate(name: str, preset: str, store: FrameStore, steps: int) -> float:
+    """Training rays/s of `name` at `preset` over `steps` steps on the store's first scene."""
+    from backends.nerf.runtime import scene_seed, torch_runtime
+    from backends.nerf.scene import frame_bounds, load_points, scene_frame
+    import torch
+
+    from backends.nerf.train import seeded_model, train_scene, training_rays
+
+    renderer = create_renderer(name, renderer_config(name, preset, {"max_seconds": 0,
+                                                                     "checkpoint_every": 0}))
+    cfg = renderer.config
+    frames = store.frames(split="train", synthetic=False)
+    scene = frames[0].scene
+    group = [f for f in frames if f.scene == scene]
+    cams = [f.camera for f in group]
+    frame = scene_frame(cams, cfg, load_points(store.root), frame_bounds(store.meta, group))
+    rays = training_rays(cams, [store.image(f) for f in group], frame, cfg.train_scale,
+                         renderer._bins())
+    with torch_runtime(cfg.threads):
+        model = seeded_model(lambda: renderer._new_model(frame), scene_seed(cfg.seed, scene))
+        gen = torch.Generator().manual_seed(0)
+        train_scene(model, rays, cfg, renderer.recipe(), gen, None, "bench", progress=False,
+                    stop_after=1)  # warm-up (allocations, oneDNN kernel selection)
+        t0 = time.perf_counter()
+        train_scene(model, rays, cfg, renderer.recipe(), gen, None, "bench", progress=False,
+                    stop_after=steps)
+        seconds = time.perf_counter() - t0
+    return steps * cfg.batch_rays / seconds
+
+
+def world_views(store: FrameStore, n: int) -> list:
+    """`n` aligned test queries, evenly spread over the world's scenes and streets."""
+    aligned = store.meta["viewpoint_groups"]["aligned"]
+    frames = [f for f in store.frames(split="test", role="query", synthetic=False)
+              if f.session in aligned]
+    idx = np.linspace(0, len(frames) - 1, n).round().astype(int)
+    return [frames[i] for i in idx]
+
+
+def fit_and_score(name: str, store: FrameStore, views: list, budget: float, out: Path) -> dict:
+    """Fit `name` (default preset, capped at `budget` s) and score the held-out `views`."""
+    renderer = create_renderer(name, renderer_config(name, "default", {"max_seconds": budget}))
+    t0 = time.perf_counter()
+    renderer.fit(store.frames(split="train", synthetic=False), store, out, progress=False)
+    fit_s = time.perf_counter() - t0
+    scores = []
+    for f in views:
+        gt = store.image(f)
+        pred = renderer.render([f.camera], Appearance(image=gt, session=f.session)).rgb[0]
+        scores.append((psnr(pred, gt), ssim(pred, gt)))
+    cam = views[0].camera.scaled(224, 224)
+    t0 = time.perf_counter()
+    renderer.render([cam], Appearance(image=store.image(views[0]), session=views[0].session))
+    render_s = time.perf_counter() - t0
+    return {"fit_s": round(fit_s, 1), "psnr": round(float(np.mean([p for p, _ in scores])), 2),
+            "ssim": round(float(np.mean([s for _, s in scores])), 3), "views": len(views),
+            "render_s_224": round(render_s, 2)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter,
+                                 epilog="\n".join(__doc__.splitlines()[2:]))
+    ap.add_argument("--world", type=Path, default=None,
+                    help="embedded world store (default: the default world, generated if missing)")
+    ap.add_argument("--fern", type=Path, default=Path("/tmp/fern-store"),
+                    help="fern frame store (`ugna data import llff .../fern DIR --split "
+                         "test=every:8`); skipped if missing (default: /tmp/fern-store)")
+    ap.add_argument("--budget", type=float, default=600.0,
+                    help="wall-clock seconds per fit in (c) (default: 600)")
+    ap.add_argument("--steps", type=int, default=30,
+                    help="optimiser steps of the default preset in (a) (default: 30)")
+    ap.add_argument("--paper-steps", type=int, default=3,
+                    help="optimiser steps of the paper preset in (a) (default: 3)")
+    ap.add_argument("--views", type=int, default=6,
+                    help="aligned test queries of the world scored in (c) (default: 6)")
+    ap.add_argument("--only", default="abc",
+                    help="which parts to run, a subset of 'abc' (default: abc)")
+    ap.add_argument("--out", type=Path, default=Path("/tmp/bench-nerf"),
+                    help="work directory for the fits (default: /tmp/bench-nerf)")
+    ap.add_argument("--json", action="store_true", help="also print one JSON line per row")
+    args = ap.parse_args()
+    world = FrameStore.open(args.world or default_world_path())
+    rows: list[dict] = []
+
+    def emit(row: dict) -> None:
+        rows.append(row)
+        if args.json:
+            print(json.dumps(row), flush=True)
+
+    print(f"# bench_nerf: budget {args.budget:.0f} s, load average {os.getloadavg()[0]:.2f} "
+          f"at start, {os.cpu_count()} CPUs", flush=True)
+    if "a" in args.only:
+        for name in NAMES:
+            rates = {p: train_rate(name, p, world, n)
+                     for p, n in (("default", args.steps), ("paper", args.paper_steps))}
+            emit({"part": "a", "renderer": name, "default_rays_s": round(rates["default"]),
+                  "paper_rays_s": round(rates["paper"]),
+                  "ratio": round(rates["default"] / rates["paper"], 1)})
+            print(f"(a) {name}: train rays/s default {rates['default']:.0f}, paper "
+                  f"{rates['paper']:.0f}, ratio {rates['default'] / rates['paper']:.1f}x", flush=True)
+    if "b" in args.only or "c" in args.only:
+        datasets = [("world", world, world_views(world, args.views))]
+        if args.fern.is_dir():
+            fern = FrameStore.open(args.fern)
+            datasets.append(("fern", fern, fern.frames(split="test", synthetic=False)))
+        else:
+            print(f"(c) fern: {args.fern} missing, skipped", flush=True)
+        for label, store, views in datasets:
+            for name in NAMES:
+                res = fit_and_score(name, store, views, args.budget, args.out / f"{label}-{name}")
+                emit({"part": "bc", "data": label, "renderer": name, **res})
+                print(f"(b/c) {label} {name}: fit {res['fit_s']} s, PSNR {res['psnr']:.2f} dB, "
+                      f"SSIM {res['ssim']:.3f} over {res['views']} held-out views, "
+                      f"render {res['render_s_224']:.2f} s per 224x224 frame", flush=True)
+    print(f"# load average {os.getloadavg()[0]:.2f} at the end", flush=True)
+    print("| part | data | renderer | numbers |\n|---|---|---|---|")
+    for r in rows:
+        rest = {k: v for k, v in r.items() if k not in ("part", "data", "renderer")}
+        print(f"| {r['part']} | {r.get('data', 'world')} | {r['renderer']} | "
+              + ", ".join(f"{k} {v}" for k, v in rest.items()) + " |")
+
+
+if __name__ == "__main__":
+    main()
