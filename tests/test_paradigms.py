@@ -3,16 +3,13 @@
 Tiny runs on the tiny embedded world with the oracle renderer (fitted once per module, in
 seconds), so every paradigm's bookkeeping is exercised end to end."""
 import json
-import os
-import signal
-import subprocess
-import sys
 import textwrap
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from _killing import run_until_marker_then_kill
 
 from ugna.candidates import sample_candidates
 from ugna.cameras import Camera, intrinsics_matrix, look_at
@@ -214,20 +211,8 @@ def test_killed_while_rendering_resumes_to_the_uninterrupted_numbers(tiny_world,
     reference = tmp_path / "reference"
     train(config(tiny_world, renderer_dir, "feldmann", epochs=3), reference, progress=False)
     run_dir, marker = tmp_path / "killed", tmp_path / "marker"
-    proc = subprocess.Popen([sys.executable, "-c", STALL, str(tiny_world), str(run_dir),
-                             str(marker), str(Path(__file__).parent), str(renderer_dir)],
-                            cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    try:
-        deadline = time.monotonic() + 180
-        while not marker.exists():
-            assert proc.poll() is None, proc.stderr.read().decode()
-            assert time.monotonic() < deadline, "the run never reached epoch 2's rendering"
-            time.sleep(0.05)
-        os.kill(proc.pid, signal.SIGKILL)
-        proc.wait(30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    run_until_marker_then_kill(STALL, [tiny_world, run_dir, marker, Path(__file__).parent,
+                                       renderer_dir], marker, REPO, what="epoch 2's rendering")
     assert [r["epoch"] for r in metrics(run_dir)] == [0, 1]
     assert len(views(run_dir)) == 6 + 3  # epoch 1's views and half of epoch 2's
     resume(run_dir, progress=False)

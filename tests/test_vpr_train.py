@@ -1,15 +1,13 @@
 """VPR training runs at the tiny size: run directory, determinism, exact resume after SIGKILL, CLI."""
 import json
-import os
-import signal
 import subprocess
 import sys
 import textwrap
-import time
 from pathlib import Path
 
 import pytest
 import yaml
+from _killing import run_until_marker_then_kill
 
 from ugna.cli import main
 from ugna.errors import UgnaError
@@ -91,19 +89,8 @@ STALL = textwrap.dedent("""
 
 def test_killed_run_resumes_to_the_uninterrupted_numbers(reference_run, tiny_world, tmp_path):
     run_dir, marker = tmp_path / "killed", tmp_path / "marker"
-    proc = subprocess.Popen([sys.executable, "-c", STALL, str(tiny_world), str(run_dir), str(marker)],
-                            cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    try:
-        deadline = time.monotonic() + 120
-        while not marker.exists():
-            assert proc.poll() is None, proc.stderr.read().decode()
-            assert time.monotonic() < deadline, "the run never reached epoch 2"
-            time.sleep(0.05)
-        os.kill(proc.pid, signal.SIGKILL)
-        proc.wait(30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    run_until_marker_then_kill(STALL, [tiny_world, run_dir, marker], marker, REPO, timeout=120,
+                               what="epoch 2")
     assert [r["epoch"] for r in metrics(run_dir)] == [0, 1]
     assert not (run_dir / "eval-test.json").exists()
     resume_run(run_dir, create_paradigm("regular"), progress=False)

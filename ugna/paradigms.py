@@ -278,26 +278,31 @@ class Zhou(Paradigm):
         self._add(ctx, self._random_renders(ctx, 0, ctx.cfg.synthesis.budget))
 
 
-class Chen(Paradigm):
+class _RandomEachEpoch(Paradigm):
+    """Random renders near random training poses after every epoch (chen, feldmann)."""
+
+    name = "random-each-epoch"
+    description = "random renders each epoch"
+    renders, per_epoch = True, True
+
+    def synthesise(self, ctx, epoch, record):
+        return self._random_renders(ctx, epoch, ctx.cfg.synthesis.budget)
+
+
+class Chen(_RandomEachEpoch):
     """Chen et al. (DFNet): random renders every epoch, discarded the next."""
 
     name = "chen"
     description = "random renders each epoch, discarded the next epoch"
-    renders, per_epoch, keeps_views = True, True, False
-
-    def synthesise(self, ctx, epoch, record):
-        return self._random_renders(ctx, epoch, ctx.cfg.synthesis.budget)
+    keeps_views = False
 
 
-class Feldmann(Paradigm):
+class Feldmann(_RandomEachEpoch):
     """Feldmann et al. (NeRFmentation): random renders every epoch, all kept."""
 
     name = "feldmann"
     description = "random renders each epoch, retained to the end"
-    renders, per_epoch, keeps_views = True, True, True
-
-    def synthesise(self, ctx, epoch, record):
-        return self._random_renders(ctx, epoch, ctx.cfg.synthesis.budget)
+    keeps_views = True
 
 
 class Ugna(Paradigm):
