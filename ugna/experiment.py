@@ -76,9 +76,10 @@ def run_experiment(spec_path: str | Path, out: str | Path, seeds: list[int] | No
         known = ", ".join(r["label"] for r in spec["rows"])
         raise UgnaError(f"--only names a row the spec lacks; rows: {known}")
     network = spec.get("network", "mixvpr")
-    for row in rows:
-        overrides = {k: v for k, v in row.items() if k != "label"}
-        for seed in seeds:
+    title = spec.get("title") or Path(spec_path).stem
+    for seed in seeds:  # seeds outermost: a stopped experiment has whole seeds of every row
+        for row in rows:
+            overrides = {k: v for k, v in row.items() if k != "label"}
             run_dir = out / slug(row["label"]) / f"seed{seed}"
             if (run_dir / "eval-test.json").is_file():
                 continue
@@ -86,13 +87,15 @@ def run_experiment(spec_path: str | Path, out: str | Path, seeds: list[int] | No
                 print(f"== {row['label']} seed {seed} -> {run_dir}", flush=True)
             if (run_dir / "config.yaml").is_file():
                 resume(run_dir, progress=progress)
+                write_table(out, collect(out, spec, seeds, rows), title, seeds)
                 continue
             extra = {"seed": seed, **({"data": data} if data else {})}
             cfg = resolve_config(network, spec.get("size", "default"), spec.get("preset", "default"),
                                  _merge(_merge(spec["base"], overrides), extra))
             train(cfg, run_dir, progress=progress)
+            write_table(out, collect(out, spec, seeds, rows), title, seeds)  # partial so far
     table = collect(out, spec, seeds, rows)
-    write_table(out, table, spec.get("title") or Path(spec_path).stem, seeds)
+    write_table(out, table, title, seeds)
     return table
 
 

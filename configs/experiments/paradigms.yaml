@@ -12,15 +12,15 @@ preset: default
 seeds: [0, 1, 2]
 base:
   model: {image_size: [48, 64]}
-  train: {epochs: 4}
+  train: {epochs: 4, num_threads: 1}
   synthesis: {renderer: nerf-h, renderer_preset: default, failures: 8, K: 3, M: 20}
-  ue: {epochs: 5}
-rows:
+  ue: {epochs: 5, threads: 1}
+rows:  # the paper's claims first: (i) ours vs regular, (ii) ours vs ours without UE
   - {label: regular, paradigm: regular}
+  - {label: ours, paradigm: ugna, synthesis: {organisation: ugna}}
+  - {label: ours without UE, paradigm: ugna, synthesis: {organisation: ugna, selection: random}}
+  - {label: ours-regular, paradigm: ugna, synthesis: {organisation: regular}}
   - {label: yu, paradigm: yu}
   - {label: zhou, paradigm: zhou}
   - {label: chen, paradigm: chen}
   - {label: feldmann, paradigm: feldmann}
-  - {label: ours-regular, paradigm: ugna, synthesis: {organisation: regular}}
-  - {label: ours without UE, paradigm: ugna, synthesis: {organisation: ugna, selection: random}}
-  - {label: ours, paradigm: ugna, synthesis: {organisation: ugna}}
