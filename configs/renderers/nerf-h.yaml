@@ -49,3 +49,11 @@ tiny:
   grid_resolution: 64
   checkpoint_every: 0
   max_seconds: 0
+
+# `quick` (`ugna train --preset quick`): the CPU default with a 90 s fit (shared by the scenes),
+# fewer samples per ray and an early occupancy grid, so that the whole quick pipeline stays short.
+quick:
+  max_seconds: 90
+  coarse_samples: 32
+  fine_samples: 16
+  grid_warmup: 30
