@@ -155,7 +155,8 @@ def test_presets_resolve_in_order(tiny_world):
 
 def test_time_limit_stops_after_the_epoch_that_passes_it(tiny_world, tmp_path):
     cfg = resolve_config("mixvpr", "tiny", overrides={
-        "data": str(tiny_world), "train": {"epochs": 5, "time_limit_min": 1e-6}})
+        "data": str(tiny_world), "paradigm": "regular",
+        "train": {"epochs": 5, "time_limit_min": 1e-6}})
     result = start_run(cfg, tmp_path / "limited", Regular(), progress=False)
     assert [r["epoch"] for r in metrics(tmp_path / "limited")] == [0]
     assert result["stop_reason"] == "time_limit"
@@ -163,7 +164,8 @@ def test_time_limit_stops_after_the_epoch_that_passes_it(tiny_world, tmp_path):
 
 def test_an_epoch_without_violating_triplets_trains_nothing(tiny_world, tmp_path):
     cfg = resolve_config("eigenplaces", "tiny", overrides={
-        "data": str(tiny_world), "train": {"epochs": 2, "margin": -10.0, "patience": 1}})
+        "data": str(tiny_world), "paradigm": "regular",
+        "train": {"epochs": 2, "margin": -10.0, "patience": 1}})
     result = start_run(cfg, tmp_path / "solved", Regular(), progress=False)
     rows = metrics(tmp_path / "solved")
     assert [r["triplets"] for r in rows[1:]] == [0] and result["stop_reason"] == "early_stop"
