@@ -95,15 +95,24 @@ def match(views: list[View], names: list[str], db: Path, exhaustive_max: int, ne
     """Exhaustive matching for small sets, else the known-pose neighbour pairs."""
     pycolmap = _quiet_pycolmap()
     if len(views) <= exhaustive_max:
-        pycolmap.match_exhaustive(db, verification_options=_verification(seed),
+        pycolmap.match_exhaustive(db, matching_options=_matching(pycolmap),
+                                  verification_options=_verification(seed),
                                   device=pycolmap.Device.cpu)
         return
     pairs = pose_neighbours([v.camera for v in views], neighbours)
     pair_file = db.parent / "pairs.txt"
     pair_file.write_text("".join(f"{names[i]} {names[j]}\n" for i, j in pairs))
     pycolmap.match_image_pairs(db, pairing_options=pycolmap.ImportedPairingOptions(
-        match_list_path=str(pair_file)), verification_options=_verification(seed),
-        device=pycolmap.Device.cpu)
+        match_list_path=str(pair_file)), matching_options=_matching(pycolmap),
+        verification_options=_verification(seed), device=pycolmap.Device.cpu)
+
+
+def _matching(pycolmap):
+    """One matching thread: with several, which pair a thread's RANSAC generator verifies
+    depends on scheduling, and a refit could differ (seen once in the conformance suite)."""
+    opts = pycolmap.FeatureMatchingOptions()
+    opts.num_threads = 1
+    return opts
 
 
 def known_pose_reconstruction(views: list[View], names: list[str], db: Path):
