@@ -92,8 +92,7 @@ class Paradigm(EpochHooks):
         views = _views(ctx, required=False)
         if views is not None:  # a fresh start: drop a killed attempt's paradigm views
             stale = [f for f in views.frames() if not f.name.startswith(BASE_PREFIX)]
-            ctx.images.forget(stale)
-            views.discard(stale)
+            views.discard(stale, ctx.images)
         if ctx.cfg.organisation() == "ugna":
             self._render_base(ctx)
         self.prepare(ctx)
@@ -132,8 +131,7 @@ class Paradigm(EpochHooks):
             old = [f for f in views.frames() if not f.name.startswith(BASE_PREFIX)
                    and ((f.provenance.epoch or 0) >= epoch
                         or (not self._keeps(ctx) and (f.provenance.epoch or 0) < epoch - 1))]
-            ctx.images.forget(old)
-            views.discard(old)
+            views.discard(old, ctx.images)
             requests = self.synthesise(ctx, epoch, record)
             record["views_added"] = len(self._add(ctx, requests))
         self.epoch = epoch
@@ -408,7 +406,7 @@ def _base_cache(synthesis: Synthesis, meta: dict, size: tuple[int, int]):
         return None
     from ugna.views import RenderCache
 
-    return RenderCache(Path(synthesis.renderer_dir) / f"training-poses-{size[0]}x{size[1]}", meta)
+    return RenderCache(Path(synthesis.renderer_dir), meta, f"training-poses-{size[0]}x{size[1]}")
 
 
 def _views(ctx: TrainContext, required: bool = True):

@@ -96,21 +96,20 @@ def resume(run_dir: str | Path, progress: bool = True) -> dict:
     return _finish(run_dir, cfg, result, time.perf_counter() - t0)
 
 
-def _write_info(run_dir: Path, info: dict) -> None:
+def _write_info(run_dir: Path, info: dict) -> dict:
+    """Merge `info` into RUN_DIR/run-info.json (atomic); returns the merged record."""
     from ugna.data.imageio import atomic_write_bytes
 
     path = run_dir / RUN_INFO
-    old = json.loads(path.read_text()) if path.is_file() else {}
-    atomic_write_bytes(path, json.dumps({**old, **info}, indent=2).encode())
+    merged = {**(json.loads(path.read_text()) if path.is_file() else {}), **info}
+    atomic_write_bytes(path, json.dumps(merged, indent=2).encode())
+    return merged
 
 
 def _finish(run_dir: Path, cfg: RunConfig, result: dict, seconds: float) -> dict:
     from ugna.data.imageio import atomic_write_bytes
 
-    path = run_dir / RUN_INFO
-    info = json.loads(path.read_text()) if path.is_file() else {}
-    info["wall_s_last_invocation"] = seconds
-    atomic_write_bytes(path, json.dumps(info, indent=2).encode())
+    info = _write_info(run_dir, {"wall_s_last_invocation": seconds})
     atomic_write_bytes(run_dir / REPORT, run_report(run_dir, cfg, result, info).encode())
     return result
 

@@ -42,8 +42,8 @@ class ViewRequest:
 class SyntheticViews:
     """The run's store of synthetic frames (``RUN_DIR/views``)."""
 
-    def __init__(self, run_dir: Path, meta: dict):
-        root = Path(run_dir) / VIEWS_DIR
+    def __init__(self, run_dir: Path, meta: dict, folder: str = VIEWS_DIR):
+        root = Path(run_dir) / folder
         self.store = (FrameStore.open(root) if (root / MANIFEST).is_file()
                       else FrameStore.create(root, meta=_views_meta(meta)))
 
@@ -60,7 +60,10 @@ class SyntheticViews:
                          synthetic=True, provenance=r.provenance), img) for r, img in items]
         return self.store.add(frames)
 
-    def discard(self, frames: Sequence[Frame]) -> int:
+    def discard(self, frames: Sequence[Frame], cache=None) -> int:
+        """Remove views (and drop them from `cache`, an `ImageCache`, when given)."""
+        if cache is not None:
+            cache.forget(frames)
         return self.store.remove(frames)
 
     def discard_after(self, epoch: int) -> int:
@@ -81,11 +84,6 @@ def _views_meta(meta: dict) -> dict:
 class RenderCache(SyntheticViews):
     """Renders that depend only on the fitted renderer (the training poses), kept in a frame
     store beside it so that every run on the same renderer copies instead of rendering."""
-
-    def __init__(self, root: Path, meta: dict):
-        root = Path(root)
-        self.store = (FrameStore.open(root) if (root / MANIFEST).is_file()
-                      else FrameStore.create(root, meta=_views_meta(meta)))
 
     def lookup(self, names: Sequence[str]) -> dict[str, bytes]:
         """name -> encoded image bytes of the cached renders among `names`."""
