@@ -93,6 +93,26 @@ def test_network_keeps_candidates_apart():
     assert torch.allclose(mu_p, mu[perm], atol=1e-6) and torch.allclose(logvar_p, logvar[perm], atol=1e-6)
 
 
+def test_output_starts_at_the_unconditional_fit_in_label_units():
+    torch.manual_seed(0)
+    vpr = build_model(resolve_config("mixvpr", "tiny").model)
+    net = UENetwork(resolve_ue_config("quick"), vpr.backbone, vpr.feature_hw, 64).eval()
+    labels = 0.3 + 0.05 * torch.randn(40, 64)  # logits with a spread of ~0.05, as real ones
+    net.init_output(labels)
+    with torch.no_grad():
+        net.mlp_out.head.weight.zero_()  # z = 0: the unconditional fit, whatever the input
+    c, (h, w) = vpr.feature_channels, vpr.feature_hw
+    warped = torch.rand(3, 5, c + 1, h, w)
+    warped[:, :, -1] = 1.0
+    mu, logvar = net(warped, torch.rand(3, 5, pose_feature_dim(6)), torch.ones(3, 5, dtype=torch.bool))
+    assert torch.allclose(mu, labels.mean(0).expand(3, -1), atol=1e-6)
+    assert torch.allclose(logvar.exp(), labels.var(0).expand(3, -1), rtol=1e-4)
+    # the same network predicts the same thing after a save / load: the standardisation is saved
+    again = UENetwork(resolve_ue_config("quick"), vpr.backbone, vpr.feature_hw, 64).eval()
+    again.load_state_dict(net.state_dict())
+    assert torch.equal(again.label_mean, net.label_mean) and torch.equal(again.label_logstd, net.label_logstd)
+
+
 # -- relative pose and warp ------------------------------------------------------------------
 
 def test_relative_pose_composes_on_random_poses():
@@ -234,6 +254,9 @@ def tiny(tiny_world):
     store.close()
 
 
+EPOCHS_TO_LEARN = 40
+
+
 def quick_config(**overrides) -> UEConfig:
     return resolve_ue_config("quick", {"epochs": 4, **overrides})
 
@@ -260,6 +283,19 @@ def test_training_writes_files_and_the_loss_decreases(trained):
     history = model.stats["loss_history"]
     assert len(history) == 4 and history[-1] < history[0]
     assert model.stats["plane_depth_source"].startswith("fallback") and model.plane_depth == 15.0
+
+
+def test_trained_network_predicts_targets_better_than_their_mean(tiny, tmp_path):
+    """The UE learns what the references add: on its training frames (references: the other
+    frames) its mu explains part of the labels' variance that the per-dimension mean cannot."""
+    vpr, store, frames, images = tiny
+    model = ue_train.train_ue(vpr, store, frames, quick_config(epochs=EPOCHS_TO_LEARN), tmp_path,
+                              images, progress=False)
+    y = to_unit_interval(ue_train.vpr_labels(vpr, frames, images, 8), model.cfg.eps)
+    logits = (torch.log(y) - torch.log1p(-y)).double().numpy()
+    mu = np.concatenate([model.predict([f.camera], f.scene)[0] for f in frames])
+    r2 = 1.0 - ((mu - logits) ** 2).mean() / logits.var(axis=0).mean()
+    assert r2 > 0.1  # measured 0.25; the untrained network is at 0
 
 
 def test_train_save_load_gives_identical_scores(trained, tiny):

@@ -79,7 +79,10 @@ class NerfConfig:
     seed: int = 0
     """Seed of the run's torch generator (initialisation, ray batches, stratification)."""
     threads: int = 1
-    """Torch CPU threads while fitting and rendering (fixed, for reproducible numbers)."""
+    """Torch CPU threads while fitting (fixed, for reproducible numbers)."""
+    render_threads: int = 0
+    """Torch CPU threads while rendering; 0 = the caller's current torch thread count (in
+    `ugna train`: the run's ``train.num_threads``). Renders are reproducible for a fixed count."""
     checkpoint_every: int = 500
     """Write a resumable checkpoint every this many steps (0 = only at the end of a scene)."""
     # -- acceleration (keeps the method) -----------------------------------------------------
@@ -112,6 +115,7 @@ class NerfConfig:
         check(self.lr > 0 and self.lr_final > 0, "learning rates must be > 0")
         check(0 < self.train_scale <= 1, "train_scale must be in (0, 1]")
         check(self.threads >= 1, "threads must be >= 1")
+        check(self.render_threads >= 0, "render_threads must be >= 0 (0 = the caller's)")
         check(self.grid_resolution >= 8, "grid_resolution must be >= 8")
         check(self.grid_every >= 1 and self.grid_warmup >= 0, "grid_every >= 1, grid_warmup >= 0")
         check(0 < self.grid_threshold < 1, "grid_threshold must be in (0, 1)")

@@ -132,6 +132,8 @@ class NerfRendererBase(Renderer):
 
     # -- rendering ------------------------------------------------------------------------
     def render(self, cameras: Sequence[Camera], appearance: Appearance | None = None) -> RenderOutput:
+        import torch
+
         from backends.nerf.runtime import torch_runtime
 
         if not self._scenes:
@@ -144,7 +146,7 @@ class NerfRendererBase(Renderer):
             raise UgnaError("render: all cameras of one call must share one image size")
         rgb = np.zeros((len(cams), h, w, 3), np.uint8)
         depth = np.zeros((len(cams), h, w), np.float32)
-        with torch_runtime(self.config.threads):
+        with torch_runtime(self.config.render_threads or torch.get_num_threads()):
             for i, cam in enumerate(cams):
                 rgb[i], depth[i] = self._render_camera(self._scene_for(cam), cam, appearance)
         return RenderOutput(rgb=rgb, depth=depth)

@@ -1,3 +1,3 @@
-# The UE network's default: exactly the UEConfig defaults (ugna/ue/config.py), sized so that
-# training on the default embedded world (280 real training frames, 96x128, ResNet-18 trunk)
-# takes about two minutes on 2 CPU cores.
+# The UE network's default: exactly the UEConfig defaults (ugna/ue/config.py): 5 epochs over the
+# real training frames (about 20 s for the default world's 280 frames at 48x64, about a minute
+# at 96x128, ResNet-18 trunk, 2 CPU cores).

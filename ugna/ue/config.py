@@ -53,10 +53,11 @@ class UEConfig:
     """Width of MLP_out's residual blocks (the paper: 256)."""
     dropout: float = 0.2
     """Dropout on the flattened warped feature map (the paper: 0.2)."""
-    logvar_clamp: float = 10.0
-    """Log-variance range +-c as c tanh(x / c), a smooth clamp. The paper's +-5 binds here: the
-    bijective map gives logits ~ 2d, whose per-dimension variance over images is ~e^-5..e^-6
-    for 64..512-d descriptors, so -5 would forbid even the unconditional fit."""
+    logvar_clamp: float = 5.0
+    """Range +-c of the predicted log-variance around the labels' own per-dimension
+    log-variance (the output is standardised, `UENetwork.init_output`), as c tanh(x / c), a
+    smooth clamp (the paper: +-5, applied to the raw log-variance; raw, it would bind here:
+    the labels' logit variance is ~e^-5..e^-6 for 64..512-d descriptors)."""
     eps: float = 1e-4
     """y = clamp((d + 1) / 2, eps, 1 - eps): the descriptor mapped into (0, 1), in training and
     scoring."""
@@ -65,9 +66,11 @@ class UEConfig:
     A stage name (stem | layer1 .. layer4) or ``last`` (only the trunk's final stage trains)."""
 
     # -- training ---------------------------------------------------------------------------
-    epochs: int = 10
-    """Training epochs over the real training frames (~2 min for 280 frames at 96x128 on 2
-    cores with the default ResNet-18 trunk)."""
+    epochs: int = 5
+    """Training epochs over the real training frames (~20 s for 280 frames at 48x64 on 2 cores
+    with the ResNet-18 trunk). Chosen on the validation split (RESULTS.md, "UE network"): on
+    280 targets the network overfits with more epochs (held-out R^2 of mu 0.13 after 4 epochs,
+    0.04 after 10)."""
     batch_size: int = 16
     """Target frames per optimiser step (each brings its N references)."""
     lr: float = 1e-3

@@ -7,9 +7,10 @@ and pose feature P_n = [PE(t / scale), rot6d(R)] -> MLP_feat (pixelNeRF-style: t
 is injected before each of two residual blocks) -> per-reference feature f_n and weight w_n
 (sigmoid) -> `pool_references`: weighted mean and unbiased variance over the N references of
 each candidate (references with no co-visible cell left out) -> MLP_out(concat(mean, var)) ->
-per-dimension logit mean mu and log-variance of the D-dim descriptor (``c tanh(x / c)``,
-c = ``logvar_clamp``: a smooth clamp). The output layer starts at the unconditional fit of the
-labels (`UENetwork.init_output`), so training learns what the references add.
+per-dimension logit mean mu and log-variance of the D-dim descriptor, predicted in units of the
+labels' per-dimension spread (`UENetwork.init_output`; the standardised log-variance is
+smoothly clamped to +-c as ``c tanh(x / c)``, c = ``logvar_clamp``); the output layer starts at the unconditional fit of the labels, so
+training learns what the references add.
 
 Input images are normalised as `ugna.vpr.data` documents (the trunk is the VPR network's).
 """
@@ -115,22 +116,29 @@ class UENetwork(nn.Module):
         self.mlp_feat = MLPFeat(pose_feature_dim(cfg.pe_frequencies), cfg.image_feature_width,
                                 cfg.feat_width)
         self.mlp_out = MLPOut(2 * cfg.feat_width, cfg.out_width, descriptor_dim)
+        self.register_buffer("label_mean", torch.zeros(descriptor_dim))
+        self.register_buffer("label_logstd", torch.zeros(descriptor_dim))
 
     def encode(self, images: Tensor) -> Tensor:  # [B, 3, H, W] normalised -> [B, C, h, w]
         return self.encoder(images)
 
     def init_output(self, label_logits: Tensor) -> None:
-        """Start at the unconditional fit: output biases = the labels' per-dimension logit mean
-        and log-variance, output weights scaled down (so early training refines, not searches).
-        label_logits: [T, D]."""
-        d = self.descriptor_dim
+        """Fix the label standardisation and start at the unconditional fit.
+
+        MLP_out predicts every dimension in units of the labels' own spread: mu = m + s z_mu,
+        log s2 = 2 log s + z_logvar, with m, s the per-dimension logit mean and std of the
+        training labels (buffers, saved with the weights). The model is the paper's
+        (a Gaussian per logit); only its parametrisation is standardised. Without it the
+        targets' spread (~0.05 in logit units for a 512-d descriptor) is far below the output
+        layer's initial noise and the NLL's gradient ~1 / s2 is huge: training then learned
+        nothing but the per-dimension mean, or diverged (measured). The head starts at z = 0
+        (the unconditional fit) with small weights. label_logits: [T, D]."""
         head = self.mlp_out.head
         with torch.no_grad():
+            self.label_mean.copy_(label_logits.mean(dim=0))
+            self.label_logstd.copy_(0.5 * label_logits.var(dim=0).clamp_min(1e-12).log())
             head.weight.mul_(0.1)
-            head.bias[:d] = label_logits.mean(dim=0)
-            logvar = label_logits.var(dim=0).clamp_min(1e-8).log()
-            c = self.cfg.logvar_clamp
-            head.bias[d:] = torch.atanh((logvar / c).clamp(-0.99, 0.99)) * c
+            head.bias.zero_()
 
     def forward(self, warped: Tensor, pose: Tensor, mask: Tensor) -> tuple[Tensor, Tensor]:
         """warped: [B, N, C + 1, h, w] warped reference maps (last channel: validity); pose:
@@ -139,18 +147,20 @@ class UENetwork(nn.Module):
 
         A reference none of whose samples lands in its view (no co-visibility under the plane
         assumption) is left out of the pooling; a candidate that no reference sees carries no
-        information to fuse and gets the maximal log-variance, ``+logvar_clamp``.
+        information to fuse and gets the maximal log-variance, ``+logvar_clamp`` above the labels'.
         """
         b, n = mask.shape
         covisible = mask & (warped[:, :, -1].flatten(2).amax(dim=-1) > 0)  # [B, N]
         image = self.image_feature(warped.flatten(0, 1)).view(b, n, -1)  # [B, N, image_dim]
         f, w = self.mlp_feat(pose, image)  # [B, N, d] each
         mean, var = pool_references(f, w, covisible)  # [B, d] each
-        mu, raw = self.mlp_out(torch.cat([mean, var], dim=-1))
+        z_mu, z_logvar = self.mlp_out(torch.cat([mean, var], dim=-1))
+        mu = self.label_mean + self.label_logstd.exp() * z_mu
         c = self.cfg.logvar_clamp
-        logvar = c * torch.tanh(raw / c)
+        z_logvar = c * torch.tanh(z_logvar / c)
         unseen = ~covisible.any(dim=1, keepdim=True)  # [B, 1]
-        return mu, torch.where(unseen, torch.full_like(logvar, c), logvar)
+        z_logvar = torch.where(unseen, torch.full_like(z_logvar, c), z_logvar)
+        return mu, 2.0 * self.label_logstd + z_logvar
 
     def warp(self, maps: Tensor, grid: Tensor, valid: Tensor) -> Tensor:
         """maps: [B, N, C, h, w], grid: [B, N, h, w, 2], valid: [B, N, h, w] -> [B, N, C+1, h, w]."""

@@ -51,7 +51,7 @@ from ugna.vpr.evaluate import embed
 from ugna.vpr.model import VPRModel
 
 FORMAT = "ugna-ue"
-VERSION = 1
+VERSION = 2  # 2: standardised output (label_mean, label_logstd buffers)
 CHECKPOINT = "ue-last.pt"
 WEIGHTS = "ue.pt"
 INFO = "ue.json"
