@@ -297,3 +297,27 @@ def test_auto_spacing_is_inverse_depth_only_for_llff_bounds():
         assert pass_settings(cfg, model, Recipe(), training=True).disparity is disparity
     lin = NerfConfig(spacing="linear")
     assert not pass_settings(lin, model, Recipe(), training=False).disparity
+
+
+def test_fused_inference_layers_equal_the_plain_ones():
+    """Rendering fuses linear + ReLU (+ the per-ray add) into oneDNN kernels where available;
+    the outputs must be the plain layers' up to bf16 rounding."""
+    from backends.nerf import fields
+
+    if not fields._FUSED:
+        pytest.skip("this torch build has no oneDNN fused linear (the plain path is used)")
+    torch.manual_seed(0)
+    layer = fields.SplitLinear(16, 8, 32)
+    x, x_full = torch.randn(500, 16).to(torch.bfloat16), torch.randn(500, 24).to(torch.bfloat16)
+    per_ray, rows = torch.randn(20, 8).to(torch.bfloat16), torch.randint(20, (500,))
+    outs = {}
+    with torch.no_grad(), torch.autocast("cpu", dtype=torch.bfloat16):
+        for fused in (True, False):
+            fields._FUSED = fused
+            try:
+                outs[fused] = [layer(x_full, act="relu").float(),
+                               layer(x, per_ray, rows, act="relu").float()]
+            finally:
+                fields._FUSED = fields._has_fused_linear()
+    for a, b in zip(outs[True], outs[False]):
+        assert torch.allclose(a, b, atol=0.05, rtol=0.02) and (a >= 0).all()

@@ -18,13 +18,14 @@ def _cmd_synth(args: argparse.Namespace) -> None:
     from ugna.data.info import dataset_summary, format_summary
     from ugna.data.synth import generate_world
 
-    overrides = _parse_overrides(args.set)
+    overrides = parse_overrides(args.set)
     store = generate_world(Path(args.out), preset=args.preset, seed=args.seed, force=args.force,
                            overrides=overrides, progress=not args.quiet)
     print(format_summary(dataset_summary(store)))
 
 
-def _parse_overrides(items: list[str]) -> dict:
+def parse_overrides(items: list[str]) -> dict:
+    """``--set KEY=VALUE`` items -> {KEY: YAML-parsed VALUE} (one clear error for a malformed item)."""
     import yaml
 
     out = {}
@@ -239,7 +240,7 @@ def _train_overrides(args: argparse.Namespace) -> dict:
             if opt != "backbone" and getattr(args, opt) is not None}
     if "model.image_size" in flat:
         flat["model.image_size"] = list(flat["model.image_size"])
-    flat.update(_parse_overrides(args.set))
+    flat.update(parse_overrides(args.set))
     return _nested(flat)
 
 
@@ -350,7 +351,7 @@ def _cmd_ue_train(args: argparse.Namespace) -> None:
 
     run = Path(args.run)
     cfg = load_run_config(run)
-    ue_cfg = resolve_ue_config(args.size, _parse_overrides(args.set))
+    ue_cfg = resolve_ue_config(args.size, parse_overrides(args.set))
     set_determinism(cfg.seed, cfg.train.num_threads)
     model = build_model(cfg.model, load_weights=False)
     model.load_state_dict(load_checkpoint(checkpoint_path(run, args.checkpoint))["model"])

@@ -85,7 +85,7 @@ class NerfMLP(nn.Module):
         sigma = self._density(self.sigma(h).float(), noise_std, generator)  # [P, 1]
         feat = self.feature(h)
         per_ray = torch.cat([d_enc, app], dim=-1) if self.shape.app_dim else d_enc  # [R, D]
-        hidden = F.relu(self.colour(feat, per_ray, rows), inplace=True)
+        hidden = self.colour(feat, per_ray, rows, act="relu")
         rgb = torch.sigmoid(self.rgb(hidden).float())
         if self.transient is None or not with_transient:
             return torch.cat([sigma, rgb], dim=-1)
@@ -96,9 +96,9 @@ class NerfMLP(nn.Module):
         return self._density(self.sigma(self._trunk(x_enc)).float(), 0.0, None)[:, 0]
 
     def _trunk(self, x_enc: torch.Tensor) -> torch.Tensor:
-        h = F.relu(self.trunk[0](x_enc), inplace=True)
+        h = self.trunk[0](x_enc, act="relu")
         for i, layer in enumerate(self.trunk[1:], start=1):
-            h = F.relu(layer(h, x_enc if i == self.skip else None), inplace=True)
+            h = layer(h, x_enc if i == self.skip else None, act="relu")
         return h
 
     def _density(self, raw: torch.Tensor, noise_std: float, generator) -> torch.Tensor:
@@ -111,7 +111,9 @@ class SplitLinear(nn.Module):
     """``Linear(a + b, out)`` applied to ``cat([x, y])`` without building the concatenation.
 
     `y` is either per point (``rows`` None) or per ray, gathered to the points by ``rows``
-    after its product (the cheap order when many points share a ray). One weight
+    after its product (the cheap order when many points share a ray). CPU speed notes
+    (measured, bf16, 100k x 96): ``index_select`` gathers 3x faster than ``y[rows]``, and an
+    in-place ReLU is 2x slower than an out-of-place one, so the MLPs use neither. One weight
     [out, a + b] and one bias, exactly as the concatenated Linear has.
     """
 
@@ -121,14 +123,47 @@ class SplitLinear(nn.Module):
         self.linear = nn.Linear(a + b, out)
 
     def forward(self, x: torch.Tensor, y: torch.Tensor | None = None,
-                rows: torch.Tensor | None = None) -> torch.Tensor:
+                rows: torch.Tensor | None = None, act: str = "none") -> torch.Tensor:
+        """`act`: "none" or "relu", applied to the output."""
         w, bias = self.linear.weight, self.linear.bias
+        fused = _fused_inference(x)
         if y is None:
-            return F.linear(x, w, bias)
+            if fused:
+                return torch.ops.mkldnn._linear_pointwise(x, w.to(x.dtype), bias.to(x.dtype), act, [], "")
+            return _act(F.linear(x, w, bias), act)
         y_part = F.linear(y, w[:, self.a:], bias)
         if rows is not None:
-            y_part = y_part[rows]
-        return F.linear(x, w[:, : self.a]) + y_part
+            y_part = y_part.index_select(0, rows)
+        if fused:
+            out = torch.ops.mkldnn._linear_pointwise.binary(x, y_part.to(x.dtype),
+                                                             w[:, : self.a].to(x.dtype), None, "add")
+        else:
+            out = F.linear(x, w[:, : self.a]) + y_part
+        return _act(out, act)
+
+
+def _act(x: torch.Tensor, act: str) -> torch.Tensor:
+    return F.relu(x) if act == "relu" else x
+
+
+def _fused_inference(x: torch.Tensor) -> bool:
+    """Rendering in bf16 on a CPU with oneDNN: linear + ReLU (or + add) as one oneDNN kernel,
+    the same arithmetic (renders differ by at most 1/255 in ~1 % of pixels: rounding). A
+    separate bf16 ReLU pass cost as much as the matmul; fused, a default NeRF-H render at
+    96x128 took 1.2-1.4x less time (A/B in one process; this machine's timings are noisy).
+    Training and fp32 keep the plain ops."""
+    return (_FUSED and x.dtype == torch.bfloat16 and not torch.is_grad_enabled()
+            and x.device.type == "cpu")
+
+
+def _has_fused_linear() -> bool:
+    try:
+        return bool(torch.backends.mkldnn.is_available()) and hasattr(torch.ops.mkldnn, "_linear_pointwise")
+    except (AttributeError, RuntimeError):
+        return False
+
+
+_FUSED = _has_fused_linear()
 
 
 class _TransientHead(nn.Module):
@@ -145,9 +180,9 @@ class _TransientHead(nn.Module):
 
     def forward(self, feat: torch.Tensor, code: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
         """feat [P, W], code [R, T] per ray, rows [P] -> [P, 5] (sigma_t, rgb_t, beta)."""
-        h = F.relu(self.first(feat, code, rows), inplace=True)
+        h = self.first(feat, code, rows, act="relu")
         for layer in self.body:
-            h = F.relu(layer(h), inplace=True)
+            h = F.relu(layer(h))
         out = self.out(h).float()
         return torch.cat([F.softplus(out[:, :1]), torch.sigmoid(out[:, 1:4]),
                           F.softplus(out[:, 4:5])], dim=-1)

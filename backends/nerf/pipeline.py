@@ -118,18 +118,19 @@ def _evaluate(model: SceneModel, which: str, origins, dirs, t, d_enc, settings: 
         occupied = model.grid.occupied(pts)  # [R, N] bool
         keep = occupied if keep is None else keep & occupied
     channels = _channels(net, settings)
+    r, n = pts.shape[:2]
     if keep is None:
-        rows = torch.arange(pts.shape[0]).repeat_interleave(pts.shape[1])
+        rows = torch.arange(r).repeat_interleave(n)
         flat_pts = pts.reshape(-1, 3)
-    else:
-        rows, cols = keep.nonzero(as_tuple=True)
-        flat_pts = pts[rows, cols]
+    else:  # flat indices and index_select / index_copy: much faster on CPU than [rows, cols]
+        flat = keep.reshape(-1).nonzero().squeeze(1)
+        rows = torch.div(flat, n, rounding_mode="floor")
+        flat_pts = pts.reshape(-1, 3).index_select(0, flat)
     out = _run(model, which, flat_pts, rows, d_enc, app, transient, settings, generator)
     if keep is None:
-        return out.reshape(*pts.shape[:2], channels), out.shape[0]
-    raw = torch.zeros(*pts.shape[:2], channels)
-    raw[rows, cols] = out
-    return raw, out.shape[0]
+        return out.reshape(r, n, channels), out.shape[0]
+    raw = torch.zeros(r * n, channels).index_copy(0, flat, out)
+    return raw.view(r, n, channels), out.shape[0]
 
 
 def _run(model, which: str, pts, rows, d_enc, app, transient, settings: PassSettings,
