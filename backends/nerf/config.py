@@ -78,8 +78,9 @@ class NerfConfig:
     hour on a 2-core CPU."""
     seed: int = 0
     """Seed of the run's torch generator (initialisation, ray batches, stratification)."""
-    threads: int = 1
-    """Torch CPU threads while fitting (fixed, for reproducible numbers)."""
+    threads: int = 2
+    """Torch CPU threads while fitting: the 2 cores of the machines this project targets
+    (fixed, so that a fit is reproducible on one machine; results depend on the count)."""
     render_threads: int = 0
     """Torch CPU threads while rendering; 0 = the caller's current torch thread count (in
     `ugna train`: the run's ``train.num_threads``). Renders are reproducible for a fixed count."""
