@@ -78,9 +78,11 @@ class NerfConfig:
     hour on a 2-core CPU."""
     seed: int = 0
     """Seed of the run's torch generator (initialisation, ray batches, stratification)."""
-    threads: int = 2
-    """Torch CPU threads while fitting: the 2 cores of the machines this project targets
-    (fixed, so that a fit is reproducible on one machine; results depend on the count)."""
+    threads: int = 1
+    """Torch CPU threads while fitting (fixed, for reproducible numbers). Two gave no clear
+    gain on 2 cores (default fit: 1.8-1.9 k rays/s, vs 1.4-1.9 k with one thread in a busier
+    earlier run; the 256-ray sub-batches are small to split) and, beside other 2-thread work,
+    a tiny fit in the test suite timed out (> 600 s; about a minute alone)."""
     render_threads: int = 0
     """Torch CPU threads while rendering; 0 = the caller's current torch thread count (in
     `ugna train`: the run's ``train.num_threads``). Renders are reproducible for a fixed count."""

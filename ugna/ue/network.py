@@ -9,8 +9,8 @@ is injected before each of two residual blocks) -> per-reference feature f_n and
 each candidate (references with no co-visible cell left out) -> MLP_out(concat(mean, var)) ->
 per-dimension logit mean mu and log-variance of the D-dim descriptor, predicted in units of the
 labels' per-dimension spread (`UENetwork.init_output`; the standardised log-variance is
-smoothly clamped to +-c as ``c tanh(x / c)``, c = ``logvar_clamp``); the output layer starts at the unconditional fit of the labels, so
-training learns what the references add.
+smoothly clamped to +-c as ``c tanh(x / c)``, c = ``logvar_clamp``). The output layer starts
+at the unconditional fit of the labels, so training learns what the references add.
 
 Input images are normalised as `ugna.vpr.data` documents (the trunk is the VPR network's).
 """
