@@ -62,9 +62,10 @@ class NerfConfig:
     """Optimiser steps per scene (one NeRF per scene of the dataset)."""
     batch_rays: int = 1024
     """Rays per optimiser step (paper: 4096)."""
-    train_chunk_rays: int = 256
-    """Rays per forward/backward pass inside one step (gradients accumulate over the batch;
-    small passes stay in the CPU caches). Same step either way, up to float rounding."""
+    train_chunk_rays: int = 1024
+    """Rays per forward/backward pass inside one step (gradients accumulate over the batch).
+    Same step either way, up to float rounding; one 1024-ray pass splits better over 2 threads
+    than four of 256 (see `threads`)."""
     lr: float = 2e-3
     """Adam learning rate at the start."""
     lr_final: float = 1e-4
@@ -78,11 +79,12 @@ class NerfConfig:
     hour on a 2-core CPU."""
     seed: int = 0
     """Seed of the run's torch generator (initialisation, ray batches, stratification)."""
-    threads: int = 1
-    """Torch CPU threads while fitting (fixed, for reproducible numbers). Two gave no clear
-    gain on 2 cores (default fit: 1.8-1.9 k rays/s, vs 1.4-1.9 k with one thread in a busier
-    earlier run; the 256-ray sub-batches are small to split) and, beside other 2-thread work,
-    a tiny fit in the test suite timed out (> 600 s; about a minute alone)."""
+    threads: int = 2
+    """Torch CPU threads while fitting (fixed, for reproducible numbers on one machine). A/B in
+    one process (NeRF-H default, a world scene, best of 2 x 20 steps): 1 thread 2,300 rays/s,
+    2 threads 2,967, 2 threads with 1024-ray passes 3,250 (1.4x). Beside other multi-threaded
+    work the cores are oversubscribed (a tiny fit in the test suite then timed out), so the
+    ``tiny`` preset used by the tests keeps 1."""
     render_threads: int = 0
     """Torch CPU threads while rendering; 0 = the caller's current torch thread count (in
     `ugna train`: the run's ``train.num_threads``). Renders are reproducible for a fixed count."""

@@ -28,7 +28,9 @@ paper:
 # scenes): 150 steps of 256 rays per scene, ~20 s per fit on 2 busy cores. Lower frequencies,
 # linear spacing, no direction frequencies and a nearly empty start, so that so short a fit
 # already puts the surfaces at roughly the right depth instead of in front of each camera.
+# One fitting thread: the suite must not oversubscribe the cores when other work runs beside it.
 tiny:
+  threads: 1
   depth: 4
   width: 64
   pos_freqs: 6
