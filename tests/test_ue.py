@@ -14,7 +14,7 @@ from ugna.ue import UEConfig, resolve_ue_config
 from ugna.ue import train as ue_train
 from ugna.ue.geometry import (feature_intrinsics, pose_feature_dim, pose_features,
                               positional_encoding, relative_pose, warp_features, warp_grid)
-from ugna.ue.loss import logistic_normal_nll, to_unit_interval, uncertainty_scalar
+from ugna.ue.loss import logistic_normal_nll, logit, to_unit_interval, uncertainty_scalar
 from ugna.ue.network import UENetwork, pool_references
 from ugna.ue.references import ReferenceBank, nearest_references, pose_distance
 from ugna.vpr.config import resolve_config
@@ -292,7 +292,7 @@ def test_trained_network_predicts_targets_better_than_their_mean(tiny, tmp_path)
     model = ue_train.train_ue(vpr, store, frames, quick_config(epochs=EPOCHS_TO_LEARN), tmp_path,
                               images, progress=False)
     y = to_unit_interval(ue_train.vpr_labels(vpr, frames, images, 8), model.cfg.eps)
-    logits = (torch.log(y) - torch.log1p(-y)).double().numpy()
+    logits = logit(y).double().numpy()
     mu = np.concatenate([model.predict([f.camera], f.scene)[0] for f in frames])
     r2 = 1.0 - ((mu - logits) ** 2).mean() / logits.var(axis=0).mean()
     assert r2 > 0.1  # measured 0.25; the untrained network is at 0

@@ -34,14 +34,13 @@ from dataclasses import replace  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
-import torch  # noqa: E402
 from scipy.stats import spearmanr  # noqa: E402
 
 from ugna.candidates import sample_candidates  # noqa: E402
 from ugna.cli import parse_overrides  # noqa: E402
 from ugna.data.store import FrameStore  # noqa: E402
 from ugna.ue import resolve_ue_config, train_ue  # noqa: E402
-from ugna.ue.loss import to_unit_interval  # noqa: E402
+from ugna.ue.loss import logit, to_unit_interval  # noqa: E402
 from ugna.ue.references import camera_arrays  # noqa: E402
 from ugna.ue.train import vpr_labels  # noqa: E402
 from ugna.vpr.checkpoint import checkpoint_path, load_checkpoint  # noqa: E402
@@ -51,8 +50,8 @@ from ugna.vpr.model import build_model  # noqa: E402
 
 
 def label_logits(model, frames, images, cfg) -> np.ndarray:
-    y = to_unit_interval(vpr_labels(model, frames, images, cfg.label_batch), cfg.eps)
-    return (torch.log(y) - torch.log1p(-y)).double().numpy()
+    return logit(to_unit_interval(vpr_labels(model, frames, images, cfg.label_batch),
+                                  cfg.eps)).double().numpy()
 
 
 def r2(pred: np.ndarray, target: np.ndarray) -> float:
@@ -61,8 +60,12 @@ def r2(pred: np.ndarray, target: np.ndarray) -> float:
 
 def prediction_quality(ue, frames, logits, train_logits) -> dict:
     """R^2 of mu, of the references' label mean, and the uncertainty's agreement with the error."""
-    mu = np.concatenate([ue.predict([f.camera], f.scene)[0] for f in frames])
-    scores = np.concatenate([ue.score([f.camera], f.scene) for f in frames])
+    mu = np.zeros_like(logits)
+    scores = np.zeros(len(frames))
+    for scene in sorted({f.scene for f in frames}):  # one forward pass per scene
+        rows = [i for i, f in enumerate(frames) if f.scene == scene]
+        m, v = ue.predict_tensors([frames[i].camera for i in rows], scene)
+        mu[rows], scores[rows] = m.double().numpy(), ue.uncertainty(m, v)
     idx, _ = ue.bank.select(*camera_arrays([f.camera for f in frames]), [f.scene for f in frames],
                             ue.cfg.references, ue.cfg.rotation_weight, ue.scene_scale)
     error = ((mu - logits) ** 2).mean(axis=1)

@@ -23,11 +23,15 @@ def to_unit_interval(descriptor: Tensor, eps: float) -> Tensor:
     return ((descriptor + 1.0) / 2.0).clamp(eps, 1.0 - eps)
 
 
+def logit(y: Tensor) -> Tensor:
+    """log(y / (1 - y)) of labels y in (0, 1): the space the UE models. [..., D] -> [..., D]."""
+    return torch.log(y) - torch.log1p(-y)
+
+
 def logistic_normal_nll(y: Tensor, mu: Tensor, logvar: Tensor) -> Tensor:
     """Mean NLL (module docstring) of labels y in (0, 1) under logit(y) ~ N(mu, exp(logvar)).
     y, mu, logvar: [B, D] -> scalar."""
-    logit = torch.log(y) - torch.log1p(-y)
-    nll = 0.5 * logvar + torch.log(y * (1.0 - y)) + (logit - mu) ** 2 / (2.0 * logvar.exp())
+    nll = 0.5 * logvar + torch.log(y * (1.0 - y)) + (logit(y) - mu) ** 2 / (2.0 * logvar.exp())
     return nll.mean()
 
 

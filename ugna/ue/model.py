@@ -95,7 +95,11 @@ class UncertaintyModel:
               anchor: Camera | None = None) -> np.ndarray:
         """Uncertainty of each candidate (module docstring): float64 [M]; higher = more uncertain.
         `anchor`: choose every candidate's references near this pose instead of near itself."""
-        mu, var = self.predict_tensors(candidates, scene, anchor)
+        return self.uncertainty(*self.predict_tensors(candidates, scene, anchor))
+
+    def uncertainty(self, mu: Tensor, var: Tensor) -> np.ndarray:
+        """The uncertainty scalar of predictions mu, var [M, D] (`score` without the forward
+        pass, for callers that need the predictions too): float64 [M]."""
         gen = torch.Generator().manual_seed(self.cfg.seed)
         return uncertainty_scalar(mu.double(), var.double(), self.cfg.uncertainty,
                                   self.cfg.mc_samples, gen).numpy()

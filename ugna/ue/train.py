@@ -41,7 +41,7 @@ from ugna.errors import UgnaError
 from ugna.presets import build_config, config_to_plain
 from ugna.ue.config import UEConfig
 from ugna.ue.geometry import pair_geometry
-from ugna.ue.loss import logistic_normal_nll, to_unit_interval
+from ugna.ue.loss import logistic_normal_nll, logit, to_unit_interval
 from ugna.ue.model import UncertaintyModel
 from ugna.ue.network import UENetwork
 from ugna.ue.references import ReferenceBank, plane_depth, scene_scale
@@ -288,7 +288,7 @@ def train_ue(vpr: VPRModel, store: FrameStore, frames: list[Frame], cfg: UEConfi
     torch.manual_seed(cfg.seed)
     net = UENetwork(cfg, vpr.backbone, vpr.feature_hw, vpr.descriptor_dim)
     labels = to_unit_interval(vpr_labels(vpr, frames, images, cfg.label_batch), cfg.eps)
-    net.init_output(torch.log(labels) - torch.log1p(-labels))
+    net.init_output(logit(labels))
     data = TrainingData(ReferenceBank.from_frames(frames, vpr.feature_hw),
                         frame_pixels(frames, images), labels, depth, scale)
     stats = fit(net, data, cfg, out_dir, sig, progress)
