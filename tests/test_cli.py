@@ -75,4 +75,27 @@ def test_fit_render_psnr_with_the_oracle(tmp_path, tiny_world):
                "--max-frames", "4", "--quiet").stdout
     rep = json.loads((tmp_path / "report" / "report.json").read_text())
     assert rep["rows"][0]["renderer"] == "oracle" and rep["rows"][0]["PSNR"] > 40
+    # the lighting-blind ceiling: the same geometry under each training session's lighting
+    ceiling = {r["renderer"]: r["PSNR"] for r in rep["rows"][1:]}
+    assert set(ceiling) == {"oracle, train-db lighting", "oracle, train-query lighting"}
+    assert all(10 < p < rep["rows"][0]["PSNR"] for p in ceiling.values())
     assert (tmp_path / "report" / "sheet.png").is_file() and "PSNR" in out
+
+
+@pytest.mark.skipif(not (SHARED_DATA / "fern").is_dir(), reason="shared/data/fern not present")
+def test_psnr_reports_what_runs_and_says_why_the_oracle_cannot(tmp_path):
+    ugna("data", "import", "llff", SHARED_DATA / "fern", tmp_path / "fern", "--split", "test=every:8")
+    res = ugna("psnr", tmp_path / "typo", "--renderers", "mesh,orcale", "--data", tmp_path / "fern",
+               check=False)
+    assert res.returncode == 2 and "known renderers" in res.stderr
+    assert not (tmp_path / "typo").exists()  # nothing fitted or written before the name check
+    res = ugna("psnr", tmp_path / "only", "--renderers", "oracle", "--data", tmp_path / "fern",
+               check=False)
+    assert res.returncode == 2 and "embedded-world" in res.stderr
+    assert not (tmp_path / "only" / "report.json").exists()
+    res = ugna("psnr", tmp_path / "rep", "--renderers", "oracle,mesh", "--data", tmp_path / "fern",
+               "--preset", "tiny", "--quiet")
+    rep = json.loads((tmp_path / "rep" / "report.json").read_text())
+    assert [r["renderer"] for r in rep["rows"]] == ["mesh"] and rep["rows"][0]["frames"] == 3
+    assert "embedded-world" in rep["skipped"]["oracle"] and "oracle: not evaluated" in res.stderr
+    assert "`oracle` not evaluated" in (tmp_path / "rep" / "report.md").read_text()

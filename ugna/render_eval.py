@@ -5,6 +5,11 @@ Held-out views are the real frames of one split (default ``test``), never used f
 the held-out frame's appearance (its image and session: NeRF-H uses the image's histogram, as
 NeRF-W/DFNet evaluate; the oracle uses the session's lighting). Reported: PSNR, SSIM, fit
 seconds, render milliseconds per frame, frames evaluated.
+
+With the oracle, the report adds one row per training session: the ground-truth geometry drawn
+under that session's lighting and transient objects instead of the held-out frame's. That is the
+ceiling of a renderer that cannot see the held-out lighting (mesh, points, nerf-o): the gap from
+the oracle's own row to it is appearance, not geometry.
 """
 from __future__ import annotations
 
@@ -16,10 +21,12 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from ugna.data.imageio import atomic_write_bytes
 from ugna.data.store import FrameStore
+from ugna.errors import UgnaError
 from ugna.metrics import psnr, ssim
-from ugna.render import (Appearance, Renderer, create_renderer, fitted_info, load_fitted,
-                         save_fitted)
+from ugna.render import (Appearance, Renderer, create_renderer, fitted_info, get_renderer,
+                         load_fitted, save_fitted)
 
 
 @dataclass
@@ -75,36 +82,77 @@ def render_frames(renderer: Renderer, store: FrameStore, frames: list, progress:
     return images, seconds
 
 
+def render_static(renderer: Renderer, frames: list, session: str):
+    """Render each frame's camera under the appearance of `session` -> (rgb list, seconds)."""
+    images, t0 = [], time.perf_counter()
+    for f in frames:
+        images.append(renderer.render([f.camera], Appearance(session=session)).rgb[0])
+    return images, time.perf_counter() - t0
+
+
+def training_lighting_rows(renderer: Renderer, store: FrameStore, frames: list, gts: list,
+                           fit_s: float, progress: bool = True) -> list[dict]:
+    """The oracle under each training session's lighting (see the module docstring)."""
+    sessions = sorted({f.session for f in store.frames(split="train", synthetic=False)})
+    rows = []
+    for session in tqdm(sessions, desc="oracle, training lighting", disable=not progress,
+                        leave=False):
+        preds, seconds = render_static(renderer, frames, session)
+        rows.append(score_row(f"oracle, {session} lighting", preds, gts, fit_s, seconds))
+    return rows
+
+
+def score_row(name: str, preds: list, gts: list, fit_s: float, render_s: float) -> dict:
+    """One report row: mean PSNR / SSIM over the frames, fit and render times."""
+    return {"renderer": name, "PSNR": float(np.mean([psnr(a, b) for a, b in zip(preds, gts)])),
+            "SSIM": float(np.mean([ssim(a, b) for a, b in zip(preds, gts)])),
+            "fit s": fit_s, "ms/frame": 1000 * render_s / len(gts), "frames": len(gts)}
+
+
 def evaluate_renderers(names: list[str], data: Path, out: Path, opts: EvalOptions,
                        progress: bool = True) -> list[dict]:
     from ugna.report.figures import image_sheet
     from ugna.report.tables import markdown_table
 
+    for name in names:  # a misspelt name fails before anything is fitted
+        get_renderer(name)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    rows, sheet = [], {}
+    rows, sheet, skipped = [], {}, {}
     with FrameStore.open(data) as store:
         frames = heldout_frames(store, opts.split, opts.max_frames)
         if not frames:
-            from ugna.errors import UgnaError
             raise UgnaError(f"{data}: no real frames in split {opts.split!r} to hold out")
         gts = [store.image(f) for f in frames]
         pick = np.linspace(0, len(frames) - 1, min(opts.sheet_views, len(frames))).round().astype(int)
         sheet["ground truth"] = [gts[i] for i in pick]
         for name in names:
-            renderer, fit_s = fit_or_load(name, store, out / name, opts.preset, opts.refit, progress)
+            try:
+                renderer, fit_s = fit_or_load(name, store, out / name, opts.preset, opts.refit,
+                                              progress)
+            except UgnaError as e:  # e.g. the oracle on a dataset that is not the embedded world
+                skipped[name] = str(e)
+                continue
             preds, render_s = render_frames(renderer, store, frames, progress, f"render {name}")
-            p = [psnr(a, b) for a, b in zip(preds, gts)]
-            s = [ssim(a, b) for a, b in zip(preds, gts)]
-            rows.append({"renderer": name, "PSNR": float(np.mean(p)), "SSIM": float(np.mean(s)),
-                         "fit s": fit_s, "ms/frame": 1000 * render_s / len(frames),
-                         "frames": len(frames)})
+            rows.append(score_row(name, preds, gts, fit_s, render_s))
             sheet[name] = [preds[i] for i in pick]
+            if name == "oracle":
+                rows += training_lighting_rows(renderer, store, frames, gts, fit_s, progress)
+    if not rows:
+        raise UgnaError(f"{data}: no renderer could be evaluated: "
+                        + "; ".join(f"{n}: {why}" for n, why in skipped.items()))
     title = f"{Path(data).name}: {opts.split} split, preset {opts.preset}"
-    (out / "report.json").write_text(json.dumps({"data": str(data), "split": opts.split,
-                                                 "preset": opts.preset, "rows": rows}, indent=2))
-    (out / "report.md").write_text(f"# Renderer comparison: {title}\n\n"
-                                   f"{markdown_table(rows)}\n\n![sheet](sheet.png)\n")
+    doc = {"data": str(data), "split": opts.split, "preset": opts.preset, "rows": rows,
+           "skipped": skipped}
+    atomic_write_bytes(out / "report.json", json.dumps(doc, indent=2).encode())
+    notes = [f"`{n}` not evaluated: {why}" for n, why in skipped.items()]
+    if any(r["renderer"].startswith("oracle, ") for r in rows):
+        notes.append("`oracle, S lighting`: the ground-truth geometry under training session S's "
+                     "lighting and transient objects, not the held-out frame's: the ceiling of a "
+                     "renderer that cannot see the held-out lighting (mesh, points, nerf-o).")
+    body = "".join(f"\n\n{n}" for n in notes)
+    atomic_write_bytes(out / "report.md", f"# Renderer comparison: {title}\n\n"
+                       f"{markdown_table(rows)}{body}\n\n![sheet](sheet.png)\n".encode())
     image_sheet(sheet, out / "sheet.png", title)
     return rows
 
