@@ -79,8 +79,10 @@ class ReconstructionConfig:
     # -- rendering ----------------------------------------------------------------------------
     background: Background = "mean"
     """Colour where nothing was reconstructed: black or the mean training-image colour."""
-    inpaint_empty: bool = False
-    """Inpaint pixels where nothing was drawn (OpenCV Telea) instead of showing the background."""
+    inpaint_empty: bool = True
+    """Inpaint pixels where nothing was drawn (OpenCV Telea) instead of showing the background.
+    Chosen on the default world's val split (24 frames, default fits): points +1.03 dB (14.94 ->
+    15.97), mesh +0.23 (15.09 -> 15.32); it costs 10-20 ms per frame."""
 
     def __post_init__(self) -> None:
         checks = [
@@ -114,6 +116,7 @@ class MeshConfig(ReconstructionConfig):
 class PointsConfig(ReconstructionConfig):
     """The `points` backend: the fused coloured point cloud, drawn as square splats."""
 
-    point_size: float = 3.0
-    """Splat side in pixels at the fused images' resolution (scaled with the output size)."""
+    point_size: float = 2.0
+    """Splat side in pixels at the fused images' resolution (scaled with the output size). With
+    the gaps inpainted, 2 beat 3 by 0.12 dB on the default world's val split (1.5: +0.15)."""
 
