@@ -134,3 +134,13 @@ def test_rejected_batch_never_overwrites_an_existing_image(store):
     with pytest.raises(DataError, match="duplicate frame path"):
         store.add([(Frame("other", cam(1), path=a.path), img(99))])
     assert store.image(store.get(a.id))[0, 0, 0] == 7
+
+
+def test_atomic_writes_get_the_permissions_a_plain_write_would(tmp_path):
+    """Stores, reports and checkpoints are shared between users: not the temp file's 0600."""
+    from ugna.data.imageio import atomic_write_bytes
+
+    (tmp_path / "plain").write_bytes(b"x")
+    atomic_write_bytes(tmp_path / "atomic", b"x")
+    assert (tmp_path / "atomic").stat().st_mode & 0o777 == (tmp_path / "plain").stat().st_mode & 0o777
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["atomic", "plain"]  # no temp file left

@@ -6,11 +6,14 @@ geometry in the same run, so the wrapper's overhead is a ratio (not a timed test
 `--fitted` is a directory holding fitted renderers as sub-directories named after them (what
 `ugna psnr` leaves in its OUT). Raw pyrender loads the same saved geometry (the oracle's GLB
 scene of the camera's street, the mesh backend's mesh.ply, the points backend's points.ply) into
-one plain `pyrender.Scene` and renders RGB + depth with a plain `OffscreenRenderer`.
+one plain `pyrender.Scene` and renders RGB + depth with a plain `OffscreenRenderer`. Where the
+backend inpaints empty pixels (mesh, points: `inpaint_empty`, a post-process raw pyrender does
+not do), it is timed with and without it, so the drawing overhead is a ratio of its own.
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 from pathlib import Path
 
@@ -58,6 +61,11 @@ def bench(name: str, fitted: Path, cams, repeats: int) -> dict:
 
     renderer = load_fitted(fitted / name)
     wrapped = _timed(lambda c: renderer.render([c], Appearance()), cams, repeats)
+    plain = None
+    if getattr(renderer.config, "inpaint_empty", False):
+        renderer.config = dataclasses.replace(renderer.config, inpaint_empty=False)
+        renderer._raster = None
+        plain = _timed(lambda c: renderer.render([c], Appearance()), cams, repeats)
 
     pr = import_pyrender()
     scene, flags = _raw_scene(name, fitted, pr, trimesh, cams)
@@ -70,8 +78,11 @@ def bench(name: str, fitted: Path, cams, repeats: int) -> dict:
         return raw_r.render(scene, flags=flags)
 
     raw_rate = _timed(raw, cams, repeats)
+    nan = float("nan")
     return {"renderer": name, "wrapped/s": wrapped, "raw pyrender/s": raw_rate,
-            "overhead (raw/wrapped)": raw_rate / wrapped}
+            "overhead (raw/wrapped)": raw_rate / wrapped,
+            "wrapped, no inpainting/s": nan if plain is None else plain,
+            "overhead without inpainting": nan if plain is None else raw_rate / plain}
 
 
 def main() -> None:

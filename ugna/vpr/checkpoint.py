@@ -10,14 +10,13 @@ works and no code is executed on load.
 """
 from __future__ import annotations
 
-import os
 import random
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from ugna.data.imageio import atomic_open
 from ugna.errors import UgnaError
 
 FORMAT = "ugna-vpr-checkpoint"
@@ -31,18 +30,9 @@ def checkpoint_path(run_dir: Path, name: str) -> Path:
 
 
 def atomic_save(obj: dict, path: Path) -> None:
-    """torch.save to a temp file beside `path`, fsync, then os.replace over `path`."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(obj, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """torch.save to `path` atomically (`ugna.data.imageio.atomic_open`)."""
+    with atomic_open(path) as f:
+        torch.save(obj, f)
 
 
 def save_checkpoint(path: Path, **content) -> None:
