@@ -67,6 +67,16 @@ def test_unknown_renderer_lists_known_ones(tmp_path, tiny_world):
     assert res.returncode == 2 and "known renderers:" in res.stderr and "oracle" in res.stderr
 
 
+def test_fit_set_overrides_the_renderer_config_and_names_a_bad_field(tmp_path, tiny_world):
+    ugna("fit", tmp_path / "o", "--renderer", "oracle", "--data", tiny_world, "--quiet",
+         "--set", "session=train-db")
+    info = json.loads((tmp_path / "o" / "renderer.json").read_text())
+    assert info["config"]["session"] == "train-db" and info["overrides"] == {"session": "train-db"}
+    res = ugna("fit", tmp_path / "bad", "--renderer", "oracle", "--data", tiny_world,
+               "--set", "sesion=x", check=False)
+    assert res.returncode == 2 and "sesion" in res.stderr and not (tmp_path / "bad").exists()
+
+
 def test_fit_render_psnr_with_the_oracle(tmp_path, tiny_world):
     ugna("fit", tmp_path / "oracle", "--renderer", "oracle", "--data", tiny_world, "--quiet")
     ugna("render", tmp_path / "oracle", tmp_path / "png", "--data", tiny_world, "--depth", "--quiet")

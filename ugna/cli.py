@@ -120,7 +120,7 @@ def _cmd_fit(args: argparse.Namespace) -> None:
 
     with FrameStore.open(args.data) as store:
         _, seconds = fit_or_load(args.renderer, store, Path(args.out), args.preset, refit=True,
-                                 progress=not args.quiet)
+                                 progress=not args.quiet, overrides=parse_overrides(args.set))
     print(f"fitted {args.renderer} ({args.preset}) on {args.data} in {seconds:.1f} s -> {args.out}")
 
 
@@ -158,6 +158,9 @@ def _add_render_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data", required=True, help="dataset directory (frame store)")
     p.add_argument("--preset", default="default",
                    help="renderer preset from configs/renderers/<name>.yaml (default: %(default)s)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override one field of the renderer's config after the preset, e.g. "
+                        "--set inpaint_empty=false (repeatable; fields: backends/<name> config)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_fit)
 

@@ -26,7 +26,7 @@ from ugna.data.store import FrameStore
 from ugna.errors import UgnaError
 from ugna.metrics import psnr, ssim
 from ugna.render import (Appearance, Renderer, create_renderer, fitted_info, get_renderer,
-                         load_fitted, save_fitted)
+                         load_fitted, renderer_config, save_fitted)
 
 
 @dataclass
@@ -52,18 +52,22 @@ def heldout_frames(store: FrameStore, split: str, max_frames: int) -> list:
 
 
 def fit_or_load(name: str, store: FrameStore, out: Path, preset: str, refit: bool,
-                progress: bool = True) -> tuple[Renderer, float]:
-    """Fit `name` on the real train frames (saving into `out`) unless a matching fit is there."""
+                progress: bool = True, overrides: dict | None = None) -> tuple[Renderer, float]:
+    """Fit `name` on the real train frames (saving into `out`) unless a matching fit is there
+    (same data, preset and config `overrides`)."""
     info = fitted_info(out)
-    same = info and info.get("data") == str(store.root.resolve()) and info.get("preset") == preset
+    overrides = dict(overrides or {})
+    same = (info and info.get("data") == str(store.root.resolve())
+            and info.get("preset") == preset and info.get("overrides", {}) == overrides)
     if same and not refit:
         return load_fitted(out), float(info.get("fit_seconds", float("nan")))
-    renderer = create_renderer(name, preset=preset)
+    renderer = create_renderer(name, renderer_config(name, preset, overrides))
     train = store.frames(split="train", synthetic=False)
     t0 = time.perf_counter()
     report = renderer.fit(train, store, out, progress=progress)
     seconds = time.perf_counter() - t0
     save_fitted(renderer, out, {"data": str(store.root.resolve()), "preset": preset,
+                                "overrides": overrides,
                                 "fit_seconds": seconds, "fit_frames": report.frames,
                                 "details": report.details})
     return renderer, seconds
