@@ -140,9 +140,9 @@ def _cmd_psnr(args: argparse.Namespace) -> None:
     names = [n.strip() for n in args.renderers.split(",") if n.strip()]
     opts = EvalOptions(split=args.split, max_frames=args.max_frames, preset=args.preset,
                        refit=args.refit)
-    rows = evaluate_renderers(names, Path(args.data), Path(args.out), opts, progress=not args.quiet)
+    rows, skipped = evaluate_renderers(names, Path(args.data), Path(args.out), opts,
+                                       progress=not args.quiet)
     print(markdown_table(rows))
-    skipped = json.loads((Path(args.out) / "report.json").read_text()).get("skipped", {})
     for name, why in skipped.items():
         print(f"{name}: not evaluated: {why}", file=sys.stderr)
     print(f"report: {Path(args.out) / 'report.md'}")

@@ -74,11 +74,13 @@ def fit_or_load(name: str, store: FrameStore, out: Path, preset: str, refit: boo
 
 
 def render_frames(renderer: Renderer, store: FrameStore, frames: list, progress: bool = True,
-                  desc: str = "render"):
-    """Render each frame's camera with its own appearance -> (rgb list, seconds rendering)."""
+                  desc: str = "render", session: str | None = None):
+    """Render each frame's camera with its own appearance (or, given `session`, with that
+    session's and no image) -> (rgb list, seconds rendering)."""
     images, seconds = [], 0.0
     for f in tqdm(frames, desc=desc, disable=not progress, leave=False):
-        app = Appearance(image=store.image(f), session=f.session)
+        app = (Appearance(image=store.image(f), session=f.session) if session is None
+               else Appearance(session=session))
         t0 = time.perf_counter()
         out = renderer.render([f.camera], appearance=app)
         seconds += time.perf_counter() - t0
@@ -86,22 +88,14 @@ def render_frames(renderer: Renderer, store: FrameStore, frames: list, progress:
     return images, seconds
 
 
-def render_static(renderer: Renderer, frames: list, session: str):
-    """Render each frame's camera under the appearance of `session` -> (rgb list, seconds)."""
-    images, t0 = [], time.perf_counter()
-    for f in frames:
-        images.append(renderer.render([f.camera], Appearance(session=session)).rgb[0])
-    return images, time.perf_counter() - t0
-
-
 def training_lighting_rows(renderer: Renderer, store: FrameStore, frames: list, gts: list,
                            fit_s: float, progress: bool = True) -> list[dict]:
     """The oracle under each training session's lighting (see the module docstring)."""
     sessions = sorted({f.session for f in store.frames(split="train", synthetic=False)})
     rows = []
-    for session in tqdm(sessions, desc="oracle, training lighting", disable=not progress,
-                        leave=False):
-        preds, seconds = render_static(renderer, frames, session)
+    for session in sessions:
+        preds, seconds = render_frames(renderer, store, frames, progress,
+                                       f"oracle, {session} lighting", session)
         rows.append(score_row(f"oracle, {session} lighting", preds, gts, fit_s, seconds))
     return rows
 
@@ -114,7 +108,9 @@ def score_row(name: str, preds: list, gts: list, fit_s: float, render_s: float) 
 
 
 def evaluate_renderers(names: list[str], data: Path, out: Path, opts: EvalOptions,
-                       progress: bool = True) -> list[dict]:
+                       progress: bool = True) -> tuple[list[dict], dict[str, str]]:
+    """Fit or load each renderer, score it on the held-out frames, write the report into `out`
+    -> (report rows, {renderer not evaluated: why})."""
     from ugna.report.figures import image_sheet
     from ugna.report.tables import markdown_table
 
@@ -158,7 +154,7 @@ def evaluate_renderers(names: list[str], data: Path, out: Path, opts: EvalOption
     atomic_write_bytes(out / "report.md", f"# Renderer comparison: {title}\n\n"
                        f"{markdown_table(rows)}{body}\n\n![sheet](sheet.png)\n".encode())
     image_sheet(sheet, out / "sheet.png", title)
-    return rows
+    return rows, skipped
 
 
 def _cameras_from_json(path: Path) -> list:
