@@ -179,7 +179,11 @@ def _add_render_commands(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("psnr", help="compare renderers on a dataset's held-out frames",
                        description="Fit (or load) each renderer on the real train frames, render "
                                    "the held-out frames and write report.md, report.json and "
-                                   "sheet.png (ground truth beside each backend).")
+                                   "sheet.png (ground truth beside each backend). With the "
+                                   "oracle, rows 'oracle, S lighting' add the true geometry under "
+                                   "each training session's lighting (the ceiling of a renderer "
+                                   "that cannot see the held-out lighting). A renderer that "
+                                   "cannot run on the data is listed as not evaluated, with why.")
     p.add_argument("out", help="report directory (fitted renderers are kept in OUT/<name>)")
     p.add_argument("--renderers", required=True, help="comma-separated backend names")
     p.add_argument("--data", required=True, help="dataset directory (frame store)")
