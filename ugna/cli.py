@@ -292,13 +292,15 @@ def _add_vpr_commands(sub: argparse._SubParsersAction) -> None:
                                    "directory: config.yaml, metrics.jsonl/.csv, checkpoints/, "
                                    "eval-test.json and recall-test.png. Resolution order: "
                                    "dataclass defaults < --size < --preset < options.")
+    from ugna.vpr.config import ORGANISATIONS
+
     h = _field_help
     p.add_argument("--paradigm", choices=("regular", "yu", "zhou", "chen", "feldmann", "ugna"),
                    help=h("paradigm"))
     p.add_argument("--renderer", help=h("synthesis.renderer"))
     p.add_argument("--renderer-preset", help=h("synthesis.renderer_preset"))
     p.add_argument("--renderer-dir", metavar="DIR", help=h("synthesis.renderer_dir"))
-    p.add_argument("--organisation", choices=("auto", "regular", "ugna"),
+    p.add_argument("--organisation", choices=ORGANISATIONS,
                    help=h("synthesis.organisation"))
     p.add_argument("--M", type=int, help=h("synthesis.M"))
     p.add_argument("--K", type=int, help=h("synthesis.K"))

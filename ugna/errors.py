@@ -21,3 +21,12 @@ class DataError(UgnaError):
         elif where is not None:
             loc += f" [{where}]"
         super().__init__(f"{loc}: {message}")
+
+
+class BusyError(UgnaError):
+    """Another process holds the lock of directory `path` (`pid`: its PID, None if unknown)."""
+
+    def __init__(self, path: str | Path, pid: int | None, what: str = "directory"):
+        self.path, self.pid, self.what = str(path), pid, what
+        who = f"another process (PID {pid})" if pid else "another process"
+        super().__init__(f"{what} {path} is in use by {who}; wait for it to finish or stop it")

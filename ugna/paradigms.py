@@ -22,11 +22,9 @@ a paradigm that synthesises per epoch starts after epoch `ue_epoch` (when the fi
 are known), so chen / feldmann / ugna render in the same epochs. yu / zhou synthesise one
 budget before training (what chen and ugna-without-retain hold at any time).
 
-Data organisation (`RunConfig.organisation()`): ``regular`` — queries are the real training
-queries, the database the real training database plus the paradigm's views; ``ugna`` — every
-real training image (database and query sessions) is a query, the database holds only
-synthetic views: renders at every real training pose (made once before training, with that
-frame's own appearance) plus the paradigm's views.
+Data organisation (`RunConfig.organisation()`: regular | ugna | ugna-literal) is a strategy of
+its own (`ugna.organisation`): who is query and who is database, which pairs are excluded, in
+whose appearance views are drawn. The paradigm asks it for each epoch's training sets.
 
 Views live in the run's own store (`ugna.views`), with provenance (renderer, epoch, source
 query, uncertainty). Randomness comes only from the run's seeded generator (`ctx.rng`).
@@ -43,11 +41,10 @@ from ugna.candidates import sample_candidates
 from ugna.data.frame import Frame, Provenance
 from ugna.data.positives import positives
 from ugna.errors import UgnaError
+from ugna.organisation import BASE_PREFIX, Organisation, create_organisation
 from ugna.vpr.hooks import EpochHooks, TrainContext, TrainingSets
+from ugna.vpr.mining import top1_failures
 from ugna.views import RunStore, ViewRequest, camera_at, render_views
-
-BASE_PREFIX = "base/"
-"""Names of the organisation's renders at the real training poses."""
 
 
 @dataclass
@@ -64,8 +61,9 @@ class Synthesis:
 class Paradigm(EpochHooks):
     """A training paradigm: named epoch hooks. Subclasses must set `name` and `description`.
 
-    The base class implements the data organisation and the view bookkeeping; subclasses add
-    views in `prepare` (before training) and/or `synthesise` (after an epoch).
+    The base class asks the data organisation (`ugna.organisation`) for the training sets and
+    keeps the views' books; subclasses add views in `prepare` (before training) and/or
+    `synthesise` (after an epoch).
     """
 
     name: ClassVar[str]
@@ -86,6 +84,14 @@ class Paradigm(EpochHooks):
     def __init__(self, synthesis: Synthesis | None = None):
         self.synthesis = synthesis or Synthesis()
         self.epoch = 0
+        self._organisation: Organisation | None = None
+
+    def organisation(self, ctx: TrainContext) -> Organisation:
+        """The run's data organisation over the dataset's real training frames."""
+        if self._organisation is None:
+            self._organisation = create_organisation(
+                ctx.cfg.organisation(), ctx.store.frames(split="train", synthetic=False))
+        return self._organisation
 
     # -- the hooks ------------------------------------------------------------------------
     def before_training(self, ctx: TrainContext) -> None:
@@ -93,18 +99,13 @@ class Paradigm(EpochHooks):
         if views is not None:  # a fresh start: drop a killed attempt's paradigm views
             stale = [f for f in views.frames() if not f.name.startswith(BASE_PREFIX)]
             views.discard(stale, ctx.images)
-        if ctx.cfg.organisation() == "ugna":
+        if self.organisation(ctx).base_renders:
             self._render_base(ctx)
         self.prepare(ctx)
 
     def training_sets(self, ctx: TrainContext) -> TrainingSets:
-        store = ctx.store
-        views = [f for f in store.frames(split="train", synthetic=True) if self._in_use(ctx, f)]
-        if ctx.cfg.organisation() == "ugna":
-            return TrainingSets(store.frames(split="train", synthetic=False), views)
-        extra = [f for f in views if not f.name.startswith(BASE_PREFIX)]
-        return TrainingSets(store.frames(split="train", role="query", synthetic=False),
-                            store.frames(split="train", role="database", synthetic=False) + extra)
+        views = [f for f in ctx.store.frames(split="train", synthetic=True) if self._in_use(ctx, f)]
+        return self.organisation(ctx).training_sets(ctx.store, views)
 
     def _keeps(self, ctx: TrainContext) -> bool:
         return ctx.cfg.synthesis.retain if self.keeps_views is None else self.keeps_views
@@ -164,24 +165,24 @@ class Paradigm(EpochHooks):
         return _views(ctx).add(list(zip(requests, images)))
 
     def _render_base(self, ctx: TrainContext) -> None:
-        """Renders at every real training pose (the ugna organisation's database), each with
-        its own frame's appearance. They depend only on the fitted renderer, so they are kept
-        beside it (`Synthesis.renderer_dir`) and copied into later runs; poses already in the
-        run (a resumed start) are skipped."""
+        """Renders at every real training pose (the ugna organisations' database), each in the
+        appearance the organisation assigns it. They depend only on the fitted renderer and
+        the organisation, so they are kept beside the renderer (`Synthesis.renderer_dir`) and
+        copied into later runs; poses already in the run (a resumed start) are skipped."""
         from tqdm import tqdm
 
+        org = self.organisation(ctx)
         have = _views(ctx).names()
         size = tuple(ctx.cfg.model.image_size)
         todo = [f for f in ctx.store.frames(split="train", synthetic=False)
                 if BASE_PREFIX + f.name not in have]
-        cache = _base_cache(self.synthesis, ctx.store.meta, size)
+        cache = _base_cache(self.synthesis, ctx.store.meta, org.base_cache_name(size))
         bar = tqdm(total=len(todo), desc="render training poses", unit="view",
                    disable=not ctx.progress or not todo)
         try:
             for chunk in _chunks(todo, 16):
-                reqs = [ViewRequest(BASE_PREFIX + f.name, camera_at(f.camera, f.camera.c2w, size),
-                                    f.scene, f, self._provenance(0, f, None, kind="training-pose"))
-                        for f in chunk]
+                reqs = [self._request(ctx, BASE_PREFIX + f.name, f.camera.c2w, f, 0, None,
+                                      "training-pose") for f in chunk]
                 cached = cache.lookup([r.name for r in reqs]) if cache else {}
                 missing = [r for r in reqs if r.name not in cached]
                 images = render_views(self.renderer(), ctx.store, missing, size) if missing else []
@@ -195,25 +196,29 @@ class Paradigm(EpochHooks):
             if cache:
                 cache.close()
 
-    def _provenance(self, epoch: int, source: Frame, uncertainty: float | None,
-                    kind: str) -> Provenance:
-        return Provenance(self.synthesis.renderer_name or self.name, epoch, source.id,
+    def _request(self, ctx: TrainContext, name: str, c2w: np.ndarray, source: Frame, epoch: int,
+                 uncertainty: float | None, kind: str) -> ViewRequest:
+        """A view at pose `c2w` made for `source` (a training pose or a failing query), in the
+        appearance the organisation assigns to `source`."""
+        look = self.organisation(ctx).appearance_for(source)
+        size = tuple(ctx.cfg.model.image_size)
+        prov = Provenance(self.synthesis.renderer_name or self.name, epoch, source.id,
                           uncertainty, {"paradigm": self.name, "kind": kind,
-                                        "source": source.name})
+                                        "source": source.name, "appearance": look.name})
+        return ViewRequest(name, camera_at(source.camera, c2w, size), source.scene, look, prov)
 
     def _random_renders(self, ctx: TrainContext, epoch: int, n: int) -> list[ViewRequest]:
         """n renders at candidate poses around random real training frames (zhou/chen/feldmann)."""
         frames = ctx.store.frames(split="train", synthetic=False)
         pick = ctx.rng.choice(len(frames), size=n, replace=n > len(frames))
         centres = _scene_centres(frames)
-        size = tuple(ctx.cfg.model.image_size)
         out = []
         for j, i in enumerate(sorted(int(i) for i in pick)):
             f = frames[i]
             pose = sample_candidates(f.camera.c2w, 1, ctx.cfg.synthesis.candidates,
                                      ctx.thresholds.pos_dist, centres[f.scene], ctx.rng)[0]
-            out.append(ViewRequest(f"e{epoch:03d}/{j:04d}-{_stem(f)}", camera_at(f.camera, pose, size),
-                                   f.scene, f, self._provenance(epoch, f, None, "random")))
+            out.append(self._request(ctx, f"e{epoch:03d}/{j:04d}-{_stem(f)}", pose, f, epoch,
+                                     None, "random"))
         return out
 
 
@@ -321,27 +326,22 @@ class Ugna(Paradigm):
         record["failures"] = len(failing)
         chosen = choose_failures(failing, len(sets.queries), s.failures, ctx.rng)
         scorer = self.scorer(ctx) if s.selection == "ue" else None
-        frames = ctx.store.frames(split="train", synthetic=False)
-        centres = _scene_centres(frames)
+        centres = _scene_centres(ctx.store.frames(split="train", synthetic=False))
         size = tuple(ctx.cfg.model.image_size)
         out, scores = [], []
         for j, qi in enumerate(chosen):
             q = sets.queries[qi]
             poses = sample_candidates(q.camera.c2w, s.M, s.candidates, ctx.thresholds.pos_dist,
                                       centres[q.scene], ctx.rng)
-            cams = [camera_at(q.camera, p, size) for p in poses]
-            if scorer is not None:
-                u = np.asarray(scorer.score(cams, q.scene), np.float64)
-                top = np.argsort(-u, kind="stable")[: s.K]
-            else:
-                u = None
-                top = np.sort(ctx.rng.choice(s.M, size=s.K, replace=False))
-            for rank, c in enumerate(top):
+            u = (None if scorer is None else
+                 np.asarray(scorer.score([camera_at(q.camera, p, size) for p in poses], q.scene),
+                            np.float64))
+            for rank, c in enumerate(select_candidates(u, s.K, ctx.rng, s.M)):
                 unc = None if u is None else float(u[c])
                 if unc is not None:
                     scores.append(unc)
-                out.append(ViewRequest(f"e{epoch:03d}/{j:04d}-{rank}-{_stem(q)}", cams[c], q.scene,
-                                       q, self._provenance(epoch, q, unc, "ugna-" + s.selection)))
+                out.append(self._request(ctx, f"e{epoch:03d}/{j:04d}-{rank}-{_stem(q)}", poses[c],
+                                         q, epoch, unc, "ugna-" + s.selection))
         if scores:
             record["mean_uncertainty"] = float(np.mean(scores))
         return out
@@ -376,17 +376,28 @@ def load_or_train_ue(ctx: TrainContext, ue_dir: Path):
 
 
 def find_failures(ctx: TrainContext, sets: TrainingSets) -> list[int]:
-    """Indices of the training queries whose top-1 database frame (current network, exact L2)
-    is not a positive; queries without any positive cannot fail and are skipped."""
+    """Indices of the training queries whose top-1 database frame (current network, exact L2,
+    the pairs ``sets.rule`` excludes skipped) is not a positive; queries without any positive
+    cannot fail and are skipped."""
+    from ugna.data.positives import excluded
     from ugna.vpr.data import FrameImages
-    from ugna.vpr.evaluate import embed, knn
+    from ugna.vpr.evaluate import embed
 
     batch = ctx.cfg.train.eval_batch
     q = embed(ctx.model, FrameImages(sets.queries, ctx.images), batch)
     db = embed(ctx.model, FrameImages(sets.database, ctx.images), batch)
-    _, ranked = knn(db, q, 1)
-    pos = positives(sets.queries, sets.database, ctx.thresholds)
-    return [i for i, p in enumerate(pos) if len(p) and int(ranked[i, 0]) not in set(p.tolist())]
+    return top1_failures(q, db, positives(sets.queries, sets.database, ctx.thresholds, sets.rule),
+                         excluded(sets.queries, sets.database, ctx.thresholds, sets.rule))
+
+
+def select_candidates(uncertainty: np.ndarray | None, k: int, rng: np.random.Generator,
+                      m: int) -> np.ndarray:
+    """Indices of the K candidates to render, of M: the most uncertain first (ties: the
+    earlier candidate), or - without uncertainties (the 'without UE' ablation) - K at random,
+    in index order."""
+    if uncertainty is not None:
+        return np.argsort(-np.asarray(uncertainty, np.float64), kind="stable")[:k]
+    return np.sort(rng.choice(m, size=k, replace=False))
 
 
 def choose_failures(failing: list[int], n_queries: int, n: int,
@@ -400,13 +411,13 @@ def choose_failures(failing: list[int], n_queries: int, n: int,
     return sorted(pool + [int(i) for i in extra])
 
 
-def _base_cache(synthesis: Synthesis, meta: dict, size: tuple[int, int]):
+def _base_cache(synthesis: Synthesis, meta: dict, name: str):
     """The training-pose renders kept beside the fitted renderer, or None without a dir."""
     if synthesis.renderer_dir is None:
         return None
     from ugna.views import RenderCache
 
-    return RenderCache(Path(synthesis.renderer_dir), meta, f"training-poses-{size[0]}x{size[1]}")
+    return RenderCache(Path(synthesis.renderer_dir), meta, name)
 
 
 def _views(ctx: TrainContext, required: bool = True):

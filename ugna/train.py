@@ -29,7 +29,9 @@ RUN_INFO = "run-info.json"
 
 
 def needs_renderer(cfg: RunConfig) -> bool:
-    return paradigm_class(cfg.paradigm).renders or cfg.organisation() == "ugna"
+    from ugna.organisation import ORGANISATIONS
+
+    return paradigm_class(cfg.paradigm).renders or ORGANISATIONS[cfg.organisation()].base_renders
 
 
 def renderer_cache_dir(cfg: RunConfig) -> Path:

@@ -18,14 +18,35 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 TMP_PREFIX = ".tmp-"
 
 
+CONVERTED_MODES = ("1", "L", "LA", "P", "PA", "RGB", "RGBA", "RGBX", "CMYK", "YCbCr", "LAB", "HSV")
+"""Pillow modes that `Image.convert("RGB")` turns into 8-bit RGB faithfully (alpha dropped)."""
+SIXTEEN_BIT_GREY = ("I;16", "I;16L", "I;16B", "I;16N")
+"""16-bit greyscale (PNG, TIFF): scaled to 8 bits (x 255/65535), not clipped at 255."""
+REFUSED_MODES = {"I": "32-bit integer", "F": "32-bit floating-point"}
+"""Modes without one meaning as a picture (their value range is the file's business)."""
+
+
 def decode_image(data: bytes, path: str | Path, where=None) -> np.ndarray:
-    """Encoded bytes -> uint8 [H, W, 3] RGB. Raises `DataError` naming `path` if undecodable."""
+    """Encoded bytes -> uint8 [H, W, 3] RGB. Raises `DataError` naming `path` if undecodable
+    or of a pixel mode this function does not convert (it names the mode)."""
     try:
         with Image.open(io.BytesIO(data)) as im:
             im.load()
-            return np.asarray(im.convert("RGB"), dtype=np.uint8).copy()
+            return _to_rgb(im, path, where)
     except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as e:
         raise DataError(path, f"image cannot be decoded ({e})", where) from None
+
+
+def _to_rgb(im: Image.Image, path: str | Path, where) -> np.ndarray:
+    if im.mode in CONVERTED_MODES:
+        return np.asarray(im.convert("RGB"), dtype=np.uint8).copy()
+    if im.mode in SIXTEEN_BIT_GREY:
+        grey = np.asarray(im).astype(np.uint32)  # [H, W], any byte order
+        grey8 = ((grey * 255 + 32767) // 65535).astype(np.uint8)
+        return np.repeat(grey8[:, :, None], 3, axis=2)
+    kind = REFUSED_MODES.get(im.mode, "unsupported")
+    raise DataError(path, f"image has {kind} pixels (Pillow mode {im.mode}); convert it to "
+                          "8-bit RGB or greyscale, or 16-bit greyscale", where)
 
 
 def read_image(path: str | Path, where=None) -> np.ndarray:

@@ -4,6 +4,12 @@ A database frame is a **positive** of a query when both are in the same scene, t
 centres are within `pos_dist` (inclusive, world units) and, when `pos_angle` is set, their
 viewing directions differ by at most `pos_angle` degrees. It is a **negative** when it is
 farther than `neg_dist` (or in another scene). Frames in between are neither.
+
+A `PairRule` removes database frames a query must not be matched with (in training only; the
+evaluation splits use the plain geometry): views *at the query's own pose* (a render of the
+query's own camera is a copy of it, not a place match) and, with ``cross_session``, frames of
+the query's own session within ``neg_dist`` (same lighting and transients: easier than the
+cross-session pairs of real data). Excluded frames are neither positives nor negatives.
 """
 from __future__ import annotations
 
@@ -34,6 +40,25 @@ class Thresholds:
         return f"positive: <= {self.pos_dist:g} m and {ang}; negative: > {self.neg_dist:g} m"
 
 
+OWN_POSE_TOL = 1e-6
+"""A database frame is at a query's own pose when its camera centre is within
+``OWN_POSE_TOL x pos_dist`` and its viewing direction within 1e-3 degrees."""
+
+
+@dataclass(frozen=True)
+class PairRule:
+    """Which database frames within ``neg_dist`` a query may not be paired with (training)."""
+
+    exclude_own_pose: bool = False
+    """Drop views at the query's own pose (renders of its own camera)."""
+    cross_session: bool = False
+    """Drop frames of the query's own session (same appearance) within ``neg_dist``."""
+
+    @property
+    def active(self) -> bool:
+        return self.exclude_own_pose or self.cross_session
+
+
 def _arrays(frames: list[Frame]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     centres = np.array([f.camera.center for f in frames]).reshape(-1, 3)
     forwards = np.array([f.camera.forward for f in frames]).reshape(-1, 3)
@@ -41,9 +66,38 @@ def _arrays(frames: list[Frame]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return centres, forwards, scenes
 
 
-def positives(queries: list[Frame], database: list[Frame], th: Thresholds) -> list[np.ndarray]:
-    """For each query, sorted indices into `database` of its positives."""
-    return _within(queries, database, th.pos_dist, th.pos_angle)
+def positives(queries: list[Frame], database: list[Frame], th: Thresholds,
+              rule: PairRule = PairRule()) -> list[np.ndarray]:
+    """For each query, sorted indices into `database` of its positives (less `rule`'s
+    exclusions)."""
+    pos = _within(queries, database, th.pos_dist, th.pos_angle)
+    if not rule.active:
+        return pos
+    return [np.setdiff1d(p, x, assume_unique=True)
+            for p, x in zip(pos, excluded(queries, database, th, rule))]
+
+
+def excluded(queries: list[Frame], database: list[Frame], th: Thresholds,
+             rule: PairRule) -> list[np.ndarray]:
+    """For each query, sorted indices of the database frames `rule` forbids pairing it with
+    (all within ``neg_dist``: own-pose views, and own-session frames with ``cross_session``)."""
+    if not rule.active:
+        return [np.zeros(0, dtype=np.int64) for _ in queries]
+    near = non_negatives(queries, database, th)
+    if not database:
+        return near
+    dc, df, _ = _arrays(database)
+    sessions = np.array([f.session for f in database])
+    out = []
+    for q, idx in zip(queries, near):
+        drop = np.zeros(len(idx), bool)
+        if rule.exclude_own_pose and idx.size:
+            close = np.linalg.norm(dc[idx] - q.camera.center, axis=1) <= OWN_POSE_TOL * th.pos_dist
+            drop |= close & (viewing_angle_deg(q.camera.forward, df[idx]) <= 1e-3)
+        if rule.cross_session and idx.size:
+            drop |= sessions[idx] == q.session
+        out.append(idx[drop])
+    return out
 
 
 def non_negatives(queries: list[Frame], database: list[Frame], th: Thresholds) -> list[np.ndarray]:

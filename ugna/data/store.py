@@ -10,8 +10,13 @@ Layout::
 Crash safety (the paper's "improved storage", made robust): an image is written to a temporary
 file and `os.replace`d into place *before* its manifest row is inserted; rows are inserted in one
 transaction per batch (WAL journal). A process killed at any point leaves at most an orphan image
-or temp file that no query can see; `FrameStore.open` removes them. A frame is visible only once
-its row is committed, and a committed row always points at a complete image.
+or temp file that no query can see; the store's writer removes them. A frame is visible only
+once its row is committed, and a committed row always points at a complete image.
+
+One writer at a time (`ugna.data.locking`): the first open of a store takes its lock and
+removes orphans; an open while another process holds it reads without touching any file (a
+live writer's staged images are not orphans), and its first write takes the lock or is refused
+at once, naming the holder's PID. The lock is released on `close` (or by the OS on death).
 """
 from __future__ import annotations
 
@@ -27,6 +32,7 @@ import numpy as np
 from ugna.cameras import Camera, PoseError, intrinsics_matrix
 from ugna.data.frame import Frame, Provenance
 from ugna.data.imageio import TMP_PREFIX, atomic_write_bytes, encode_png, read_image
+from ugna.data.locking import DirLock, acquire, try_acquire
 from ugna.errors import DataError
 
 MANIFEST = "manifest.sqlite"
@@ -65,18 +71,23 @@ def safe_relpath(rel: str, root: Path, what: str = "path") -> str:
 class FrameStore:
     """A dataset directory. Open with `FrameStore.open`, make with `FrameStore.create`."""
 
-    def __init__(self, root: Path, conn: sqlite3.Connection):
+    def __init__(self, root: Path, conn: sqlite3.Connection, lock: DirLock | None = None):
         self.root = root
         self._conn = conn
+        self._lock = lock
 
     # -- lifecycle -------------------------------------------------------------------------
     @classmethod
     def create(cls, root: str | Path, meta: dict | None = None) -> "FrameStore":
         root = Path(root)
-        if (root / MANIFEST).exists():
-            raise DataError(root, "a frame store already exists here")
-        root.mkdir(parents=True, exist_ok=True)
-        store = cls(root, cls._connect(root))
+        lock = acquire(root, "frame store", create=True)
+        try:
+            if (root / MANIFEST).exists():
+                raise DataError(root, "a frame store already exists here")
+            store = cls(root, cls._connect(root), lock)
+        except BaseException:
+            lock.release()
+            raise
         store.set_meta({"schema_version": SCHEMA_VERSION, **(meta or {})})
         return store
 
@@ -89,8 +100,11 @@ class FrameStore:
         store = cls(root, cls._connect(root))
         version = store.meta.get("schema_version")
         if version != SCHEMA_VERSION:
+            store.close()
             raise DataError(root / MANIFEST, f"schema version {version!r}, expected {SCHEMA_VERSION}")
-        store.remove_orphans()
+        store._lock = try_acquire(root)  # None: another process writes it; read only
+        if store._lock is not None and store._lock.first:
+            store._remove_orphans()
         return store
 
     @staticmethod
@@ -106,6 +120,16 @@ class FrameStore:
 
     def close(self) -> None:
         self._conn.close()
+        if self._lock is not None:
+            self._lock.release()
+            self._lock = None
+
+    def _writing(self) -> None:
+        """Become the store's writer before changing anything (refused if another process is)."""
+        if self._lock is None:
+            self._lock = acquire(self.root, "frame store")
+            if self._lock.first:
+                self._remove_orphans()
 
     def __enter__(self) -> "FrameStore":
         return self
@@ -129,6 +153,7 @@ class FrameStore:
         return {k: json.loads(v) for k, v in self._conn.execute("SELECT key, value FROM meta")}
 
     def set_meta(self, values: dict) -> None:
+        self._writing()
         with self._transaction() as c:
             c.executemany("INSERT OR REPLACE INTO meta (key, value) VALUES (?, ?)",
                           [(k, json.dumps(v)) for k, v in values.items()])
@@ -141,6 +166,7 @@ class FrameStore:
         (stored as they are, e.g. a copied JPEG). The image size must match the camera.
         Frames without a `path` are stored under ``images/`` (real) or ``synthetic/``.
         """
+        self._writing()
         items = list(items)
         rels = [self._image_relpath(frame, image, subdir) for frame, image in items]
         self._check_unique([f.name for f, _ in items], rels)
@@ -207,6 +233,7 @@ class FrameStore:
 
     def remove(self, frames: Iterable[Frame]) -> int:
         """Delete frames (rows first, in one transaction; then their image files)."""
+        self._writing()
         ids = [f.id for f in frames]
         rows = [self._conn.execute("SELECT path FROM frames WHERE id=?", (i,)).fetchone() for i in ids]
         with self._transaction() as c:
@@ -217,7 +244,13 @@ class FrameStore:
         return sum(r is not None for r in rows)
 
     def remove_orphans(self) -> int:
-        """Delete temp files and image files that no committed row references (after a kill)."""
+        """Delete temp files and image files that no committed row references (after a kill).
+        Only the store's writer may: another process's staged images look the same."""
+        if self._lock is None:
+            self._lock = acquire(self.root, "frame store")
+        return self._remove_orphans()
+
+    def _remove_orphans(self) -> int:
         known = {r[0] for r in self._conn.execute("SELECT path FROM frames")}
         removed = 0
         for sub in ("images", "synthetic"):

@@ -170,7 +170,8 @@ class TrainConfig:
         _check(self.num_threads >= 1, "train.num_threads must be >= 1")
 
 
-ORGANISATIONS = ("auto", "regular", "ugna")
+ORGANISATIONS = ("auto", "regular", "ugna", "ugna-literal")
+"""auto plus the names of `ugna.organisation.ORGANISATIONS` (a test keeps them in step)."""
 SELECTIONS = ("ue", "random")
 
 
@@ -215,9 +216,12 @@ class SynthesisConfig:
     """Where the fitted renderer is kept ('' = $UGNA_CACHE or ~/.cache/ugna, under
     renderers/, keyed by the dataset path; reused by later runs on the same data)."""
     organisation: str = "auto"
-    """Data organisation: regular (synthetic views join the training database) | ugna (every
-    real training image is a query; the database holds only synthetic views: renders at the
-    training poses plus the paradigm's views) | auto (ugna for the ugna paradigm, else regular)."""
+    """Data organisation: regular (real queries vs the real database plus the synthetic views)
+    | ugna (every real training image is a query; the database holds only synthetic views -
+    renders at the training poses plus the paradigm's views - drawn in another session's
+    appearance; no query is paired with a view of its own pose or, nearby, of its own session)
+    | ugna-literal (the paper read literally: the same, every view in its own frame's
+    appearance, no pair excluded) | auto (ugna for the ugna paradigm, else regular)."""
     failures: int = 20
     """Failing queries handled per epoch; the per-epoch synthetic budget of every paradigm is
     failures x K views (fewer failures: some are used more than once; none: random queries)."""

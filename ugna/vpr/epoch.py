@@ -5,6 +5,11 @@ sorted union of their positives and negatives (so CricaVPR's cross-image encoder
 exactly these images during training; evaluation batches are ``eval_batch`` frames in store
 order). The loss is the mean triplet margin loss (L2 distances) over every (query, positive,
 negative) of the batch.
+
+Every epoch also records what its training signal was made of (so that a degenerate one shows):
+``triplets``, ``failing_queries`` (queries whose top-1 at mining time is not a positive), and of
+the mined positives the share from the query's own session (``positives_own_session``) and the
+median viewpoint change from the query (``positive_shift_m``, ``positive_turn_deg``).
 """
 from __future__ import annotations
 
@@ -14,12 +19,14 @@ import torch.nn.functional as F
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
-from ugna.data.positives import non_negatives, positives
+from ugna.cameras import viewing_angle_deg
+from ugna.data.frame import Frame
+from ugna.data.positives import excluded, non_negatives, positives
 from ugna.metrics import RECALL_NS
 from ugna.vpr.data import FrameImages
 from ugna.vpr.evaluate import evaluate_split
 from ugna.vpr.hooks import EpochHooks, TrainContext, TrainingSets
-from ugna.vpr.mining import DescriptorCache, Triplet, mine_triplets
+from ugna.vpr.mining import DescriptorCache, Triplet, mine_triplets, top1_failures
 
 
 def triplet_loss(desc: torch.Tensor, batch: list[Triplet], n_queries: int,
@@ -63,18 +70,36 @@ def epoch_queries(ctx: TrainContext, n_queries: int) -> np.ndarray:
 
 
 def mine_epoch(ctx: TrainContext, sets: TrainingSets,
-               database: FrameImages) -> tuple[list[Triplet], int]:
-    """(triplets of this epoch, number of queries considered), from a fresh descriptor cache."""
+               database: FrameImages) -> tuple[list[Triplet], int, int]:
+    """(triplets of this epoch, number of queries considered, how many of them fail), from a
+    fresh descriptor cache; the epoch's `PairRule` (``sets.rule``) applies to both."""
     chosen = epoch_queries(ctx, len(sets.queries))
     q_frames = [sets.queries[i] for i in chosen]
     cache = DescriptorCache.refresh(ctx.model, FrameImages(q_frames, ctx.images), database,
                                     ctx.cfg.train.eval_batch)
     t = ctx.cfg.train
-    triplets = mine_triplets(cache, positives(q_frames, sets.database, ctx.thresholds),
-                             non_negatives(q_frames, sets.database, ctx.thresholds),
+    pos = positives(q_frames, sets.database, ctx.thresholds, sets.rule)
+    triplets = mine_triplets(cache, pos, non_negatives(q_frames, sets.database, ctx.thresholds),
                              t.negatives, t.margin)
+    failing = top1_failures(cache.queries, cache.database, pos,
+                            excluded(q_frames, sets.database, ctx.thresholds, sets.rule))
     remap = [Triplet(int(chosen[tr.query]), tr.positive, tr.negatives) for tr in triplets]
-    return remap, len(chosen)
+    return remap, len(chosen), len(failing)
+
+
+def positive_diagnostics(triplets: list[Triplet], queries: list[Frame],
+                         database: list[Frame]) -> dict:
+    """Of the mined positives: the share from the query's own session and the median camera
+    shift (world units) and turn (degrees) from the query; None without triplets."""
+    if not triplets:
+        return {"positives_own_session": None, "positive_shift_m": None,
+                "positive_turn_deg": None}
+    q = [queries[t.query] for t in triplets]
+    p = [database[t.positive] for t in triplets]
+    shift = [float(np.linalg.norm(a.camera.center - b.camera.center)) for a, b in zip(q, p)]
+    turn = [float(viewing_angle_deg(a.camera.forward, b.camera.forward)) for a, b in zip(q, p)]
+    return {"positives_own_session": float(np.mean([a.session == b.session for a, b in zip(q, p)])),
+            "positive_shift_m": float(np.median(shift)), "positive_turn_deg": float(np.median(turn))}
 
 
 def shuffled_batches(n: int, batch_size: int, generator: torch.Generator) -> list[torch.Tensor]:
@@ -92,7 +117,7 @@ def train_epoch(ctx: TrainContext, hooks: EpochHooks, optimizer: torch.optim.Opt
     sets = hooks.training_sets(ctx)
     queries = FrameImages(sets.queries, ctx.images)
     database = FrameImages(sets.database, ctx.images)
-    triplets, considered = mine_epoch(ctx, sets, database)
+    triplets, considered, failing = mine_epoch(ctx, sets, database)
     batches = shuffled_batches(len(triplets), ctx.cfg.train.batch_queries, ctx.shuffle)
     bar = tqdm(total=len(batches), desc=f"epoch {epoch}/{ctx.cfg.train.epochs}", unit="batch",
                disable=not ctx.progress)
@@ -108,7 +133,8 @@ def train_epoch(ctx: TrainContext, hooks: EpochHooks, optimizer: torch.optim.Opt
     bar.close()
     mean = float(np.average(losses, weights=weights)) if losses else 0.0
     return {"loss": mean, "triplets": int(sum(weights)), "active_queries": len(triplets),
-            "queries": considered, "database": len(sets.database)}
+            "queries": considered, "database": len(sets.database), "failing_queries": failing,
+            **positive_diagnostics(triplets, sets.queries, sets.database)}
 
 
 def validate(ctx: TrainContext) -> dict:

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from ugna.data.frame import Frame
-from ugna.data.positives import Thresholds
+from ugna.data.positives import PairRule, Thresholds
 from ugna.data.store import FrameStore
 from ugna.vpr.config import RunConfig
 from ugna.vpr.data import ImageCache
@@ -24,10 +24,13 @@ from ugna.vpr.model import VPRModel
 
 @dataclass
 class TrainingSets:
-    """The frames one epoch trains on: queries and the database they are matched against."""
+    """The frames one epoch trains on: queries, the database they are matched against, and
+    the rule that removes pairs a query must not be matched with (own-pose views, own-session
+    frames: `ugna.data.positives.PairRule`) from its positives and from failure detection."""
 
     queries: list[Frame]
     database: list[Frame]
+    rule: PairRule = PairRule()
 
 
 def real_training_sets(store: FrameStore) -> TrainingSets:

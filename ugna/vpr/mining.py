@@ -10,6 +10,11 @@ Once per epoch the training queries and database are embedded with the current n
   (nearest) `n_negatives` of them, found with an exact faiss ``IndexFlatL2`` search.
 
 A query without a positive, or without a violating negative, yields no triplet this epoch.
+Database frames the epoch's `PairRule` excludes for a query (``ugna.data.positives.excluded``)
+are never its positive, and, lying within ``neg_dist``, never its negative.
+
+A query **fails** (`top1_failures`) when its nearest database frame, the excluded ones skipped,
+is not one of its positives; a query without positives cannot fail.
 pytorch-metric-learning is not used: its miners pick pairs inside a labelled batch, while this
 mining is geometric and runs over the whole cached database.
 """
@@ -52,6 +57,24 @@ def nearest_positive(query: np.ndarray, database: np.ndarray,
     d = np.linalg.norm(database[pos].astype(np.float64) - query.astype(np.float64), axis=1)
     best = int(np.argmin(d))
     return int(pos[best]), float(d[best])
+
+
+def top1_failures(queries: np.ndarray, database: np.ndarray, positives: list[np.ndarray],
+                  excluded: list[np.ndarray] | None = None) -> list[int]:
+    """Indices of the queries [Q, D] whose top-1 database frame [N, D] (exact L2, the
+    `excluded` indices of each query skipped) is not among its `positives`."""
+    if len(database) == 0:
+        return []
+    excluded = excluded or [np.zeros(0, np.int64)] * len(queries)
+    _, ranked = knn(database, queries, 1 + max((len(x) for x in excluded), default=0))
+    out = []
+    for i, (pos, skip) in enumerate(zip(positives, excluded)):
+        if len(pos) == 0:
+            continue
+        allowed = ranked[i][~np.isin(ranked[i], skip) & (ranked[i] >= 0)]
+        if not allowed.size or int(allowed[0]) not in set(pos.tolist()):
+            out.append(i)
+    return out
 
 
 def mine_triplets(cache: DescriptorCache, positives: list[np.ndarray],
