@@ -402,7 +402,7 @@ def _cmd_experiment(args: argparse.Namespace) -> None:
     from ugna.experiment import run_experiment
 
     run_experiment(args.spec, args.out, seeds=args.seeds, only=args.only, data=args.data,
-                   progress=not args.quiet)
+                   renderer=args.renderer, progress=not args.quiet)
     print((Path(args.out) / "table.md").read_text())
 
 
@@ -412,13 +412,17 @@ def _add_experiment_command(sub: argparse._SubParsersAction) -> None:
                        description="Run every row x seed of an experiment spec (YAML, see "
                                    "configs/experiments/) into OUT/ROW/seedK (finished runs are "
                                    "reused, killed ones resumed) and write OUT/table.md/.json/"
-                                   ".csv and recall.png: test Recall@1/5, mean +- std over seeds.")
+                                   ".csv and recall.png: test Recall@1/5, mean +- std over seeds, "
+                                   "and the spec's paired comparisons with 95%% bootstrap "
+                                   "intervals over test queries (comparisons.json).")
     p.add_argument("spec", help="experiment spec, e.g. configs/experiments/paradigms.yaml")
     p.add_argument("--out", required=True, help="experiment directory (created or continued)")
     p.add_argument("--seeds", type=int, nargs="+", help="seeds to run (default: the spec's)")
     p.add_argument("--only", nargs="+", metavar="LABEL", help="run only these rows")
     p.add_argument("--data", help="dataset for every run (default: the spec's, else the "
                    "embedded world)")
+    p.add_argument("--renderer", help="synthesis renderer of every run (default: the spec's; "
+                   "`ugna renderers` lists them)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=_cmd_experiment)
 

@@ -11,10 +11,17 @@ A spec (plain YAML, read with ``safe_load``; see ``configs/experiments/``)::
       - {label: regular, paradigm: regular}
       - {label: ours, paradigm: ugna, synthesis: {organisation: ugna}}
 
+    comparisons:                        # optional: paired differences "a - b" of test R@1
+      - [ours, regular]
+
 Runs go to ``OUT/<row>/seed<k>/``: a finished run (it has ``eval-test.json``) is read, not
 run again; a killed one is resumed; so a killed experiment continues where it stopped. The
-table (``OUT/table.md``, ``.json``, ``.csv``, ``recall.png``) gives, per row, the mean and the
-sample standard deviation over seeds of test Recall@1/5 for every query group.
+table (``OUT/table.md``, ``.json``, ``.csv``, ``recall.png``, ``comparisons.json``) gives, per row, the mean and the
+sample standard deviation over seeds of test Recall@1/5 for every query group, and for each
+comparison ``[a, b]`` the paired difference of test Recall@1 (all queries), a - b: per test
+query, its R@1 hit averaged over the seeds both rows ran, minus the same for b; the mean over
+queries with a 95% percentile bootstrap interval over the test queries (`BOOTSTRAP` resamples,
+seeded), so an interval that excludes 0 says the rows differ on these test places.
 """
 from __future__ import annotations
 
@@ -29,7 +36,9 @@ import numpy as np
 from ugna.errors import UgnaError
 from ugna.presets import load_yaml
 
-SPEC_KEYS = {"network", "size", "preset", "seeds", "base", "rows", "title"}
+SPEC_KEYS = {"network", "size", "preset", "seeds", "base", "rows", "title", "comparisons"}
+BOOTSTRAP = 10_000
+"""Bootstrap resamples of the test queries for a paired difference's interval."""
 
 
 def load_spec(path: str | Path) -> dict:
@@ -47,6 +56,11 @@ def load_spec(path: str | Path) -> dict:
         raise UgnaError(f"{path}: every row needs a unique string 'label'")
     spec.setdefault("seeds", [0])
     spec.setdefault("base", {})
+    comparisons = spec.setdefault("comparisons", [])
+    for c in comparisons:
+        if not (isinstance(c, list) and len(c) == 2 and all(x in labels for x in c)):
+            raise UgnaError(f"{path}: each comparison must be a pair [row label, row label] of "
+                            f"this spec's rows; got {c!r}")
     return spec
 
 
@@ -63,8 +77,9 @@ def slug(label: str) -> str:
 
 def run_experiment(spec_path: str | Path, out: str | Path, seeds: list[int] | None = None,
                    only: list[str] | None = None, data: str | None = None,
-                   progress: bool = True) -> list[dict]:
-    """Run (or continue) every row x seed of the spec; returns the table rows."""
+                   progress: bool = True, renderer: str | None = None) -> list[dict]:
+    """Run (or continue) every row x seed of the spec; returns the table rows. `data` and
+    `renderer` (synthesis.renderer) replace the spec's for every run."""
     from ugna.train import resume, train
     from ugna.vpr.config import resolve_config
 
@@ -89,14 +104,51 @@ def run_experiment(spec_path: str | Path, out: str | Path, seeds: list[int] | No
                 resume(run_dir, progress=progress)
                 write_table(out, collect(out, spec, seeds, rows), title, seeds)
                 continue
-            extra = {"seed": seed, **({"data": data} if data else {})}
+            extra = {"seed": seed, **({"data": data} if data else {}),
+                     **({"synthesis": {"renderer": renderer}} if renderer else {})}
             cfg = resolve_config(network, spec.get("size", "default"), spec.get("preset", "default"),
                                  _merge(_merge(spec["base"], overrides), extra))
             train(cfg, run_dir, progress=progress)
             write_table(out, collect(out, spec, seeds, rows), title, seeds)  # partial so far
     table = collect(out, spec, seeds, rows)
-    write_table(out, table, title, seeds)
+    write_table(out, table, title, seeds, paired_differences(out, spec, seeds))
     return table
+
+
+def paired_differences(out: Path, spec: dict, seeds: list[int]) -> list[dict]:
+    """For each of the spec's comparisons [a, b] that both ran: the paired difference of test
+    R@1 (all queries, percentage points) with its 95% bootstrap interval over test queries."""
+    result = []
+    for a, b in spec.get("comparisons", []):
+        hits = {}
+        for label in (a, b):
+            per_seed = {}
+            for seed in seeds:
+                path = out / slug(label) / f"seed{seed}" / "eval-test.json"
+                if path.is_file() and "per_query" in (doc := json.loads(path.read_text())):
+                    pq = doc["per_query"]
+                    per_seed[seed] = dict(zip(pq["names"], np.array(pq["first_positive_rank"]) == 1))
+            hits[label] = per_seed
+        common = sorted(set(hits[a]) & set(hits[b]))
+        if not common:
+            continue
+        names = sorted(set.intersection(*(set(hits[x][s]) for x in (a, b) for s in common)))
+        diff = np.array([np.mean([hits[a][s][n] for s in common]) -
+                         np.mean([hits[b][s][n] for s in common]) for n in names]) * 100
+        lo, hi = bootstrap_interval(diff, BOOTSTRAP, seed=0)
+        result.append({"a": a, "b": b, "seeds": common, "queries": len(names),
+                       "difference": float(diff.mean()), "ci95": [lo, hi]})
+    return result
+
+
+def bootstrap_interval(values: np.ndarray, resamples: int, seed: int = 0,
+                       level: float = 0.95) -> tuple[float, float]:
+    """Percentile bootstrap interval of the mean of `values` (resampled with replacement)."""
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, len(values), size=(resamples, len(values)))
+    means = values[idx].mean(axis=1)
+    tail = (1 - level) / 2 * 100
+    return float(np.percentile(means, tail)), float(np.percentile(means, 100 - tail))
 
 
 def collect(out: Path, spec: dict, seeds: list[int], rows: list[dict]) -> list[dict]:
@@ -122,7 +174,8 @@ def collect(out: Path, spec: dict, seeds: list[int], rows: list[dict]) -> list[d
     return table
 
 
-def write_table(out: Path, table: list[dict], title: str, seeds: list[int]) -> None:
+def write_table(out: Path, table: list[dict], title: str, seeds: list[int],
+                comparisons: list[dict] | None = None) -> None:
     from ugna.data.imageio import atomic_write_bytes
 
     out.mkdir(parents=True, exist_ok=True)
@@ -140,9 +193,19 @@ def write_table(out: Path, table: list[dict], title: str, seeds: list[int]) -> N
                 cells.append(f"{e[key]:.1f} ± {e[key + ' std']:.1f}" if key in e else "")
         cells.append(f"{e['minutes']:.1f}" if "minutes" in e else "")
         lines.append("| " + " | ".join(cells) + " |")
+    if comparisons:
+        lines += ["", "Paired differences of test R@1 (all queries, points), 95% bootstrap "
+                  "interval over test queries:", "",
+                  "| a - b | seeds | queries | difference | 95% interval |", "|---|---|---|---|---|"]
+        lines += [f"| {c['a']} - {c['b']} | {', '.join(map(str, c['seeds']))} | {c['queries']} | "
+                  f"{c['difference']:+.1f} | [{c['ci95'][0]:+.1f}, {c['ci95'][1]:+.1f}] |"
+                  for c in comparisons]
     lines += ["", "![Recall@1](recall.png)", ""]
     atomic_write_bytes(out / "table.md", "\n".join(lines).encode())
     atomic_write_bytes(out / "table.json", (json.dumps(table, indent=2) + "\n").encode())
+    if comparisons:
+        atomic_write_bytes(out / "comparisons.json",
+                           (json.dumps(comparisons, indent=2) + "\n").encode())
     buf = io.StringIO()
     keys = list(dict.fromkeys(k for e in table for k in e if not k.endswith("values")))
     w = csv.DictWriter(buf, fieldnames=keys, restval="", extrasaction="ignore")
