@@ -77,13 +77,13 @@ class OracleRenderer(Renderer):
 
     @classmethod
     def load(cls, path: Path) -> "OracleRenderer":
-        import json
-
+        from ugna.data.files import read_json_object
         from ugna.data.synth import load_world
         from ugna.render import RENDERER_INFO
 
         info_path = Path(path) / RENDERER_INFO
-        cfg = OracleConfig(**json.loads(info_path.read_text())["config"]) if info_path.is_file() else None
+        cfg = (OracleConfig(**read_json_object(info_path, RENDERER_INFO)["config"])
+               if info_path.is_file() else None)
         self = cls(cfg)
         self._world_dir = Path(path) / WORLD
         self._world = load_world(self._world_dir)

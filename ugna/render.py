@@ -169,16 +169,32 @@ def save_fitted(renderer: Renderer, path: Path, info: dict) -> None:
 
 
 def fitted_info(path: Path) -> dict | None:
-    import json
+    """The ``renderer.json`` of a fitted renderer directory (None if it has none); a damaged
+    one is an error naming it."""
+    from ugna.data.files import read_json_object
 
     p = Path(path) / RENDERER_INFO
-    return json.loads(p.read_text()) if p.is_file() else None
+    if not p.is_file():
+        return None
+    info = read_json_object(p, RENDERER_INFO)
+    if not isinstance(info.get("renderer"), str):
+        raise UgnaError(f"{p}: {RENDERER_INFO} names no renderer (its 'renderer' key); refit "
+                        "with `ugna fit`")
+    return info
 
 
 def load_fitted(path: Path) -> Renderer:
-    """Load a renderer directory written by `save_fitted` (`ugna fit`)."""
+    """Load a renderer directory written by `save_fitted` (`ugna fit`). Whatever a backend's
+    loader trips over in a damaged directory is one error naming the directory."""
     info = fitted_info(path)
     if info is None:
         raise UgnaError(f"{path}: not a fitted renderer directory (no {RENDERER_INFO}); "
                         "make one with `ugna fit`")
-    return get_renderer(info["renderer"]).load(Path(path))
+    cls = get_renderer(info["renderer"])
+    try:
+        return cls.load(Path(path))
+    except UgnaError:
+        raise
+    except Exception as e:  # a backend's own KeyError/RuntimeError on a damaged file
+        raise UgnaError(f"{path}: the fitted {info['renderer']} renderer is damaged "
+                        f"({type(e).__name__} loading it); refit it with `ugna fit`") from None

@@ -179,13 +179,14 @@ class _Reconstructed(Renderer):
         """Read what `save` wrote (never reconstructs)."""
         from backends.mesh.plyio import read_mesh_ply, read_points_ply
         from backends.mesh.sparse import concat_sparse, read_sparse
+        from ugna.data.files import read_json_object
         from ugna.presets import apply_overrides
 
         path = Path(path)
         state = path / STATE_FILE
         if not state.is_file():
             raise UgnaError(f"{path}: no {STATE_FILE}; not a saved {cls.spec.name} renderer")
-        doc = json.loads(state.read_text())
+        doc = read_json_object(state, STATE_FILE)
         if doc.get("schema_version") != SCHEMA_VERSION:
             raise UgnaError(f"{state}: schema version {doc.get('schema_version')!r}, "
                             f"expected {SCHEMA_VERSION}")

@@ -203,30 +203,44 @@ class NerfRendererBase(Renderer):
 
     @classmethod
     def load(cls, path: Path) -> "NerfRendererBase":
-        import torch
-
         from backends.nerf.scene import SceneFrame
         from backends.nerf.train import seeded_model
+        from ugna.data.files import load_torch_dict
         from ugna.presets import build_config
 
         path = Path(path)
         doc = _read_state(path, cls.spec.name)
         self = cls(build_config(cls.spec.config, doc["config"], source=str(path / STATE_JSON)))
-        tensors = torch.load(path / STATE_PT, map_location="cpu", weights_only=True)
+        tensors = load_torch_dict(path / STATE_PT, f"{cls.spec.name} weights")
         for item in doc["scenes"]:
             frame = SceneFrame.from_dict(item["frame"])
             model = seeded_model(lambda: self._new_model(frame), 0)
-            model.load_state_dict(tensors[item["name"]])
+            _load_scene_state(model, tensors.get(item["name"]), path / STATE_PT, item["name"])
             self._scenes[item["name"]] = FittedScene(item["name"], model,
                                                      np.asarray(item["centres"]), item["stats"])
         return self
 
 
+def _load_scene_state(model, state, path: Path, scene: str) -> None:
+    """Load one scene's state dict from the weights file, or say what is wrong with it."""
+    import torch
+
+    if not isinstance(state, dict) or not all(isinstance(v, torch.Tensor) for v in state.values()):
+        raise UgnaError(f"{path}: no state dict (parameter name -> tensor) for scene {scene!r}")
+    try:
+        model.load_state_dict(state)
+    except RuntimeError:
+        raise UgnaError(f"{path}: the weights of scene {scene!r} do not fit the network "
+                        f"{STATE_JSON} describes (missing, extra or mis-shaped tensors)") from None
+
+
 def _read_state(path: Path, name: str) -> dict:
+    from ugna.data.files import read_json_object
+
     p = path / STATE_JSON
     if not p.is_file() or not (path / STATE_PT).is_file():
         raise UgnaError(f"{path}: no {STATE_JSON} / {STATE_PT}; not a saved {name} renderer")
-    doc = json.loads(p.read_text())
+    doc = read_json_object(p, STATE_JSON)
     if doc.get("schema_version") != SCHEMA_VERSION or doc.get("renderer") != name:
         raise UgnaError(f"{p}: saved by {doc.get('renderer')!r} schema "
                         f"{doc.get('schema_version')!r}; expected {name!r} schema {SCHEMA_VERSION}")

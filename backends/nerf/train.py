@@ -26,7 +26,9 @@ from backends.nerf.model import SceneModel
 from backends.nerf.pipeline import PassSettings, render_rays
 from backends.nerf.rays import camera_rays
 from backends.nerf.scene import SceneFrame
+from ugna.data.files import load_torch
 from ugna.data.imageio import atomic_write_bytes
+from ugna.errors import UgnaError
 
 PSNR_EMA = 0.98
 HISTORY_EVERY = 100
@@ -219,8 +221,11 @@ def _resume(path: Path | None, signature: str, model, opt, generator) -> dict:
     fresh = {"step": 0, "elapsed": 0.0, "ema": float("nan")}
     if path is None or not Path(path).is_file():
         return fresh
-    ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    if ckpt.get("signature") != signature:
+    try:
+        ckpt = load_torch(path, "NeRF fit checkpoint")
+    except UgnaError:  # damaged: fit from the start and overwrite it
+        return fresh
+    if not isinstance(ckpt, dict) or ckpt.get("signature") != signature:
         return fresh
     model.load_state_dict(ckpt["model"])
     opt.load_state_dict(ckpt["optimizer"])

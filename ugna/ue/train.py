@@ -34,8 +34,10 @@ import torch
 from torch import Tensor
 from tqdm import tqdm
 
+from ugna.data.files import load_torch, read_json_object
 from ugna.data.frame import Frame
 from ugna.data.imageio import atomic_write_bytes
+from ugna.data.locking import hold
 from ugna.data.store import FrameStore
 from ugna.errors import UgnaError
 from ugna.presets import build_config, config_to_plain
@@ -205,8 +207,8 @@ def load_training_checkpoint(path: Path, sig: str) -> dict | None:
     if not path.is_file():
         return None
     try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception:  # a foreign or damaged file: train from scratch and overwrite it
+        ckpt = load_torch(path, "UE training checkpoint")
+    except UgnaError:  # a foreign or damaged file: train from scratch and overwrite it
         return None
     ok = isinstance(ckpt, dict) and ckpt.get("format") == FORMAT + "-checkpoint"
     return ckpt if ok and ckpt.get("version") == VERSION and ckpt.get("signature") == sig else None
@@ -218,8 +220,8 @@ def finished_signature(out_dir: Path) -> str | None:
     if not (info.is_file() and weights.is_file()):
         return None
     try:
-        return json.loads(info.read_text()).get("signature")
-    except (OSError, ValueError):
+        return read_json_object(info, INFO).get("signature")
+    except UgnaError:  # damaged: trained again and overwritten
         return None
 
 
@@ -246,12 +248,20 @@ def load_ue(out_dir: str | Path, vpr: VPRModel) -> UncertaintyModel:
     path = Path(out_dir) / WEIGHTS
     if not path.is_file():
         raise UgnaError(f"{out_dir}: no trained UE network ({WEIGHTS}); train one with train_ue")
-    try:
-        doc = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:
-        raise UgnaError(f"{path}: cannot read the UE network ({e})") from None
+    doc = load_torch(path, "UE network")
     if not isinstance(doc, dict) or doc.get("format") != FORMAT or doc.get("version") != VERSION:
         raise UgnaError(f"{path}: not a ugna UE network of version {VERSION}")
+    hw, d = tuple(doc["feature_hw"]), int(doc["descriptor_dim"])
+    info = Path(out_dir) / INFO
+    stats = read_json_object(info, INFO).get("training", {}) if info.is_file() else {}
+    try:
+        return _ue_from_doc(doc, vpr, path, stats)
+    except (KeyError, TypeError, ValueError, AttributeError, RuntimeError) as e:
+        raise UgnaError(f"{path}: damaged UE network ({type(e).__name__} reading it); train it "
+                        "again") from None
+
+
+def _ue_from_doc(doc: dict, vpr: VPRModel, path: Path, stats: dict) -> UncertaintyModel:
     hw, d = tuple(doc["feature_hw"]), int(doc["descriptor_dim"])
     if hw != tuple(vpr.feature_hw) or d != vpr.descriptor_dim:
         raise UgnaError(f"{path}: trained for feature maps {hw} and {d}-d descriptors, the VPR "
@@ -262,8 +272,6 @@ def load_ue(out_dir: str | Path, vpr: VPRModel) -> UncertaintyModel:
     b = doc["bank"]
     bank = ReferenceBank(b["names"], b["scenes"], b["c2w"].numpy(), b["k_feat"].numpy(),
                          b["features"])
-    info = Path(out_dir) / INFO
-    stats = json.loads(info.read_text()).get("training", {}) if info.is_file() else {}
     return UncertaintyModel(cfg, net, bank, doc["plane_depth"], doc["scene_scale"],
                             doc["signature"], stats)
 
@@ -278,6 +286,12 @@ def train_ue(vpr: VPRModel, store: FrameStore, frames: list[Frame], cfg: UEConfi
         raise UgnaError(f"the image cache holds {images.size} frames, the VPR network takes "
                         f"{tuple(vpr.cfg.image_size)}")
     out_dir = Path(out_dir)
+    with hold(out_dir, "UE directory", create=True):  # one writer (`ugna ue train` beside a run)
+        return _train_or_load(vpr, store, frames, cfg, out_dir, images, progress)
+
+
+def _train_or_load(vpr: VPRModel, store: FrameStore, frames: list[Frame], cfg: UEConfig,
+                   out_dir: Path, images: ImageCache, progress: bool) -> UncertaintyModel:
     scale = scene_scale(store, cfg.scene_scale)
     depth, depth_source = plane_depth(store, frames, cfg.plane_depth, cfg.depth_fallback, scale,
                                       cfg.seed)

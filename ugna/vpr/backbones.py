@@ -16,6 +16,7 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
+from ugna.data.files import load_torch
 from ugna.errors import UgnaError
 from ugna.vpr.config import STAGES, TrunkConfig
 
@@ -222,7 +223,7 @@ def load_weights(net: Backbone, path: str | Path) -> list[str]:
     path = Path(path)
     if not path.is_file():
         raise UgnaError(f"weights file {path} does not exist")
-    state = _unwrap(torch.load(path, map_location="cpu", weights_only=True), path)
+    state = _unwrap(load_torch(path, "weights file"), path)
     own = net.state_dict()
     cut = tuple(f"{s}." for s in STAGES[1:] if s not in net.stage_names) + ("fc.",)
     unexpected = [k for k in state if k not in own and not k.startswith(cut)]

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ugna.data.files import load_torch
 from ugna.data.imageio import atomic_open
 from ugna.errors import UgnaError
 
@@ -44,10 +45,7 @@ def load_checkpoint(path: Path) -> dict:
     """Read a checkpoint written by `save_checkpoint` (weights_only; refuses other formats)."""
     if not path.is_file():
         raise UgnaError(f"no checkpoint at {path}")
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # a truncated or foreign file: say which
-        raise UgnaError(f"{path}: cannot read checkpoint ({e})") from None
+    ckpt = load_torch(path, "checkpoint")
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
         raise UgnaError(f"{path}: not a ugna VPR checkpoint")
     if ckpt.get("version") != VERSION:
