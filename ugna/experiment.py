@@ -79,22 +79,41 @@ def run_experiment(spec_path: str | Path, out: str | Path, seeds: list[int] | No
                    only: list[str] | None = None, data: str | None = None,
                    progress: bool = True, renderer: str | None = None) -> list[dict]:
     """Run (or continue) every row x seed of the spec; returns the table rows. `data` and
-    `renderer` (synthesis.renderer) replace the spec's for every run."""
-    from ugna.train import resume, train
-    from ugna.vpr.config import resolve_config
+    `renderer` (synthesis.renderer) replace the spec's for every run. Every row's config is
+    checked before anything is made; `out` is locked while the experiment runs (one writer)."""
+    from ugna.data.locking import hold
 
     spec = load_spec(spec_path)
-    out = Path(out)
     seeds = seeds if seeds is not None else [int(s) for s in spec["seeds"]]
     rows = [r for r in spec["rows"] if not only or r["label"] in only]
     if only and len(rows) != len(only):
         known = ", ".join(r["label"] for r in spec["rows"])
         raise UgnaError(f"--only names a row the spec lacks; rows: {known}")
-    network = spec.get("network", "mixvpr")
-    title = spec.get("title") or Path(spec_path).stem
+    for seed in seeds:
+        for row in rows:
+            row_config(spec, row, seed, data, renderer)
+    with hold(Path(out), "experiment directory", create=True):
+        return _run_rows(spec, Path(spec_path), Path(out), seeds, rows, data, progress, renderer)
+
+
+def row_config(spec: dict, row: dict, seed: int, data: str | None, renderer: str | None):
+    """The RunConfig of one row x seed (the spec's base, the row's overrides, the options)."""
+    from ugna.vpr.config import resolve_config
+
+    overrides = {k: v for k, v in row.items() if k != "label"}
+    extra = {"seed": seed, **({"data": data} if data else {}),
+             **({"synthesis": {"renderer": renderer}} if renderer else {})}
+    return resolve_config(spec.get("network", "mixvpr"), spec.get("size", "default"),
+                          spec.get("preset", "default"), _merge(_merge(spec["base"], overrides), extra))
+
+
+def _run_rows(spec: dict, spec_path: Path, out: Path, seeds: list[int], rows: list[dict],
+              data: str | None, progress: bool, renderer: str | None) -> list[dict]:
+    from ugna.train import resume, train
+
+    title = spec.get("title") or spec_path.stem
     for seed in seeds:  # seeds outermost: a stopped experiment has whole seeds of every row
         for row in rows:
-            overrides = {k: v for k, v in row.items() if k != "label"}
             run_dir = out / slug(row["label"]) / f"seed{seed}"
             if (run_dir / "eval-test.json").is_file():
                 continue
@@ -104,11 +123,7 @@ def run_experiment(spec_path: str | Path, out: str | Path, seeds: list[int] | No
                 resume(run_dir, progress=progress)
                 write_table(out, collect(out, spec, seeds, rows), title, seeds)
                 continue
-            extra = {"seed": seed, **({"data": data} if data else {}),
-                     **({"synthesis": {"renderer": renderer}} if renderer else {})}
-            cfg = resolve_config(network, spec.get("size", "default"), spec.get("preset", "default"),
-                                 _merge(_merge(spec["base"], overrides), extra))
-            train(cfg, run_dir, progress=progress)
+            train(row_config(spec, row, seed, data, renderer), run_dir, progress=progress)
             write_table(out, collect(out, spec, seeds, rows), title, seeds)  # partial so far
     table = collect(out, spec, seeds, rows)
     write_table(out, table, title, seeds, paired_differences(out, spec, seeds))

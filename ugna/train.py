@@ -22,7 +22,8 @@ from ugna.errors import UgnaError
 from ugna.paradigms import Synthesis, paradigm_class
 from ugna.views import RunStore, SyntheticViews
 from ugna.vpr.config import RunConfig, load_run_config
-from ugna.vpr.train import check_new_run_dir, resolve_data, resume_run, start_run
+from ugna.vpr.train import (check_new_run_dir, check_run_inputs, resolve_data, resume_run,
+                            run_dir_lock, start_run)
 
 REPORT = "report.md"
 RUN_INFO = "run-info.json"
@@ -75,35 +76,53 @@ def _run_store_opener(info: dict):
     return open_store
 
 
+def check_inputs(cfg: RunConfig) -> None:
+    """Everything a run reads, checked before it makes anything: the dataset, the trunk
+    weights, and the renderer (its name, preset, and a cached fit's renderer.json)."""
+    check_run_inputs(cfg)
+    if needs_renderer(cfg):
+        from ugna.render import fitted_info, get_renderer, renderer_config
+
+        get_renderer(cfg.synthesis.renderer)
+        renderer_config(cfg.synthesis.renderer, cfg.synthesis.renderer_preset)
+        fitted_info(renderer_cache_dir(cfg))
+
+
 def train(cfg: RunConfig, out: str | Path, progress: bool = True) -> dict:
-    """Run `cfg` into the new run directory `out`; returns the test result."""
+    """Run `cfg` into the new run directory `out` (locked while it runs: one writer);
+    returns the test result."""
     out = Path(out)
     check_new_run_dir(out)
     t0 = time.perf_counter()
     cfg = resolve_data(cfg, progress)
-    synthesis, info = prepare_synthesis(cfg, progress)
-    paradigm = paradigm_class(cfg.paradigm)(synthesis)
-    result = start_run(cfg, out, paradigm, progress, open_store=_run_store_opener(info))
-    return _finish(out, cfg, result, time.perf_counter() - t0)
+    check_inputs(cfg)
+    with run_dir_lock(out, new=True):
+        synthesis, info = prepare_synthesis(cfg, progress)
+        paradigm = paradigm_class(cfg.paradigm)(synthesis)
+        result = start_run(cfg, out, paradigm, progress, open_store=_run_store_opener(info))
+        return _finish(out, cfg, result, time.perf_counter() - t0)
 
 
 def resume(run_dir: str | Path, progress: bool = True) -> dict:
-    """Continue a killed run (`ugna train --resume`); nothing finished is redone."""
+    """Continue a killed run (`ugna train --resume`); nothing finished is redone. A run that
+    another process is running (or resuming) is refused, naming its PID."""
     run_dir = Path(run_dir)
-    cfg = load_run_config(run_dir)
-    t0 = time.perf_counter()
-    synthesis, info = prepare_synthesis(cfg, progress)
-    paradigm = paradigm_class(cfg.paradigm)(synthesis)
-    result = resume_run(run_dir, paradigm, progress, open_store=_run_store_opener(info))
-    return _finish(run_dir, cfg, result, time.perf_counter() - t0)
+    with run_dir_lock(run_dir, new=False):
+        cfg = load_run_config(run_dir)
+        t0 = time.perf_counter()
+        synthesis, info = prepare_synthesis(cfg, progress)
+        paradigm = paradigm_class(cfg.paradigm)(synthesis)
+        result = resume_run(run_dir, paradigm, progress, open_store=_run_store_opener(info))
+        return _finish(run_dir, cfg, result, time.perf_counter() - t0)
 
 
 def _write_info(run_dir: Path, info: dict) -> dict:
     """Merge `info` into RUN_DIR/run-info.json (atomic); returns the merged record."""
+    from ugna.data.files import read_json_object
     from ugna.data.imageio import atomic_write_bytes
 
     path = run_dir / RUN_INFO
-    merged = {**(json.loads(path.read_text()) if path.is_file() else {}), **info}
+    merged = {**(read_json_object(path, RUN_INFO) if path.is_file() else {}), **info}
     atomic_write_bytes(path, json.dumps(merged, indent=2).encode())
     return merged
 

@@ -26,14 +26,17 @@ import math
 import random
 import time
 import warnings
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Iterator
 
 import faiss
 import numpy as np
 import torch
 
 from ugna.data.imageio import atomic_write_bytes
+from ugna.data.locking import LOCK_FILE, acquire
 from ugna.data.positives import Thresholds
 from ugna.data.store import FrameStore
 from ugna.errors import UgnaError
@@ -48,7 +51,7 @@ from ugna.vpr.hooks import EpochHooks, TrainContext, TrainingSets, real_training
 from ugna.vpr.model import build_model
 
 __all__ = ["EpochHooks", "TrainContext", "TrainingSets", "real_training_sets", "EarlyStopping",
-           "start_run", "resume_run", "set_determinism"]
+           "start_run", "resume_run", "run_dir_lock", "set_determinism"]
 
 METRICS_JSONL = "metrics.jsonl"
 METRICS_CSV = "metrics.csv"
@@ -256,7 +259,7 @@ def _execute(cfg: RunConfig, run_dir: Path, hooks: EpochHooks, progress: bool,
 
 def check_new_run_dir(run_dir: Path) -> None:
     """A new run needs a new or empty directory (one clear error otherwise)."""
-    if run_dir.exists() and any(run_dir.iterdir()):
+    if run_dir.exists() and any(p.name != LOCK_FILE for p in run_dir.iterdir()):
         hint = " (resume it with --resume)" if (run_dir / CONFIG_FILE).is_file() else ""
         raise UgnaError(f"run directory {run_dir} is not empty{hint}; choose another --out")
 
@@ -271,22 +274,61 @@ def resolve_data(cfg: RunConfig, progress: bool = True) -> RunConfig:
     return with_data(cfg, str(Path(cfg.data).resolve()))
 
 
+def check_run_inputs(cfg: RunConfig) -> None:
+    """What a run reads before it writes anything: the dataset is a frame store and the trunk
+    weights file (if any) loads into the trunk (each failure one error naming the file)."""
+    from ugna.vpr.backbones import build_backbone
+
+    FrameStore.open(cfg.data).close()
+    if cfg.model.trunk.weights:
+        build_backbone(cfg.model.trunk, load=True)
+
+
+@contextmanager
+def run_dir_lock(run_dir: Path, new: bool) -> Iterator[None]:
+    """Hold the run directory's lock for the block: one writer per run directory, a second one
+    refused at once naming the holder's PID (`ugna.data.locking`; a killed holder's lock goes
+    with it). A `new` run's directory must be empty; it is made here, and removed again if the
+    block fails before the run's config is saved, so nothing half-made blocks a rerun."""
+    run_dir = Path(run_dir)
+    if not new and not (run_dir / CONFIG_FILE).is_file():
+        raise UgnaError(f"{run_dir} is not a VPR run directory (no {CONFIG_FILE})")
+    made = new and not run_dir.exists()
+    lock = acquire(run_dir, "run directory", create=new)
+    try:
+        if new and lock.first:
+            check_new_run_dir(run_dir)
+        yield
+    except BaseException:
+        if made and lock.first and not (run_dir / CONFIG_FILE).exists():
+            (run_dir / LOCK_FILE).unlink(missing_ok=True)  # we hold it: nobody takes it meanwhile
+            with suppress(OSError):
+                run_dir.rmdir()
+        raise
+    finally:
+        lock.release()
+
+
 def start_run(cfg: RunConfig, run_dir: str | Path, hooks: EpochHooks,
               progress: bool = True, open_store=None) -> dict:
     """Train a new run into `run_dir` (must be new or empty); returns the test result.
-    `open_store(data, run_dir)`: how the loop opens its store (default: the dataset's)."""
+    `open_store(data, run_dir)`: how the loop opens its store (default: the dataset's).
+    The inputs are checked before the directory is made; it stays locked while the run runs."""
     run_dir = Path(run_dir)
     check_new_run_dir(run_dir)
     cfg = resolve_data(cfg, progress)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    save_run_config(cfg, run_dir)
-    return _execute(cfg, run_dir, hooks, progress, resume=False, open_store=open_store)
+    check_run_inputs(cfg)
+    with run_dir_lock(run_dir, new=True):
+        save_run_config(cfg, run_dir)
+        return _execute(cfg, run_dir, hooks, progress, resume=False, open_store=open_store)
 
 
 def resume_run(run_dir: str | Path, hooks: EpochHooks, progress: bool = True,
                open_store=None) -> dict:
-    """Continue the run in `run_dir` from its last checkpoint (or start it if it has none)."""
+    """Continue the run in `run_dir` from its last checkpoint (or start it if it has none),
+    holding the run directory's lock."""
     run_dir = Path(run_dir)
-    cfg = load_run_config(run_dir)
-    resume = checkpoint_path(run_dir, "last").is_file()
-    return _execute(cfg, run_dir, hooks, progress, resume=resume, open_store=open_store)
+    with run_dir_lock(run_dir, new=False):
+        cfg = load_run_config(run_dir)
+        resume = checkpoint_path(run_dir, "last").is_file()
+        return _execute(cfg, run_dir, hooks, progress, resume=resume, open_store=open_store)
