@@ -1,21 +1,22 @@
 """`ugna experiment`: a grid of runs, resumable, and its mean +- std table."""
 import json
 
+import numpy as np
 import pytest
 import yaml
 
 from ugna.cli import main
 from ugna.errors import UgnaError
-from ugna.experiment import load_spec
+from ugna.experiment import bootstrap_interval, load_spec
 
 
-def _spec(tmp_path, renderer_dir, rows):
+def _spec(tmp_path, renderer_dir, rows, **extra):
     spec = {"title": "grid", "network": "mixvpr", "size": "tiny", "seeds": [0, 1],
             "base": {"train": {"epochs": 1},
                      "synthesis": {"renderer": "oracle", "renderer_preset": "tiny",
                                    "renderer_dir": str(renderer_dir), "failures": 2, "M": 4,
                                    "K": 1, "selection": "random"}},
-            "rows": rows}
+            "rows": rows, **extra}
     path = tmp_path / "spec.yaml"
     path.write_text(yaml.safe_dump(spec))
     return path
@@ -23,7 +24,8 @@ def _spec(tmp_path, renderer_dir, rows):
 
 def test_grid_runs_once_and_tabulates_mean_and_std(tiny_world, tmp_path, capsys):
     spec = _spec(tmp_path, tmp_path / "oracle", [{"label": "regular", "paradigm": "regular"},
-                                                  {"label": "feldmann", "paradigm": "feldmann"}])
+                                                  {"label": "feldmann", "paradigm": "feldmann"}],
+                 comparisons=[["feldmann", "regular"]])
     out = tmp_path / "exp"
     assert main(["experiment", str(spec), "--out", str(out), "--data", str(tiny_world),
                  "--quiet"]) == 0
@@ -34,6 +36,18 @@ def test_grid_runs_once_and_tabulates_mean_and_std(tiny_world, tmp_path, capsys)
         vals = e["all R@1 values"]
         assert len(vals) == 2 and e["all R@1"] == pytest.approx(sum(vals) / 2)
     assert (out / "recall.png").is_file() and (out / "table.csv").is_file()
+    # the paired difference is the per-query R@1 hits of feldmann minus regular's
+    (cmp,) = json.loads((out / "comparisons.json").read_text())
+    hits = {}
+    for row in ("feldmann", "regular"):
+        per = [json.loads((out / row / f"seed{s}" / "eval-test.json").read_text())["per_query"]
+               for s in (0, 1)]
+        hits[row] = np.mean([np.array(p["first_positive_rank"]) == 1 for p in per], axis=0)
+    assert cmp["seeds"] == [0, 1] and cmp["queries"] == len(hits["regular"])
+    assert cmp["difference"] == pytest.approx(100 * np.mean(hits["feldmann"] - hits["regular"]))
+    assert cmp["ci95"][0] <= cmp["difference"] <= cmp["ci95"][1]
+    assert table[1]["all R@1"] - table[0]["all R@1"] == pytest.approx(cmp["difference"])
+    assert "feldmann - regular" in (out / "table.md").read_text()
     stamp = (out / "regular" / "seed0" / "eval-test.json").stat().st_mtime_ns
     assert main(["experiment", str(spec), "--out", str(out), "--data", str(tiny_world),
                  "--quiet", "--only", "regular"]) == 0  # finished runs are read, not redone
@@ -48,3 +62,17 @@ def test_spec_errors_are_clear(tmp_path):
     bad.write_text(yaml.safe_dump({"rowz": []}))
     with pytest.raises(UgnaError, match="unknown experiment key 'rowz'"):
         load_spec(bad)
+    bad.write_text(yaml.safe_dump({"rows": [{"label": "a"}], "comparisons": [["a", "b"]]}))
+    with pytest.raises(UgnaError, match="pair \\[row label, row label\\]"):
+        load_spec(bad)
+
+
+def test_bootstrap_interval_covers_the_mean_and_shrinks_with_more_queries():
+    rng = np.random.default_rng(0)
+    small = rng.choice([0.0, 100.0], size=50)
+    large = rng.choice([0.0, 100.0], size=5000)
+    lo, hi = bootstrap_interval(small, 2000)
+    assert lo < small.mean() < hi and hi - lo > 15
+    lo2, hi2 = bootstrap_interval(large, 2000)
+    assert lo2 < large.mean() < hi2 and hi2 - lo2 < 5
+    assert bootstrap_interval(np.full(30, 7.0), 100) == (7.0, 7.0)

@@ -145,9 +145,12 @@ def run_report(run_dir: Path, cfg: RunConfig, result: dict, info: dict) -> str:
              **{f"R@{n}": v["recall"][str(n)] for n in RECALL_NS}, "chance R@1": v["chance"]["1"]}
             for g, v in result["groups"].items()]
     history = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
-    epochs = [{"epoch": r["epoch"], "loss": r.get("loss"), "val R@1": r.get("val_recall@1"),
-               "failures": r.get("failures"), "views added": r.get("views_added"),
-               "synthetic in db": r.get("synthetic_views"), "s": r.get("time_s")}
+    epochs = [{"epoch": r["epoch"], "loss": r.get("loss"), "triplets": r.get("triplets"),
+               "failing": r.get("failing_queries"), "pos. own session": r.get("positives_own_session"),
+               "pos. shift m": r.get("positive_shift_m"), "pos. turn deg": r.get("positive_turn_deg"),
+               "val R@1": r.get("val_recall@1"), "failures": r.get("failures"),
+               "views added": r.get("views_added"), "synthetic in db": r.get("synthetic_views"),
+               "s": r.get("time_s")}
               for r in history]
     s = cfg.synthesis
     lines = [
@@ -167,7 +170,13 @@ def run_report(run_dir: Path, cfg: RunConfig, result: dict, info: dict) -> str:
         f"## Test Recall@N ({short_thresholds(result['thresholds'])}, "
         f"{result['database']} database frames)", "",
         markdown_table(rows), "", "![Recall@N](recall-test.png)", "",
-        "## Epochs", "", markdown_table(epochs), "",
+        "## Epochs", "",
+        "triplets: (query, positive, negative) triplets trained; failing: queries whose top-1 "
+        "was not a positive when the epoch was mined; pos. own session / shift / turn: of the "
+        "mined positives, the share from the query's own session and the median camera shift "
+        "and turn from the query; failures: the training queries failing after the epoch (the "
+        "ugna paradigm's input).", "",
+        markdown_table(epochs), "",
     ]
     return "\n".join(lines)
 
