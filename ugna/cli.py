@@ -33,7 +33,11 @@ def parse_overrides(items: list[str]) -> dict:
         key, sep, value = item.partition("=")
         if not sep or not key:
             raise UgnaError(f"--set expects KEY=VALUE, got {item!r}")
-        out[key.strip()] = yaml.safe_load(value)
+        try:
+            out[key.strip()] = yaml.safe_load(value)
+        except yaml.YAMLError as e:
+            raise UgnaError(f"--set {item!r}: the value is not valid YAML "
+                            f"({getattr(e, 'problem', None) or type(e).__name__})") from None
     return out
 
 
@@ -213,10 +217,10 @@ _TRAIN_OPTIONS = {  # CLI option -> RunConfig key (dotted); help and default com
 
 
 def _field_help(key: str) -> str:
-    """The docstring and default of a dotted RunConfig field, for --help."""
+    """The docstring, range and default of a dotted RunConfig field, for --help."""
     import dataclasses
 
-    from ugna.presets import field_docs
+    from ugna.presets import field_docs, field_range
     from ugna.vpr.config import RunConfig
 
     obj, cls = RunConfig(), RunConfig
@@ -230,7 +234,8 @@ def _field_help(key: str) -> str:
     assert name in {f.name for f in dataclasses.fields(cls)}
     doc = field_docs(cls).get(name, "").rstrip(".")
     shown = default if default not in ("", None) else "none"
-    return f"{doc} (default before presets: {shown})"
+    rng = field_range(cls, name)
+    return f"{doc} ({f'{rng}; ' if rng else ''}default before presets: {shown})"
 
 
 def _nested(flat: dict) -> dict:
@@ -448,7 +453,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args.func(args)
     except UgnaError as e:
-        print(f"ugna: error: {e}", file=sys.stderr)
+        print(f"ugna: error: {' '.join(str(e).split())}", file=sys.stderr)  # always one line
         return 2
     except KeyboardInterrupt:
         print("ugna: interrupted", file=sys.stderr)

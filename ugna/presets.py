@@ -1,9 +1,10 @@
 """Config presets: where the YAML files live, how they override config dataclasses.
 
 Owns: `config_dir` (``$UGNA_CONFIG_DIR`` else ``<repo>/configs``), `preset_path` / `list_presets`
-for one kind of preset (``world``, ``renderers``, ``backbones``...), strict YAML loading, and the
+for one kind of preset (``world``, ``renderers``, ``backbones``...), strict YAML loading, the
 conversion between config dataclasses and plain data (`build_config`, `config_to_plain`,
-`field_docs`). A preset is a *small override*: every default lives once, on its dataclass field.
+`field_docs`), and the `Range` of each numeric field a config class declares (checked by
+`build_config`, shown by ``--help``). A preset is a *small override*: every default lives once, on its dataclass field.
 Does not own: any particular config class.
 """
 from __future__ import annotations
@@ -11,10 +12,12 @@ from __future__ import annotations
 import ast
 import dataclasses
 import inspect
+import math
 import os
 import textwrap
 import types
 import typing
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -58,8 +61,15 @@ def load_yaml(path: str | Path) -> dict:
     path = Path(path)
     try:
         data = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as e:
-        raise UgnaError(f"{path}: cannot read YAML ({e})") from None
+    except OSError as e:
+        raise UgnaError(f"{path}: cannot read YAML ({e.strerror or e})") from None
+    except UnicodeDecodeError:
+        raise UgnaError(f"{path}: cannot read YAML (not UTF-8 text)") from None
+    except yaml.YAMLError as e:  # PyYAML's own text spans several lines
+        mark = getattr(e, "problem_mark", None)
+        line = f":{mark.line + 1}" if mark is not None else ""
+        problem = getattr(e, "problem", None) or type(e).__name__
+        raise UgnaError(f"{path}{line}: not valid YAML ({problem})") from None
     if data is None:
         return {}
     if not isinstance(data, dict):
@@ -98,6 +108,55 @@ def _component_preset(kind: str, component: str, name: str) -> tuple[dict, str]:
     return data, f"{path} [{name}]"
 
 
+@dataclass(frozen=True)
+class Range:
+    """The values a numeric config field admits (every element, for a tuple field); always
+    finite. A config class lists its ranges in ``RANGES: ClassVar[dict[str, Range]]``;
+    `build_config` checks the fields it sets against them, and ``--help`` shows them."""
+
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False
+    """True: `low` itself is refused (``> low``)."""
+    high_open: bool = False
+    """True: `high` itself is refused (``< high``)."""
+
+    def admits(self, value: float) -> bool:
+        if not math.isfinite(value):
+            return False
+        if self.low is not None and (value <= self.low if self.low_open else value < self.low):
+            return False
+        return self.high is None or (value < self.high if self.high_open else value <= self.high)
+
+    def __str__(self) -> str:
+        low, high = (v if isinstance(v, int) or v is None else f"{v:g}" for v in (self.low, self.high))
+        if low is None and high is None:
+            return "any finite number"
+        if high is None:
+            return f"{'>' if self.low_open else '>='} {low}"
+        if low is None:
+            return f"{'<' if self.high_open else '<='} {high}"
+        return f"in {'(' if self.low_open else '['}{low}, {high}{')' if self.high_open else ']'}"
+
+
+def field_range(cls: type, name: str) -> Range | None:
+    """The `Range` config class `cls` declares for field `name` (None: not a ranged field)."""
+    return getattr(cls, "RANGES", {}).get(name)
+
+
+def _check_ranges(cls: type, data: dict, cfg: Any, source: str) -> None:
+    """Refuse a value `data` sets outside its field's `Range` (one line naming it)."""
+    for name in data:
+        rng = field_range(cls, name)
+        if rng is None:
+            continue
+        value = getattr(cfg, name)
+        values = value if isinstance(value, tuple) else (value,)
+        if not all(rng.admits(v) for v in values):
+            raise UgnaError(f"{source}: {name} must be {rng}"
+                            f"{' (each value)' if isinstance(value, tuple) else ''}, got {value!r}")
+
+
 def apply_overrides(cfg: T, overrides: dict, source: str = "overrides") -> T:
     """`cfg` with plain `overrides` applied (same rules as `build_config`)."""
     return build_config(type(cfg), overrides, source=source, base=cfg)
@@ -127,6 +186,7 @@ def build_config(cls: type[T], data: dict, source: str = "<config>", base: T | N
         if required:
             raise UgnaError(f"{source}: {cls.__name__} needs key {required[0]!r}")
         cfg = cls(**changes)
+    _check_ranges(cls, data, cfg, source)
     if hasattr(cfg, "validate"):
         cfg.validate()
     return cfg

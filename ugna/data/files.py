@@ -53,14 +53,13 @@ def load_torch(path: str | Path, what: str = "PyTorch file") -> Any:
         with warnings.catch_warnings():  # e.g. its note on a plain pickle's protocol
             warnings.simplefilter("ignore")
             return torch.load(path, map_location="cpu", weights_only=True)
-    except pickle.UnpicklingError as e:
-        found = re.search(r"GLOBAL ([\w.]+)", str(e))
-        obj = f" ({found.group(1)})" if found else ""
-        raise UgnaError(f"{path}: refused: {what} holds something other than tensors and plain "
-                        f"data{obj}, and reading it could run code") from None
-    except Exception:  # truncated, empty, another format: torch's text says nothing more useful
-        raise UgnaError(f"{path}: {what} is not a readable PyTorch file (truncated, or another "
-                        "format)") from None
+    except Exception as e:  # torch's text is not for our users (see the module docstring)
+        found = re.search(r"GLOBAL ([\w.]+)", str(e)) if isinstance(e, pickle.UnpicklingError) else None
+        if found:
+            raise UgnaError(f"{path}: refused: {what} holds a Python object ({found.group(1)}) "
+                            "that is not a tensor or plain data; reading it could run code") from None
+        raise UgnaError(f"{path}: {what} is not a readable PyTorch file of tensors and plain "
+                        "data (truncated, damaged or another format)") from None
 
 
 def load_torch_dict(path: str | Path, what: str = "PyTorch file") -> dict:

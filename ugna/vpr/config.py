@@ -16,13 +16,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import ClassVar
 
 import yaml
 
 from ugna.errors import UgnaError
 from ugna.ue.config import UEConfig
-from ugna.presets import (apply_overrides, build_config, config_dir, config_to_plain, load_yaml,
-                          preset_path)
+from ugna.presets import (Range, apply_overrides, build_config, config_dir, config_to_plain,
+                          load_yaml, preset_path)
 
 SCHEMA_VERSION = 1
 NETWORKS = ("mixvpr", "eigenplaces", "cricavpr")
@@ -45,6 +46,7 @@ class TrunkConfig:
     """First trainable stage; earlier stages are frozen (weights and BatchNorm statistics)."""
     widths: tuple[int, ...] = (32, 64, 128, 256)
     """Channels of layer1..layer4 of the `small` trunk (ignored by the ResNets)."""
+    RANGES: ClassVar[dict[str, Range]] = {"widths": Range(1)}
 
     def validate(self) -> None:
         _check(self.arch in TRUNKS, f"trunk.arch must be one of {TRUNKS}, got {self.arch!r}")
@@ -71,6 +73,8 @@ class MixVPRConfig:
     """Hidden width of each Feature-Mixer MLP relative to H*W."""
     out_rows: int = 2
     """Row projection size; channel projection = descriptor_dim / out_rows."""
+    RANGES: ClassVar[dict[str, Range]] = {
+        "mix_depth": Range(0), "mlp_ratio": Range(0, low_open=True), "out_rows": Range(1)}
 
 
 @dataclass(frozen=True)
@@ -79,6 +83,7 @@ class EigenPlacesConfig:
 
     gem_p: float = 3.0
     """Initial GeM exponent (learnable)."""
+    RANGES: ClassVar[dict[str, Range]] = {"gem_p": Range(0, low_open=True)}
 
 
 @dataclass(frozen=True)
@@ -97,6 +102,9 @@ class CricaVPRConfig:
     """Dropout inside the encoder (the paper: 0.1)."""
     gem_p: float = 3.0
     """Initial GeM exponent of the region pooling (learnable)."""
+    RANGES: ClassVar[dict[str, Range]] = {
+        "d_model": Range(1), "heads": Range(1), "layers": Range(1), "ffn": Range(1),
+        "dropout": Range(0, 1, high_open=True), "gem_p": Range(0, low_open=True)}
 
 
 @dataclass(frozen=True)
@@ -117,6 +125,7 @@ class ModelConfig:
     """EigenPlaces aggregator settings (used when network = eigenplaces)."""
     cricavpr: CricaVPRConfig = field(default_factory=CricaVPRConfig)
     """CricaVPR aggregator settings (used when network = cricavpr)."""
+    RANGES: ClassVar[dict[str, Range]] = {"image_size": Range(16, 4096), "descriptor_dim": Range(1)}
 
     def validate(self) -> None:
         _check(self.network in NETWORKS, f"unknown VPR network {self.network!r}; known: "
@@ -161,6 +170,12 @@ class TrainConfig:
     time_limit_min: float = 0.0
     """Stop after the epoch that passes this many minutes of training (0 = no limit); when it
     triggers, how many epochs ran depends on the machine's speed."""
+    RANGES: ClassVar[dict[str, Range]] = {
+        "epochs": Range(1), "batch_queries": Range(1), "negatives": Range(1), "margin": Range(),
+        "lr": Range(0, low_open=True), "weight_decay": Range(0),
+        "lr_gamma": Range(0, 1, low_open=True),
+        "patience": Range(1), "queries_per_epoch": Range(0), "eval_batch": Range(1),
+        "num_threads": Range(1, 256), "time_limit_min": Range(0)}
 
     def validate(self) -> None:
         _check(self.epochs >= 1, "train.epochs must be >= 1")
@@ -196,6 +211,10 @@ class CandidateConfig:
     max_from_train: float = 0.5
     """Valid region: a candidate's centre must lie within max_from_train x pos_dist of a real
     training camera of its scene (drawn again until it does)."""
+    RANGES: ClassVar[dict[str, Range]] = {
+        **{k: Range(0)
+           for k in ("lateral", "forward", "vertical", "yaw_deg", "pitch_deg", "roll_deg")},
+        "max_from_train": Range(0, low_open=True)}
 
     def validate(self) -> None:
         for key in ("lateral", "forward", "vertical", "yaw_deg", "pitch_deg", "roll_deg"):
@@ -239,6 +258,7 @@ class SynthesisConfig:
     that moment (cached in RUN_DIR/ue; the first failures are handled after the same epoch)."""
     candidates: CandidateConfig = field(default_factory=CandidateConfig)
     """How candidate poses are drawn around a failure."""
+    RANGES: ClassVar[dict[str, Range]] = {k: Range(1) for k in ("failures", "M", "K", "ue_epoch")}
 
     def validate(self) -> None:
         _check(self.organisation in ORGANISATIONS,
@@ -276,6 +296,7 @@ class RunConfig:
     """View synthesis (renderer, budget, candidates, organisation); unused by `regular`."""
     ue: UEConfig = field(default_factory=UEConfig)
     """The uncertainty-estimation network (used by the ugna paradigm with selection ue)."""
+    RANGES: ClassVar[dict[str, Range]] = {"seed": Range(0, 2 ** 32 - 1)}
 
     def organisation(self) -> str:
         """The data organisation in effect (resolves ``auto``)."""
