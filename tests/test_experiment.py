@@ -36,6 +36,7 @@ def test_grid_runs_once_and_tabulates_mean_and_std(tiny_world, tmp_path, capsys)
         vals = e["all R@1 values"]
         assert len(vals) == 2 and e["all R@1"] == pytest.approx(sum(vals) / 2)
     assert (out / "recall.png").is_file() and (out / "table.csv").is_file()
+    assert (out / "val-curves.png").is_file()
     # the paired difference is the per-query R@1 hits of feldmann minus regular's
     (cmp,) = json.loads((out / "comparisons.json").read_text())
     hits = {}

@@ -16,7 +16,7 @@ A spec (plain YAML, read with ``safe_load``; see ``configs/experiments/``)::
 
 Runs go to ``OUT/<row>/seed<k>/``: a finished run (it has ``eval-test.json``) is read, not
 run again; a killed one is resumed; so a killed experiment continues where it stopped. The
-table (``OUT/table.md``, ``.json``, ``.csv``, ``recall.png``, ``comparisons.json``) gives, per row, the mean and the
+table (``OUT/table.md``, ``.json``, ``.csv``, ``recall.png``, ``val-curves.png``, ``comparisons.json``) gives, per row, the mean and the
 sample standard deviation over seeds of test Recall@1/5 for every query group, and for each
 comparison ``[a, b]`` the paired difference of test Recall@1 (all queries), a - b: per test
 query, its R@1 hit averaged over the seeds both rows ran, minus the same for b; the mean over
@@ -228,6 +228,36 @@ def write_table(out: Path, table: list[dict], title: str, seeds: list[int],
     w.writerows(table)
     atomic_write_bytes(out / "table.csv", buf.getvalue().encode())
     _plot(out / "recall.png", table, groups, title)
+    _plot_validation(out, table, title)
+
+
+def _plot_validation(out: Path, table: list[dict], title: str) -> None:
+    """``val-curves.png``: validation Recall@1 per epoch of every run (one colour per row, one
+    line per seed), so a reader sees whether the schedule let each row converge."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7.0, 4.0))
+    drawn = False
+    for i, e in enumerate(table):
+        for k, path in enumerate(sorted((out / slug(e["label"])).glob("seed*/metrics.jsonl"))):
+            rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+            pts = [(r["epoch"], r["val_recall@1"]) for r in rows if "val_recall@1" in r]
+            if pts:
+                x, y = zip(*pts)
+                ax.plot(x, y, color=f"C{i % 10}", lw=1, alpha=0.8, label=e["label"] if k == 0 else None)
+                drawn = True
+    if drawn:
+        ax.set_xlabel("epoch")
+        ax.set_ylabel("validation Recall@1 (%)")
+        ax.set_title(title, fontsize=9)
+        ax.legend(fontsize=7, ncol=2)
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(out / "val-curves.png", dpi=100)
+    plt.close(fig)
 
 
 def _plot(path: Path, table: list[dict], groups: list[str], title: str) -> None:

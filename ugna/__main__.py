@@ -1,0 +1,6 @@
+"""`python -m ugna …`: the same CLI as the `ugna` console script."""
+import sys
+
+from ugna.cli import main
+
+sys.exit(main())
