@@ -4,6 +4,7 @@ import signal
 import subprocess
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 
@@ -23,3 +24,23 @@ def run_until_marker_then_kill(script: str, args: list, marker: Path, cwd: Path,
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+@contextmanager
+def running_until_killed(script: str, args: list, marker: Path, cwd: Path,
+                         timeout: float = 180, what: str = "the marked point"):
+    """Run `script` (python -c) with `args` until it writes `marker`; yield the process while it
+    is still running (e.g. holding a lock), then SIGKILL it."""
+    proc = subprocess.Popen([sys.executable, "-c", script, *map(str, args)], cwd=cwd,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + timeout
+        while not marker.exists():
+            assert proc.poll() is None, proc.stderr.read().decode()
+            assert time.monotonic() < deadline, f"the process never reached {what}"
+            time.sleep(0.05)
+        yield proc
+    finally:
+        if proc.poll() is None:
+            os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(30)

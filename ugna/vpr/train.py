@@ -258,7 +258,10 @@ def _execute(cfg: RunConfig, run_dir: Path, hooks: EpochHooks, progress: bool,
 
 
 def check_new_run_dir(run_dir: Path) -> None:
-    """A new run needs a new or empty directory (one clear error otherwise)."""
+    """A new run needs a new or empty directory (one clear error otherwise; a directory that
+    another process is running a run in is refused as such, naming its PID)."""
+    if (run_dir / LOCK_FILE).exists():
+        acquire(run_dir, "run directory").release()
     if run_dir.exists() and any(p.name != LOCK_FILE for p in run_dir.iterdir()):
         hint = " (resume it with --resume)" if (run_dir / CONFIG_FILE).is_file() else ""
         raise UgnaError(f"run directory {run_dir} is not empty{hint}; choose another --out")
