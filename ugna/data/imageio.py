@@ -18,12 +18,13 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 TMP_PREFIX = ".tmp-"
 
 
-CONVERTED_MODES = ("1", "L", "LA", "P", "PA", "RGB", "RGBA", "RGBX", "CMYK", "YCbCr", "LAB", "HSV")
+CONVERTED_MODES = ("1", "L", "LA", "P", "PA", "RGB", "RGBA", "RGBX", "CMYK", "YCbCr")
 """Pillow modes that `Image.convert("RGB")` turns into 8-bit RGB faithfully (alpha dropped)."""
 SIXTEEN_BIT_GREY = ("I;16", "I;16L", "I;16B", "I;16N")
 """16-bit greyscale (PNG, TIFF): scaled to 8 bits (x 255/65535), not clipped at 255."""
-REFUSED_MODES = {"I": "32-bit integer", "F": "32-bit floating-point"}
-"""Modes without one meaning as a picture (their value range is the file's business)."""
+REFUSED_MODES = {"I": "32-bit integer", "F": "32-bit floating-point", "LAB": "CIE L*a*b*"}
+"""Modes without one meaning as a picture (I, F: the value range is the file's business) or
+without a faithful conversion here (LAB: Pillow's is off by up to 19 levels in dark colours)."""
 
 
 def decode_image(data: bytes, path: str | Path, where=None) -> np.ndarray:

@@ -251,7 +251,6 @@ def load_ue(out_dir: str | Path, vpr: VPRModel) -> UncertaintyModel:
     doc = load_torch(path, "UE network")
     if not isinstance(doc, dict) or doc.get("format") != FORMAT or doc.get("version") != VERSION:
         raise UgnaError(f"{path}: not a ugna UE network of version {VERSION}")
-    hw, d = tuple(doc["feature_hw"]), int(doc["descriptor_dim"])
     info = Path(out_dir) / INFO
     stats = read_json_object(info, INFO).get("training", {}) if info.is_file() else {}
     try:
