@@ -157,6 +157,12 @@ def nerf_dir(tmp_path) -> Path:
     return tmp_path / "nerf"
 
 
+def test_the_undamaged_nerf_dir_loads(nerf_dir):
+    from ugna.render import load_fitted
+
+    assert list(load_fitted(nerf_dir)._scenes) == ["s0"]
+
+
 def render(renderer_dir, tmp_path, capsys):
     return cli(["render", renderer_dir, tmp_path / "pngs", "--cameras", tmp_path / "c.json",
                 "--quiet"], capsys)
