@@ -221,6 +221,10 @@ def test_occupancy_grid_skips_samples_without_changing_the_render():
 
 
 def test_bf16_fast_path_matches_the_fp32_reference():
+    from backends.nerf.fields import cpu_bf16
+
+    if not cpu_bf16():
+        pytest.skip("this CPU runs no oneDNN bf16 kernels: the fast path stays in fp32 here")
     cfg = NerfConfig(width=64)
     torch.manual_seed(0)
     model = SceneModel(cfg, _unit_frame())
@@ -304,8 +308,8 @@ def test_fused_inference_layers_equal_the_plain_ones():
     the outputs must be the plain layers' up to bf16 rounding."""
     from backends.nerf import fields
 
-    if not fields._FUSED:
-        pytest.skip("this torch build has no oneDNN fused linear (the plain path is used)")
+    if not fields.cpu_bf16():
+        pytest.skip("this CPU / torch build runs no oneDNN bf16 kernels (the fp32 path is used)")
     torch.manual_seed(0)
     layer = fields.SplitLinear(16, 8, 32)
     x, x_full = torch.randn(500, 16).to(torch.bfloat16), torch.randn(500, 24).to(torch.bfloat16)
@@ -318,6 +322,6 @@ def test_fused_inference_layers_equal_the_plain_ones():
                 outs[fused] = [layer(x_full, act="relu").float(),
                                layer(x, per_ray, rows, act="relu").float()]
             finally:
-                fields._FUSED = fields._has_fused_linear()
+                fields._FUSED = None
     for a, b in zip(outs[True], outs[False]):
         assert torch.allclose(a, b, atol=0.05, rtol=0.02) and (a >= 0).all()

@@ -13,6 +13,8 @@ Outputs are packed in one tensor so that masked evaluation scatters once:
 """
 from __future__ import annotations
 
+import functools
+
 from dataclasses import dataclass
 
 import torch
@@ -152,18 +154,28 @@ def _fused_inference(x: torch.Tensor) -> bool:
     separate bf16 ReLU pass cost as much as the matmul; fused, a default NeRF-H render at
     96x128 took 1.2-1.4x less time (A/B in one process; this machine's timings are noisy).
     Training and fp32 keep the plain ops."""
-    return (_FUSED and x.dtype == torch.bfloat16 and not torch.is_grad_enabled()
-            and x.device.type == "cpu")
+    return (x.dtype == torch.bfloat16 and not torch.is_grad_enabled()
+            and x.device.type == "cpu" and (cpu_bf16() if _FUSED is None else _FUSED))
 
 
-def _has_fused_linear() -> bool:
+_FUSED: bool | None = None
+"""Force the fused kernels on or off (tests compare both); None: where `cpu_bf16`."""
+
+
+@functools.cache
+def cpu_bf16() -> bool:
+    """Whether this CPU runs oneDNN's bf16 kernels (native bf16: AVX-512 BF16 / AMX), probed
+    once with a real fused linear + ReLU. Where it cannot (e.g. AVX2-only CPUs: oneDNN refuses
+    the primitive, and plain bf16 matmuls are emulated, ~60x slower than fp32), the NeRFs run
+    in fp32: `NeRFConfig.bf16` is a request, honoured only where it pays."""
     try:
-        return bool(torch.backends.mkldnn.is_available()) and hasattr(torch.ops.mkldnn, "_linear_pointwise")
+        x = torch.ones(2, 4, dtype=torch.bfloat16)
+        w = torch.ones(3, 4, dtype=torch.bfloat16)
+        torch.ops.mkldnn._linear_pointwise(x, w, torch.zeros(3, dtype=torch.bfloat16), "relu",
+                                           [], "")
+        return bool(torch.backends.mkldnn.is_available())
     except (AttributeError, RuntimeError):
         return False
-
-
-_FUSED = _has_fused_linear()
 
 
 class _TransientHead(nn.Module):

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import torch
 
-from backends.nerf.fields import STATIC_CHANNELS
+from backends.nerf.fields import STATIC_CHANNELS, cpu_bf16
 from backends.nerf.model import SceneModel
 from backends.nerf.rays import points_at_depth
 from backends.nerf.sampling import importance_samples, stratified_samples
@@ -142,7 +142,7 @@ def _run(model, which: str, pts, rows, d_enc, app, transient, settings: PassSett
     if pts.shape[0] == 0:
         return torch.zeros(0, _channels(net, settings))
     noise = settings.density_noise if generator is not None else 0.0
-    bf16 = settings.fast and settings.bf16
+    bf16 = settings.fast and settings.bf16 and cpu_bf16()
     dtype = torch.bfloat16 if bf16 else torch.float32
     cast = lambda x: None if x is None else x.to(dtype)  # noqa: E731
     with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
