@@ -1,7 +1,7 @@
 """`nerf-h`: DFNet's histogram-assisted NeRF-W ("NeRF-Hist", Chen et al., ECCV 2022), which
 handles lighting that changes between capture sessions.
 
-Recipe (see ``../shared/REFERENCE-NOTES.md``): the coarse network is a static NeRF; the fine
+Recipe (DFNet's released configuration, as the project's reference notes record it): the coarse network is a static NeRF; the fine
 network's colour branch also takes a 50-d appearance code, and a transient head on
 [trunk feature, 20-d transient code] gives transient density, colour and uncertainty beta
 (beta_min added after compositing). Both codes come from the image's 10-bin luminance

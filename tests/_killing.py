@@ -11,19 +11,9 @@ from pathlib import Path
 def run_until_marker_then_kill(script: str, args: list, marker: Path, cwd: Path,
                                timeout: float = 180, what: str = "the marked point") -> None:
     """Run `script` (python -c) with `args`; SIGKILL it as soon as it writes `marker`."""
-    proc = subprocess.Popen([sys.executable, "-c", script, *map(str, args)], cwd=cwd,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    try:
-        deadline = time.monotonic() + timeout
-        while not marker.exists():
-            assert proc.poll() is None, proc.stderr.read().decode()
-            assert time.monotonic() < deadline, f"the run never reached {what}"
-            time.sleep(0.05)
+    with running_until_killed(script, args, marker, cwd, timeout, what) as proc:
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
 
 
 @contextmanager
@@ -37,7 +27,7 @@ def running_until_killed(script: str, args: list, marker: Path, cwd: Path,
         deadline = time.monotonic() + timeout
         while not marker.exists():
             assert proc.poll() is None, proc.stderr.read().decode()
-            assert time.monotonic() < deadline, f"the process never reached {what}"
+            assert time.monotonic() < deadline, f"the run never reached {what}"
             time.sleep(0.05)
         yield proc
     finally:

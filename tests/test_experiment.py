@@ -7,7 +7,7 @@ import yaml
 
 from ugna.cli import main
 from ugna.errors import UgnaError
-from ugna.experiment import bootstrap_interval, load_spec
+from ugna.run.experiment import bootstrap_interval, load_spec
 
 
 def _spec(tmp_path, renderer_dir, rows, **extra):

@@ -13,13 +13,10 @@ import pytest
 from _killing import running_until_killed
 
 from ugna.cameras import Camera, intrinsics_matrix
-from ugna.cli import main
 from ugna.data import Frame, FrameStore
 from ugna.data.locking import LOCK_FILE, acquire, hold, try_acquire
 from ugna.errors import BusyError
-from ugna.paradigms import Regular
-from ugna.vpr.config import resolve_config
-from ugna.vpr.train import start_run
+from _cli import cli
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -35,7 +32,7 @@ HOLD = textwrap.dedent("""
 STALLED_CLI = textwrap.dedent("""
     import sys, time
     from pathlib import Path
-    import ugna.vpr.train as loop
+    import ugna.run.loop as loop
 
     def stalled(ctx, hooks, state):  # set up, config saved, lock held: it never trains
         Path(sys.argv[1]).write_text("running")
@@ -45,15 +42,6 @@ STALLED_CLI = textwrap.dedent("""
     from ugna.cli import main
     sys.exit(main(sys.argv[2:]))
 """)
-
-
-def cli(argv: list, capsys) -> tuple[int, str]:
-    """(exit code, stderr) of `ugna ARGV` run in this process."""
-    try:
-        rc = main([str(a) for a in argv])
-    except SystemExit as e:  # argparse
-        rc = e.code
-    return rc, capsys.readouterr().err
 
 
 def refusal(what: str, path: Path, pid: int) -> str:
@@ -145,15 +133,6 @@ def test_a_held_renderer_directory_is_refused(tiny_world, tmp_path, capsys):
         assert cli(["fit", out, "--renderer", "oracle", "--preset", "tiny", "--data", tiny_world,
                     "--quiet"], capsys) == (2, refusal("renderer directory", out, holder.pid))
     assert {p.name for p in out.iterdir()} <= {LOCK_FILE}  # a killed holder's stale lock file
-
-
-@pytest.fixture(scope="module")
-def finished_run(tiny_world, tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("locking") / "run"
-    cfg = resolve_config("mixvpr", "tiny", overrides={"data": str(tiny_world), "paradigm": "regular",
-                                                      "train": {"epochs": 1}})
-    start_run(cfg, out, Regular(), progress=False)
-    return out
 
 
 def test_a_held_ue_directory_is_refused(finished_run, tmp_path, capsys):

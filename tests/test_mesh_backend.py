@@ -13,7 +13,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ugna.data.store import FrameStore
 from ugna.errors import UgnaError
 from ugna.metrics import psnr
 from ugna.render import availability, create_renderer, get_renderer
@@ -26,17 +25,13 @@ for _name in ("mesh", "points"):
 
 
 @pytest.fixture(scope="module")
-def store(tiny_world):
-    with FrameStore.open(tiny_world) as s:
-        yield s
+def store(tiny_store):
+    return tiny_store
 
 
 @pytest.fixture(scope="module")
-def world(tiny_world):
-    from ugna.data.synth import load_world
-
-    with load_world(tiny_world) as w:
-        yield w
+def world(tiny_scene):
+    return tiny_scene
 
 
 @pytest.fixture(scope="module", params=["mesh", "points"])

@@ -10,8 +10,8 @@ import pytest
 from ugna.cameras import Camera, intrinsics_matrix, look_at
 from ugna.data.frame import Frame
 from ugna.data.positives import PairRule, Thresholds, excluded, positives
-from ugna.organisation import (ORGANISATIONS, UgnaOrganisation, create_organisation,
-                               nearest_other_session)
+from ugna.synthesis.organisation import (ORGANISATIONS, UgnaOrganisation, create_organisation,
+                                         nearest_other_session)
 from ugna.vpr.mining import top1_failures
 
 TH = Thresholds(pos_dist=6.0, neg_dist=15.0, pos_angle=45.0)
@@ -83,10 +83,12 @@ def test_top1_failures_are_exactly_the_queries_whose_nearest_frame_is_not_a_posi
 
 
 # -- organisations ------------------------------------------------------------------------------
-def test_organisation_names_match_the_config_choices():
-    from ugna.vpr.config import ORGANISATIONS as CONFIG_CHOICES
+def test_organisation_and_paradigm_names_match_the_config_choices():
+    from ugna.synthesis.config import ORGANISATION_NAMES, PARADIGM_NAMES
+    from ugna.synthesis.paradigms import PARADIGMS
 
-    assert set(CONFIG_CHOICES) == {"auto", *ORGANISATIONS}
+    assert ORGANISATION_NAMES == ("auto", *ORGANISATIONS)
+    assert PARADIGM_NAMES == tuple(PARADIGMS)
 
 
 def test_ugna_organisation_draws_views_in_the_nearest_other_session():
@@ -118,10 +120,10 @@ class PlantedUncertainty:
 
 
 def ugna_context(tiny_world, tmp_path, selection):
-    from ugna.paradigms import Synthesis, Ugna
-    from ugna.views import RunStore, SyntheticViews
-    from ugna.vpr.config import resolve_config
-    from ugna.vpr.train import make_context
+    from ugna.synthesis.paradigms import Synthesis, Ugna
+    from ugna.synthesis.views import RunStore, SyntheticViews
+    from ugna.run.config import resolve_config
+    from ugna.run.loop import make_context
     from ugna.data.store import FrameStore
 
     cfg = resolve_config("mixvpr", "tiny", overrides={
@@ -161,7 +163,7 @@ def test_ugna_renders_exactly_the_top_k_planted_uncertainties_in_order(tiny_worl
 
 
 def test_random_selection_differs_from_the_top_k():
-    from ugna.paradigms import select_candidates
+    from ugna.synthesis.paradigms import select_candidates
 
     u = np.array([0.1, 0.9, 0.3, 0.8, 0.2, 0.7, 0.05])
     assert select_candidates(u, 3, np.random.default_rng(0), 7).tolist() == [1, 3, 5]
@@ -178,8 +180,8 @@ def _metrics(run_dir: Path) -> list[dict]:
 @pytest.fixture(scope="module")
 def oracle_runs(tiny_world, tmp_path_factory):
     """3-epoch runs of the ugna paradigm with the oracle: ugna and ugna-literal organisations."""
-    from ugna.train import train
-    from ugna.vpr.config import resolve_config
+    from ugna.run.pipeline import train
+    from ugna.run.config import resolve_config
 
     root = tmp_path_factory.mktemp("organisation-runs")
     out = {}

@@ -11,13 +11,14 @@ import numpy as np
 import pytest
 from _killing import run_until_marker_then_kill
 
-from ugna.candidates import sample_candidates
+from ugna.synthesis.candidates import sample_candidates
 from ugna.cameras import Camera, intrinsics_matrix, look_at
 from ugna.data.store import FrameStore
-from ugna.paradigms import BASE_PREFIX, PARADIGMS, augment_image, choose_failures
-from ugna.train import resume, train
-from ugna.views import VIEWS_DIR
-from ugna.vpr.config import CandidateConfig, resolve_config
+from ugna.synthesis.paradigms import BASE_PREFIX, PARADIGMS, augment_image, choose_failures
+from ugna.run.pipeline import resume, train
+from ugna.synthesis.views import VIEWS_DIR
+from ugna.run.config import resolve_config
+from ugna.synthesis.config import CandidateConfig
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -144,9 +145,9 @@ def test_views_carry_their_provenance(runs):
 
 
 def test_ugna_organisation_queries_are_real_and_database_synthetic(runs, tiny_world):
-    from ugna.paradigms import create_paradigm
-    from ugna.views import RunStore, SyntheticViews
-    from ugna.vpr.config import load_run_config
+    from ugna.synthesis.paradigms import create_paradigm
+    from ugna.synthesis.views import RunStore, SyntheticViews
+    from ugna.run.config import load_run_config
 
     for name in ("ours", "chen-ours"):
         run = runs[name]
@@ -187,8 +188,8 @@ def test_dataset_store_is_never_written(runs, tiny_world):
 STALL = textwrap.dedent("""
     import sys, time
     from pathlib import Path
-    import ugna.paradigms as P
-    from ugna.train import train
+    import ugna.synthesis.paradigms as P
+    from ugna.run.pipeline import train
     sys.path.insert(0, sys.argv[4])
     from test_paradigms import config
 

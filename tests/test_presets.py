@@ -66,3 +66,34 @@ def test_component_presets_map_names_to_overrides(tmp_path, monkeypatch):
     assert load_preset(Cfg, "renderers", "default", component="other").width == 64
     with pytest.raises(UgnaError, match="unknown toy preset 'big'"):
         load_preset(Cfg, "renderers", "big", component="toy")
+
+
+def test_a_non_editable_install_finds_its_presets(tmp_path):
+    """`pip install .` (not editable) ships configs/ as package data: the installed package
+    loads a run preset and an experiment spec from its own folder."""
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[1]
+    src = tmp_path / "src"
+    skip = {".git", ".venv", "build", "runs", ".pytest_cache", "tests", "tools"}
+    shutil.copytree(repo, src, ignore=lambda d, names: [
+        n for n in names if (Path(d) == repo and n in skip) or n == "__pycache__"
+        or n.endswith(".egg-info")])
+    target = tmp_path / "site"
+    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps",
+                    "--no-build-isolation", "--target", str(target), str(src)],
+                   check=True, capture_output=True, timeout=300)
+    shutil.rmtree(src)  # nothing may come from the source tree
+    code = ("import ugna.presets as p, ugna.run.experiment as e; "
+            "print(p.config_dir()); print(p.preset_path('runs', 'quick')); "
+            "print(e.load_spec('claims')['title'])")
+    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
+                         text=True, timeout=120, env={"PYTHONPATH": str(target), "PATH": ""})
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    assert lines[0] == str(target / "ugna" / "configs")
+    assert lines[1] == str(target / "ugna" / "configs" / "runs" / "quick.yaml")
+    assert "claims" in lines[2]

@@ -28,19 +28,11 @@ from ugna.data.imageio import CONVERTED_MODES, SIXTEEN_BIT_GREY, _to_rgb, decode
 from ugna.data.store import FrameStore
 from ugna.errors import DataError, UgnaError
 from ugna.presets import field_range
+from _cli import cli
 
 BASE = np.stack(np.meshgrid(np.arange(8) * 30, np.arange(8) * 20, indexing="ij"), -1)
 BASE = np.concatenate([BASE, np.full((8, 8, 1), 90)], -1).astype(np.uint8)  # [8, 8, 3] RGB
 GREY16 = (np.arange(64, dtype=np.uint32).reshape(8, 8) * 1000 + 137).astype(np.uint16)
-
-
-def cli(argv: list, capsys) -> tuple[int, str]:
-    """(exit code, stderr) of `ugna ARGV` run in this process."""
-    try:
-        rc = main([str(a) for a in argv])
-    except SystemExit as e:  # argparse
-        rc = e.code
-    return rc, capsys.readouterr().err
 
 
 def one_line(err: str, *needles: str) -> str:
@@ -202,19 +194,6 @@ def test_a_broken_nerf_json_is_one_line(nerf_dir, tmp_path, capsys):
     one_line(err, f"{nerf_dir / 'nerf.json'}:1: nerf.json is not valid JSON")
 
 
-@pytest.fixture(scope="module")
-def finished_run(tiny_world, tmp_path_factory) -> Path:
-    from ugna.paradigms import Regular
-    from ugna.vpr.config import resolve_config
-    from ugna.vpr.train import start_run
-
-    out = tmp_path_factory.mktemp("reliability") / "run"
-    cfg = resolve_config("mixvpr", "tiny", overrides={"data": str(tiny_world), "paradigm": "regular",
-                                                      "train": {"epochs": 1}})
-    start_run(cfg, out, Regular(), progress=False)
-    return out
-
-
 def copy_run(run: Path, tmp_path: Path) -> Path:
     return Path(shutil.copytree(run, tmp_path / "run"))
 
@@ -243,7 +222,7 @@ def test_a_truncated_checkpoint_and_a_broken_config_are_one_line(finished_run, t
 
 def test_damaged_ue_files_are_one_line(finished_run, tmp_path):
     from ugna.ue.train import INFO, WEIGHTS, load_ue
-    from ugna.vpr.config import load_run_config
+    from ugna.run.config import load_run_config
     from ugna.vpr.model import build_model
 
     vpr = build_model(load_run_config(finished_run).model, load_weights=False)
@@ -363,7 +342,7 @@ def test_a_bad_train_option_is_refused_before_anything_is_made(option, extra, ne
 
 
 def test_numeric_train_options_show_their_range_in_help():
-    from ugna.vpr.config import RunConfig
+    from ugna.run.config import RunConfig
 
     numeric = [a for a in _train_parser()._actions if a.type in (int, float)]
     assert {a.dest for a in numeric} == {"M", "K", "failures", "ue_epoch", "epochs", "seed", "lr",

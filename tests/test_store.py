@@ -1,5 +1,4 @@
 """Frame store: add/query, provenance, path safety, and crash safety under a kill mid-write."""
-import os
 import signal
 import sqlite3
 import subprocess

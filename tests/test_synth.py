@@ -17,7 +17,7 @@ from ugna.errors import UgnaError
 if importlib.util.find_spec("pyrender") is None:  # never import it here: it would bind GLX
     pytest.skip("pyrender is not installed", allow_module_level=True)
 
-from ugna.data.synth import generate_world, load_world, load_world_config, viewpoint_kind  # noqa: E402
+from ugna.data.synth import generate_world, load_world_config, viewpoint_kind  # noqa: E402
 from ugna.data.synth.generate import check_positives, default_world, plan_world  # noqa: E402
 from ugna.data.synth.trajectories import stations  # noqa: E402
 from ugna.gl import gl_available  # noqa: E402
@@ -26,25 +26,21 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("world") / "tiny"
+def tiny(tiny_world) -> Path:
     ok, why = gl_available("egl")
     if not ok:
         pytest.skip(f"EGL off-screen rendering unavailable: {why}")
-    generate_world(out, "tiny", seed=0, progress=False).close()
-    return out
+    return tiny_world
 
 
 @pytest.fixture(scope="module")
-def store(tiny):
-    with FrameStore.open(tiny) as s:
-        yield s
+def store(tiny, tiny_store):
+    return tiny_store
 
 
 @pytest.fixture(scope="module")
-def world(tiny):
-    with load_world(tiny) as w:
-        yield w
+def world(tiny, tiny_scene):
+    return tiny_scene
 
 
 @pytest.fixture(scope="module")

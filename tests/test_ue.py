@@ -17,7 +17,7 @@ from ugna.ue.geometry import (feature_intrinsics, pose_feature_dim, pose_feature
 from ugna.ue.loss import logistic_normal_nll, logit, to_unit_interval, uncertainty_scalar
 from ugna.ue.network import UENetwork, pool_references
 from ugna.ue.references import ReferenceBank, nearest_references, pose_distance
-from ugna.vpr.config import resolve_config
+from ugna.run.config import resolve_config
 from ugna.vpr.data import ImageCache
 from ugna.vpr.model import build_model
 

@@ -5,7 +5,8 @@ import torch.nn.functional as F
 
 from ugna.errors import UgnaError
 from ugna.vpr.aggregators import CricaVPR, EigenPlaces, MixVPR, region_bounds, region_tokens
-from ugna.vpr.config import NETWORKS, resolve_config
+from ugna.vpr.config import NETWORKS
+from ugna.run.config import resolve_config
 from ugna.vpr.model import build_model
 
 

@@ -11,9 +11,9 @@ from _killing import run_until_marker_then_kill
 
 from ugna.cli import main
 from ugna.errors import UgnaError
-from ugna.paradigms import Regular, create_paradigm
-from ugna.vpr.config import load_run_config, resolve_config
-from ugna.vpr.train import EarlyStopping, resume_run, start_run
+from ugna.synthesis.paradigms import Regular, create_paradigm
+from ugna.run.config import load_run_config, resolve_config
+from ugna.run.loop import EarlyStopping, resume_run, start_run
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -71,9 +71,9 @@ def test_same_seed_same_metrics(reference_run, tiny_world, tmp_path):
 STALL = textwrap.dedent("""
     import sys, time
     from pathlib import Path
-    from ugna.paradigms import Regular
-    from ugna.vpr.config import resolve_config
-    from ugna.vpr.train import start_run
+    from ugna.synthesis.paradigms import Regular
+    from ugna.run.config import resolve_config
+    from ugna.run.loop import start_run
 
     class StallInEpoch2(Regular):
         def after_batch(self, ctx, epoch, step):

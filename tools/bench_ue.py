@@ -41,7 +41,7 @@ from ugna.cameras import rotation_xyz_deg  # noqa: E402
 from ugna.data.store import FrameStore  # noqa: E402
 from ugna.ue import resolve_ue_config  # noqa: E402
 from ugna.ue.train import train_ue  # noqa: E402
-from ugna.vpr.config import resolve_config  # noqa: E402
+from ugna.run.config import resolve_config  # noqa: E402
 from ugna.vpr.data import ImageCache  # noqa: E402
 from ugna.vpr.model import build_model  # noqa: E402
 

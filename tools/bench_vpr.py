@@ -3,7 +3,7 @@
 
 For each network (mixvpr, eigenplaces, cricavpr), network preset (tiny, default, paper) and
 square input size (128, 224 px): a training step is forward + triplet margin loss + backward +
-Adam step on a batch of random images (as `ugna.vpr.train` does it, one image per row); an
+Adam step on a batch of random images (as `ugna.run.loop` does it, one image per row); an
 inference step is a forward pass in eval mode under ``torch.inference_mode``. Reported: the
 median over `--steps` timed steps after one warm-up step, divided by the batch size.
 Not a test: numbers depend on the machine and on what else runs on it (measure ratios in one
@@ -26,7 +26,8 @@ from dataclasses import replace  # noqa: E402
 import torch  # noqa: E402
 import torch.nn.functional as F  # noqa: E402
 
-from ugna.vpr.config import NETWORKS, resolve_config  # noqa: E402
+from ugna.vpr.config import NETWORKS
+from ugna.run.config import resolve_config  # noqa: E402
 from ugna.vpr.model import build_model  # noqa: E402
 
 

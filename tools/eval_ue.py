@@ -36,7 +36,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.stats import spearmanr  # noqa: E402
 
-from ugna.candidates import sample_candidates  # noqa: E402
+from ugna.synthesis.candidates import sample_candidates  # noqa: E402
 from ugna.cli import parse_overrides  # noqa: E402
 from ugna.data.store import FrameStore  # noqa: E402
 from ugna.ue import resolve_ue_config, train_ue  # noqa: E402
@@ -44,7 +44,7 @@ from ugna.ue.loss import logit, to_unit_interval  # noqa: E402
 from ugna.ue.references import camera_arrays  # noqa: E402
 from ugna.ue.train import vpr_labels  # noqa: E402
 from ugna.vpr.checkpoint import checkpoint_path, load_checkpoint  # noqa: E402
-from ugna.vpr.config import load_run_config  # noqa: E402
+from ugna.run.config import load_run_config  # noqa: E402
 from ugna.vpr.data import ImageCache  # noqa: E402
 from ugna.vpr.model import build_model  # noqa: E402
 

@@ -1,6 +1,33 @@
 """ugna: uncertainty-guided view synthesis for visual place recognition.
 
-Owns the backend-agnostic core (cameras, data, render interface, VPR, UE, paradigms).
-Importing it stays light: no torch-heavy backend, pyrender or OpenGL is imported here.
+Layers, top to bottom; a module imports only from its own layer or the layers below it
+(``tests/test_layers.py`` checks every import of every module, lazy ones included):
+
+=================  ===============================================================================
+``cli``            parses, builds configs, calls one library function; every list of names it
+                   offers comes from the code that defines them (the configs' ``Literal`` types)
+``run/``           one training run and grids of them: `run.config.RunConfig` (composition of the
+                   configs below, presets, the saved ``config.yaml``), `run.loop` (run directory,
+                   its lock, the epoch loop, early stopping, checkpoints, exact resume, the
+                   default world), `run.pipeline` (``ugna train``: renderer, paradigm, report),
+                   `run.evaluate` (``ugna eval``), `run.experiment` (``ugna experiment``)
+``synthesis/``     what is synthesised and how it is organised: `synthesis.config`, the data
+                   organisations (`synthesis.organisation`), the paradigms (`synthesis.paradigms`),
+                   candidate poses (`synthesis.candidates`), the run's view store
+                   (`synthesis.views`)
+``ue/``            the uncertainty network, its self-supervised training, candidate scoring
+``vpr/``           networks, mining, one epoch, recall evaluation, the seam a paradigm plugs into
+                   (`vpr.hooks`); knows no run, paradigm, UE or renderer
+``render``,        the renderer interface and registry (`render`), ``ugna psnr`` (`render_eval`),
+``render_eval``,   tables and figures (`report/`, formatting only); backends live in the
+``report/``        top-level ``backends`` package and import only `render`, `cameras`, `data`
+                   and the helpers below
+``data/``          frames, the crash-safe frame store, locks, importers, the embedded world
+``metrics``,       PSNR / SSIM / Recall@N (`metrics`); config presets and validation
+``presets``,       (`presets`, presets in ``ugna/configs/``); camera conventions (`cameras`);
+``cameras``, …     off-screen GL (`gl`); `errors`
+=================  ===============================================================================
+
+Importing ``ugna`` stays light: no torch-heavy backend, pyrender or OpenGL is imported here.
 """
 __version__ = "0.1.0"

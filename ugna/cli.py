@@ -120,7 +120,7 @@ def _cmd_renderers(args: argparse.Namespace) -> None:
 
 def _cmd_fit(args: argparse.Namespace) -> None:
     from ugna.data.store import FrameStore
-    from ugna.render_eval import fit_or_load
+    from ugna.render import fit_or_load
 
     with FrameStore.open(args.data) as store:
         _, seconds = fit_or_load(args.renderer, store, Path(args.out), args.preset, refit=True,
@@ -221,7 +221,7 @@ def _field_help(key: str) -> str:
     import dataclasses
 
     from ugna.presets import field_docs, field_range
-    from ugna.vpr.config import RunConfig
+    from ugna.run.config import RunConfig
 
     obj, cls = RunConfig(), RunConfig
     *parents, name = key.split(".")
@@ -260,8 +260,8 @@ def _train_overrides(args: argparse.Namespace) -> dict:
 
 
 def _cmd_train(args: argparse.Namespace) -> None:
-    from ugna.train import check_resume_args, resume, train
-    from ugna.vpr.config import RunConfig, resolve_config
+    from ugna.run.pipeline import check_resume_args, resume, train
+    from ugna.run.config import RunConfig, resolve_config
     from ugna.vpr.evaluate import format_recall
 
     if args.resume:
@@ -282,7 +282,8 @@ def _cmd_train(args: argparse.Namespace) -> None:
 
 
 def _cmd_eval(args: argparse.Namespace) -> None:
-    from ugna.vpr.evaluate import evaluate_run, format_recall
+    from ugna.run.evaluate import evaluate_run
+    from ugna.vpr.evaluate import format_recall
 
     result = evaluate_run(args.run_dir, split=args.split, checkpoint=args.checkpoint,
                           data=args.data, progress=not args.quiet)
@@ -297,24 +298,25 @@ def _add_vpr_commands(sub: argparse._SubParsersAction) -> None:
                                    "directory: config.yaml, metrics.jsonl/.csv, checkpoints/, "
                                    "eval-test.json and recall-test.png. Resolution order: "
                                    "dataclass defaults < --size < --preset < options.")
-    from ugna.vpr.config import ORGANISATIONS
+    from ugna.synthesis.config import ORGANISATION_NAMES, PARADIGM_NAMES, SELECTIONS
+    from ugna.vpr.config import NETWORKS, STAGES, TRUNKS
 
     h = _field_help
-    p.add_argument("--paradigm", choices=("regular", "yu", "zhou", "chen", "feldmann", "ugna"),
+    p.add_argument("--paradigm", choices=PARADIGM_NAMES,
                    help=h("paradigm"))
     p.add_argument("--renderer", help=h("synthesis.renderer"))
     p.add_argument("--renderer-preset", help=h("synthesis.renderer_preset"))
     p.add_argument("--renderer-dir", metavar="DIR", help=h("synthesis.renderer_dir"))
-    p.add_argument("--organisation", choices=ORGANISATIONS,
+    p.add_argument("--organisation", choices=ORGANISATION_NAMES,
                    help=h("synthesis.organisation"))
     p.add_argument("--M", type=int, help=h("synthesis.M"))
     p.add_argument("--K", type=int, help=h("synthesis.K"))
     p.add_argument("--failures", type=int, help=h("synthesis.failures"))
-    p.add_argument("--selection", choices=("ue", "random"), help=h("synthesis.selection"))
+    p.add_argument("--selection", choices=SELECTIONS, help=h("synthesis.selection"))
     p.add_argument("--retain", action=argparse.BooleanOptionalAction, default=None,
                    help=h("synthesis.retain"))
     p.add_argument("--ue-epoch", type=int, help=h("synthesis.ue_epoch"))
-    p.add_argument("--backbone", choices=("mixvpr", "eigenplaces", "cricavpr"),
+    p.add_argument("--backbone", choices=NETWORKS,
                    help=h("model.network"))
     p.add_argument("--data", help="dataset directory (frame store); default: the embedded world "
                    "(generated and cached on first use)")
@@ -330,9 +332,9 @@ def _add_vpr_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--batch-queries", type=int, help=h("train.batch_queries"))
     p.add_argument("--image-size", type=int, nargs=2, metavar=("H", "W"),
                    help=h("model.image_size"))
-    p.add_argument("--trunk", choices=("resnet18", "resnet50", "small"), help=h("model.trunk.arch"))
+    p.add_argument("--trunk", choices=TRUNKS, help=h("model.trunk.arch"))
     p.add_argument("--weights", metavar="PATH", help=h("model.trunk.weights"))
-    p.add_argument("--train-from", choices=("stem", "layer1", "layer2", "layer3", "layer4"),
+    p.add_argument("--train-from", choices=STAGES,
                    help=h("model.trunk.train_from"))
     p.add_argument("--threads", type=int, help=h("train.num_threads"))
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
@@ -361,10 +363,10 @@ def _cmd_ue_train(args: argparse.Namespace) -> None:
     from ugna.data.store import FrameStore
     from ugna.ue import resolve_ue_config, train_ue
     from ugna.vpr.checkpoint import checkpoint_path, load_checkpoint
-    from ugna.vpr.config import load_run_config
+    from ugna.run.config import load_run_config
     from ugna.vpr.data import ImageCache
     from ugna.vpr.model import build_model
-    from ugna.vpr.train import set_determinism
+    from ugna.run.loop import set_determinism
 
     run = Path(args.run)
     cfg = load_run_config(run)
@@ -404,7 +406,7 @@ def _add_ue_commands(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_experiment(args: argparse.Namespace) -> None:
-    from ugna.experiment import run_experiment
+    from ugna.run.experiment import run_experiment
 
     run_experiment(args.spec, args.out, seeds=args.seeds, only=args.only, data=args.data,
                    renderer=args.renderer, progress=not args.quiet)

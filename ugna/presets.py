@@ -1,6 +1,6 @@
 """Config presets: where the YAML files live, how they override config dataclasses.
 
-Owns: `config_dir` (``$UGNA_CONFIG_DIR`` else ``<repo>/configs``), `preset_path` / `list_presets`
+Owns: `config_dir` (``$UGNA_CONFIG_DIR`` else ``ugna/configs``, shipped as package data), `preset_path` / `list_presets`
 for one kind of preset (``world``, ``renderers``, ``backbones``...), strict YAML loading, the
 conversion between config dataclasses and plain data (`build_config`, `config_to_plain`,
 `field_docs`), and the `Range` of each numeric field a config class declares (checked by
@@ -30,9 +30,10 @@ T = TypeVar("T")
 
 
 def config_dir() -> Path:
-    """The presets folder: ``$UGNA_CONFIG_DIR`` if set, else ``configs/`` beside the package."""
+    """The presets folder: ``$UGNA_CONFIG_DIR`` if set, else the package's own ``configs/``
+    (package data, so a non-editable install finds it too)."""
     env = os.environ.get(CONFIG_ENV)
-    path = Path(env) if env else Path(__file__).resolve().parents[1] / "configs"
+    path = Path(env) if env else Path(__file__).resolve().parent / "configs"
     if not path.is_dir():
         raise UgnaError(f"config folder {path} does not exist; set {CONFIG_ENV} to the folder "
                         "that holds the YAML presets")
@@ -89,12 +90,20 @@ def load_preset(cls: type[T], kind: str, name: str = "default", component: str |
         path = preset_path(kind, name)
         data, source = load_yaml(path), str(path)
     else:
-        data, source = _component_preset(kind, component, name)
+        data, source = component_preset(kind, component, name)
     cfg = build_config(cls, data, source=source)
     return apply_overrides(cfg, overrides or {}, "overrides")
 
 
-def _component_preset(kind: str, component: str, name: str) -> tuple[dict, str]:
+def component_presets(kind: str, component: str) -> list[str]:
+    """Preset names in ``config_dir()/kind/<component>.yaml`` (``default`` always)."""
+    path = config_dir() / kind / f"{component}.yaml"
+    return sorted({"default", *(load_yaml(path) if path.is_file() else {})})
+
+
+def component_preset(kind: str, component: str, name: str) -> tuple[dict, str]:
+    """(overrides, source) of preset `name` in ``config_dir()/kind/<component>.yaml``; a
+    missing file or ``default`` entry is no override; another unknown name lists the known."""
     path = config_dir() / kind / f"{component}.yaml"
     presets = load_yaml(path) if path.is_file() else {}
     if name not in presets:
@@ -106,6 +115,13 @@ def _component_preset(kind: str, component: str, name: str) -> tuple[dict, str]:
     if not isinstance(data, dict):
         raise UgnaError(f"{path}: preset {name!r} must be a mapping of config keys")
     return data, f"{path} [{name}]"
+
+
+def require(ok: bool, message: str, family: str = "config") -> None:
+    """The one validation helper of every config family's ``validate()``: refuse with
+    ``<family>: <message>`` (an `UgnaError`, one line) unless `ok`."""
+    if not ok:
+        raise UgnaError(f"{family}: {message}")
 
 
 @dataclass(frozen=True)
@@ -227,8 +243,6 @@ def config_to_plain(cfg: Any) -> Any:
         return {k: config_to_plain(v) for k, v in cfg.items()}
     return cfg
 
-
-config_to_dict = config_to_plain
 
 
 def field_docs(cls: type) -> dict[str, str]:

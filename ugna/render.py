@@ -159,12 +159,12 @@ def save_fitted(renderer: Renderer, path: Path, info: dict) -> None:
     import json
 
     from ugna.data.imageio import atomic_write_bytes
-    from ugna.presets import config_to_dict
+    from ugna.presets import config_to_plain
 
     path = Path(path)
     path.mkdir(parents=True, exist_ok=True)
     renderer.save(path)
-    doc = {"renderer": renderer.spec.name, "config": config_to_dict(renderer.config), **info}
+    doc = {"renderer": renderer.spec.name, "config": config_to_plain(renderer.config), **info}
     atomic_write_bytes(path / RENDERER_INFO, json.dumps(doc, indent=2).encode())
 
 
@@ -198,3 +198,32 @@ def load_fitted(path: Path) -> Renderer:
     except Exception as e:  # a backend's own KeyError/RuntimeError on a damaged file
         raise UgnaError(f"{path}: the fitted {info['renderer']} renderer is damaged "
                         f"({type(e).__name__} loading it); refit it with `ugna fit`") from None
+
+
+def fit_or_load(name: str, store, out: Path, preset: str, refit: bool = False,
+                progress: bool = True, overrides: dict | None = None) -> tuple[Renderer, float]:
+    """(renderer, fit seconds): `name` fitted on the real train frames of `store` (a frame
+    store) and saved into `out`, unless a matching fit is there (same data, preset and config
+    `overrides`), which is loaded. Fitting holds `out`'s lock: a second process fitting into
+    it is refused at once, naming the first one's PID."""
+    import time
+
+    from ugna.data.locking import hold
+
+    info = fitted_info(out)
+    overrides = dict(overrides or {})
+    same = (info and info.get("data") == str(store.root.resolve())
+            and info.get("preset") == preset and info.get("overrides", {}) == overrides)
+    if same and not refit:
+        return load_fitted(out), float(info.get("fit_seconds", float("nan")))
+    renderer = create_renderer(name, renderer_config(name, preset, overrides))
+    train = store.frames(split="train", synthetic=False)
+    with hold(out, "renderer directory", create=True):
+        t0 = time.perf_counter()
+        report = renderer.fit(train, store, out, progress=progress)
+        seconds = time.perf_counter() - t0
+        save_fitted(renderer, out, {"data": str(store.root.resolve()), "preset": preset,
+                                    "overrides": overrides,
+                                    "fit_seconds": seconds, "fit_frames": report.frames,
+                                    "details": report.details})
+    return renderer, seconds

@@ -22,12 +22,10 @@ import numpy as np
 from tqdm import tqdm
 
 from ugna.data.imageio import atomic_write_bytes
-from ugna.data.locking import hold
 from ugna.data.store import FrameStore
 from ugna.errors import UgnaError
 from ugna.metrics import psnr, ssim
-from ugna.render import (Appearance, Renderer, create_renderer, fitted_info, get_renderer,
-                         load_fitted, renderer_config, save_fitted)
+from ugna.render import Appearance, Renderer, fit_or_load, get_renderer, load_fitted
 
 
 @dataclass
@@ -50,30 +48,6 @@ def heldout_frames(store: FrameStore, split: str, max_frames: int) -> list:
         idx = np.linspace(0, len(frames) - 1, max_frames).round().astype(int)
         frames = [frames[i] for i in idx]
     return frames
-
-
-def fit_or_load(name: str, store: FrameStore, out: Path, preset: str, refit: bool,
-                progress: bool = True, overrides: dict | None = None) -> tuple[Renderer, float]:
-    """Fit `name` on the real train frames (saving into `out`) unless a matching fit is there
-    (same data, preset and config `overrides`). Fitting holds `out`'s lock: a second process
-    fitting into it is refused at once, naming the first one's PID."""
-    info = fitted_info(out)
-    overrides = dict(overrides or {})
-    same = (info and info.get("data") == str(store.root.resolve())
-            and info.get("preset") == preset and info.get("overrides", {}) == overrides)
-    if same and not refit:
-        return load_fitted(out), float(info.get("fit_seconds", float("nan")))
-    renderer = create_renderer(name, renderer_config(name, preset, overrides))
-    train = store.frames(split="train", synthetic=False)
-    with hold(out, "renderer directory", create=True):
-        t0 = time.perf_counter()
-        report = renderer.fit(train, store, out, progress=progress)
-        seconds = time.perf_counter() - t0
-        save_fitted(renderer, out, {"data": str(store.root.resolve()), "preset": preset,
-                                    "overrides": overrides,
-                                    "fit_seconds": seconds, "fit_frames": report.frames,
-                                    "details": report.details})
-    return renderer, seconds
 
 
 def render_frames(renderer: Renderer, store: FrameStore, frames: list, progress: bool = True,

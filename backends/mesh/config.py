@@ -7,7 +7,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-from ugna.errors import UgnaError
+from ugna.presets import require
 
 DepthMethod = Literal["sweep", "sgbm"]
 Fusion = Literal["tsdf", "poisson"]
@@ -80,9 +80,8 @@ class ReconstructionConfig:
     background: Background = "mean"
     """Colour where nothing was reconstructed: black or the mean training-image colour."""
     inpaint_empty: bool = True
-    """Inpaint pixels where nothing was drawn (OpenCV Telea) instead of showing the background.
-    Chosen on the default world's val split (24 frames, default fits): points +1.03 dB (14.94 ->
-    15.97), mesh +0.23 (15.09 -> 15.32); it costs 10-20 ms per frame."""
+    """Inpaint pixels where nothing was drawn (OpenCV Telea) instead of showing the background
+    (chosen on the default world's val split: RESULTS.md)."""
 
     def __post_init__(self) -> None:
         checks = [
@@ -100,8 +99,7 @@ class ReconstructionConfig:
              "dense_max_size and sparse_max_size must be at least 16 pixels"),
         ]
         for ok, message in checks:
-            if not ok:
-                raise UgnaError(f"{type(self).__name__}: {message}")
+            require(ok, message, type(self).__name__)
 
 
 @dataclass(frozen=True)
@@ -117,6 +115,6 @@ class PointsConfig(ReconstructionConfig):
     """The `points` backend: the fused coloured point cloud, drawn as square splats."""
 
     point_size: float = 2.0
-    """Splat side in pixels at the fused images' resolution (scaled with the output size). With
-    the gaps inpainted, 2 beat 3 by 0.12 dB on the default world's val split (1.5: +0.15)."""
+    """Splat side in pixels at the fused images' resolution (scaled with the output size;
+    chosen on the default world's val split: RESULTS.md)."""
 

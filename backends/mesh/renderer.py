@@ -157,7 +157,7 @@ class _Reconstructed(Renderer):
         """mesh.ply, points.ply, the COLMAP sparse model and reconstruction.json into `path`."""
         from backends.mesh.plyio import write_mesh_ply, write_points_ply
         from ugna.data.imageio import atomic_write_bytes
-        from ugna.presets import config_to_dict
+        from ugna.presets import config_to_plain
 
         if self.dense is None:
             raise UgnaError(f"{self.spec.name}: nothing to save (fit or load first)")
@@ -171,7 +171,7 @@ class _Reconstructed(Renderer):
             shutil.rmtree(dst, ignore_errors=True)
             shutil.copytree(src, dst)
         doc = {"schema_version": SCHEMA_VERSION, "renderer": self.spec.name,
-               "config": config_to_dict(self.config), "info": self.info}
+               "config": config_to_plain(self.config), "info": self.info}
         atomic_write_bytes(path / STATE_FILE, json.dumps(doc, indent=2).encode())
 
     @classmethod

@@ -35,11 +35,6 @@ def resize_view(camera: Camera, rgb: np.ndarray, max_size: int) -> View:
     return View(camera.scaled(w, h), small)
 
 
-def load_views(frames, store, max_size: int) -> list[View]:
-    """The frames' images from `store`, resized to `max_size` with matching intrinsics."""
-    return [resize_view(f.camera, store.image(f), max_size) for f in frames]
-
-
 def visible_depths(camera: Camera, points: np.ndarray) -> np.ndarray:
     """Camera z of the sparse `points` [N, 3] that project inside the image, [M]."""
     return camera.project(points[in_view(camera, points)])[1]

@@ -7,10 +7,12 @@ No torch here: the class is read by ``ugna renderers`` without loading the backe
 """
 from __future__ import annotations
 
+from functools import partial
+
 from dataclasses import dataclass
 from typing import Literal
 
-from ugna.errors import UgnaError
+from ugna.presets import require
 
 Spacing = Literal["auto", "linear", "disparity"]
 DensityActivation = Literal["softplus", "relu"]
@@ -80,11 +82,8 @@ class NerfConfig:
     seed: int = 0
     """Seed of the run's torch generator (initialisation, ray batches, stratification)."""
     threads: int = 2
-    """Torch CPU threads while fitting (fixed, for reproducible numbers on one machine). A/B in
-    one process (NeRF-H default, a world scene, best of 2 x 20 steps): 1 thread 2,300 rays/s,
-    2 threads 2,967, 2 threads with 1024-ray passes 3,250 (1.4x). Beside other multi-threaded
-    work the cores are oversubscribed (a tiny fit in the test suite then timed out), so the
-    ``tiny`` preset used by the tests keeps 1."""
+    """Torch CPU threads while fitting (fixed, for reproducible numbers on one machine; the
+    ``tiny`` preset of the tests keeps 1 so that the suite does not oversubscribe the cores)."""
     render_threads: int = 0
     """Torch CPU threads while rendering; 0 = the caller's current torch thread count (in
     `ugna train`: the run's ``train.num_threads``). Renders are reproducible for a fixed count."""
@@ -127,6 +126,4 @@ class NerfConfig:
         check(self.chunk_rays >= 1, "chunk_rays must be >= 1")
 
 
-def check(ok: bool, message: str) -> None:
-    if not ok:
-        raise UgnaError(f"NeRF config: {message}")
+check = partial(require, family="NeRF config")

@@ -7,7 +7,7 @@ hand. The lock file holds the holder's PID (for the refusal message only); a cle
 removes it, and an acquirer checks after locking that the path still names the file it locked,
 so a release racing with another acquire never gives two holders.
 
-Within one process the lock is re-entrant: a run directory locked by `ugna.train.train` and
+Within one process the lock is re-entrant: a run directory locked by `ugna.run.pipeline.train` and
 again by the loop it calls is one hold (`DirLock.first` tells the outermost). Used by run and
 experiment directories, fitted renderer and UE directories, and frame stores being written.
 Does not own: what a directory holds.

@@ -21,7 +21,6 @@ at once, naming the holder's PID. The lock is released on `close` (or by the OS 
 from __future__ import annotations
 
 import json
-import os
 import sqlite3
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager

@@ -7,7 +7,7 @@ of the VPR trunk, MLP_feat, pooling over references, MLP_out), the logistic-norm
 uncertainty scalar (``loss``), training with checkpoints / resume / caching (``train``:
 `train_ue`, `load_ue`) and scoring (``model``: `UncertaintyModel.score`).
 Does not own: the VPR network (`ugna.vpr`, used frozen), candidate pose sampling and top-K
-selection (`ugna.paradigms`), rendering.
+selection (`ugna.synthesis.paradigms`), rendering.
 
 Importing this package imports nothing heavy; `train_ue`, `load_ue` and `UncertaintyModel` load
 torch on first use.

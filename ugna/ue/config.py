@@ -7,12 +7,14 @@ smoke runs); overrides (e.g. from the command line). See `resolve_ue_config`.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from functools import partial
+from typing import Literal, get_args
 
-from ugna.errors import UgnaError
-from ugna.presets import apply_overrides, config_dir, load_yaml, preset_path
+from ugna.presets import load_preset, require
 
-UNCERTAINTY_METHODS = ("delta", "mc")
+UncertaintyMethod = Literal["delta", "mc"]
+UNCERTAINTY_METHODS: tuple[str, ...] = get_args(UncertaintyMethod)
+_check = partial(require, family="UE config")
 
 
 @dataclass(frozen=True)
@@ -85,7 +87,7 @@ class UEConfig:
     depend on it; keep it equal to the VPR run's eval_batch)."""
 
     # -- scoring ----------------------------------------------------------------------------
-    uncertainty: Literal["delta", "mc"] = "delta"
+    uncertainty: UncertaintyMethod = "delta"
     """Candidate uncertainty scalar: mean over the D dims of std(sigmoid(X)), X ~ N(mu, s2),
     by the delta method (sigmoid'(mu) s; deterministic) or by `mc_samples` Monte-Carlo draws."""
     mc_samples: int = 100
@@ -124,22 +126,6 @@ class UEConfig:
         _check(self.threads >= 1, "threads must be >= 1")
 
 
-def _check(ok: bool, message: str) -> None:
-    if not ok:
-        raise UgnaError(f"UE config: {message}")
-
-
-def ue_presets() -> list[str]:
-    """Preset names in ``configs/ue/`` (``default`` always exists)."""
-    folder = config_dir() / "ue"
-    return sorted({"default", *(p.stem for p in folder.glob("*.yaml"))} if folder.is_dir()
-                  else {"default"})
-
-
 def resolve_ue_config(size: str = "default", overrides: dict | None = None) -> UEConfig:
     """UEConfig with preset `size` (``configs/ue/<size>.yaml``, or a YAML path), then `overrides`."""
-    cfg = UEConfig()
-    if size != "default" or (config_dir() / "ue" / "default.yaml").is_file():
-        path = preset_path("ue", size)
-        cfg = apply_overrides(cfg, load_yaml(path), str(path))
-    return apply_overrides(cfg, overrides or {}, "overrides")
+    return load_preset(UEConfig, "ue", size, overrides=overrides)

@@ -166,30 +166,3 @@ def write_result(result: dict, run_dir: Path) -> tuple[Path, Path]:
     json_path = Path(run_dir) / f"eval-{split}.json"
     atomic_write_bytes(json_path, (json.dumps(result, indent=2) + "\n").encode())
     return json_path, plot_recall(result, Path(run_dir) / f"recall-{split}.png")
-
-
-def evaluate_run(run_dir: str | Path, split: str = "test", checkpoint: str = "best",
-                 data: str | None = None, progress: bool = False) -> dict:
-    """Evaluate a run's `checkpoint` (best | last) on `split`; writes its JSON and PNG.
-
-    `data` replaces the dataset path saved in the run (e.g. a moved or imported store).
-    """
-    from ugna.vpr.checkpoint import checkpoint_path, load_checkpoint
-    from ugna.vpr.config import load_run_config
-    from ugna.vpr.model import build_model
-    from ugna.vpr.train import run_summary, set_determinism
-
-    run_dir = Path(run_dir)
-    cfg = load_run_config(run_dir)
-    ckpt = load_checkpoint(checkpoint_path(run_dir, checkpoint))
-    set_determinism(cfg.seed, cfg.train.num_threads)
-    model = build_model(cfg.model, load_weights=False)
-    model.load_state_dict(ckpt["model"])
-    history = []
-    if checkpoint_path(run_dir, "last").is_file():
-        history = load_checkpoint(checkpoint_path(run_dir, "last"))["history"]
-    with FrameStore.open(data or cfg.data) as store:
-        result = evaluate_split(model, store, split, cfg.train.eval_batch, progress=progress)
-    result.update(run_summary(cfg, history, int(ckpt["epoch"]), checkpoint))
-    write_result(result, run_dir)
-    return result

@@ -1,6 +1,6 @@
 """The seam between the VPR epoch loop and a training paradigm.
 
-A paradigm (`ugna.paradigms`) is an `EpochHooks` strategy object: the loop (`ugna.vpr.train`)
+A paradigm (`ugna.synthesis.paradigms`) is an `EpochHooks` strategy object: the loop (`ugna.run.loop`)
 asks it for each epoch's `TrainingSets` and calls it before training, after every optimiser
 step and after every epoch, with the `TrainContext` that holds the store, the network, the
 thresholds, the image cache and the run's seeded generators (draw randomness only from these,
@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 import torch
@@ -17,9 +18,18 @@ import torch
 from ugna.data.frame import Frame
 from ugna.data.positives import PairRule, Thresholds
 from ugna.data.store import FrameStore
-from ugna.vpr.config import RunConfig
+from ugna.vpr.config import ModelConfig, TrainConfig
 from ugna.vpr.data import ImageCache
 from ugna.vpr.model import VPRModel
+
+
+class LoopConfig(Protocol):
+    """What the epoch loop reads of a run's configuration (`ugna.run.config.RunConfig` is
+    one; a paradigm reads the rest of it, e.g. ``synthesis`` and ``ue``)."""
+
+    seed: int
+    model: ModelConfig
+    train: TrainConfig
 
 
 @dataclass
@@ -42,7 +52,7 @@ def real_training_sets(store: FrameStore) -> TrainingSets:
 class EpochHooks:
     """What a training paradigm may change in the loop; every method has a no-op default.
 
-    A paradigm (`ugna.paradigms`) subclasses this; the loop calls `before_training` once (not
+    A paradigm (`ugna.synthesis.paradigms`) subclasses this; the loop calls `before_training` once (not
     again on resume), `training_sets` at the start of every epoch, `after_batch` after every
     optimiser step and `after_epoch` after validation. State a paradigm keeps between epochs
     goes through `state_dict` / `load_state_dict` (plain data and tensors) into checkpoints.
@@ -72,7 +82,7 @@ class EpochHooks:
 class TrainContext:
     """Everything the loop and a paradigm's hooks share during one run."""
 
-    cfg: RunConfig
+    cfg: LoopConfig
     run_dir: Path
     store: FrameStore
     model: VPRModel

@@ -7,9 +7,12 @@ defaults). Lengths are metres, angles degrees, yaw measured from the street's fo
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import partial
 
 from ugna.data.frame import ROLES, SPLITS
-from ugna.errors import UgnaError
+from ugna.presets import require
+
+_check = partial(require, family="WorldConfig")
 
 TRAJECTORIES = ("forward", "omni", "aligned", "shifted")
 """forward: drive the forward lane looking ahead (small jitter) - the single-viewpoint capture.
@@ -159,11 +162,6 @@ class WorldConfig:
                f"lane_offset and test_offset_range must keep cameras within {band:.2f} m of the "
                "street axis (road_width / 2 - 2.2 m leaves room for parked cars)")
         _check_sessions(self.sessions)
-
-
-def _check(ok: bool, message: str) -> None:
-    if not ok:
-        raise UgnaError(f"WorldConfig: {message}")
 
 
 def _check_sessions(sessions: tuple[SessionSpec, ...]) -> None:

@@ -1,6 +1,6 @@
 """Data organisation: who is a query and who is the database while training (paper III-D).
 
-Strategy objects, separate from the paradigms (`ugna.paradigms`): a paradigm says which views
+Strategy objects, separate from the paradigms (`ugna.synthesis.paradigms`): a paradigm says which views
 to make and when; an organisation says which frames each epoch matches against which, which
 pairs a query must not be matched with (`ugna.data.positives.PairRule`), and in whose
 appearance a view is rendered.

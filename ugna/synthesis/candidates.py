@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from ugna.cameras import perturb_pose
-from ugna.vpr.config import CandidateConfig
+from ugna.synthesis.config import CandidateConfig
 
 MAX_TRIES = 50
 

@@ -25,8 +25,6 @@ seeded), so an interval that excludes 0 says the rows differ on these test place
 """
 from __future__ import annotations
 
-import csv
-import io
 import json
 import re
 from pathlib import Path
@@ -34,15 +32,24 @@ from pathlib import Path
 import numpy as np
 
 from ugna.errors import UgnaError
-from ugna.presets import load_yaml
+from ugna.presets import load_yaml, preset_path
+from ugna.report.experiment import write_table
 
 SPEC_KEYS = {"network", "size", "preset", "seeds", "base", "rows", "title", "comparisons"}
 BOOTSTRAP = 10_000
 """Bootstrap resamples of the test queries for a paired difference's interval."""
 
 
+def spec_path(spec: str | Path) -> Path:
+    """An experiment spec: a YAML file, or the name of one shipped in ``configs/experiments/``
+    (``ugna experiment claims``)."""
+    if Path(spec).is_file():
+        return Path(spec)
+    return preset_path("experiments", str(spec))
+
+
 def load_spec(path: str | Path) -> dict:
-    path = Path(path)
+    path = spec_path(path)
     spec = load_yaml(path)
     unknown = sorted(set(spec) - SPEC_KEYS)
     if unknown:
@@ -75,7 +82,7 @@ def slug(label: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "-", label).strip("-").lower() or "row"
 
 
-def run_experiment(spec_path: str | Path, out: str | Path, seeds: list[int] | None = None,
+def run_experiment(spec: str | Path, out: str | Path, seeds: list[int] | None = None,
                    only: list[str] | None = None, data: str | None = None,
                    progress: bool = True, renderer: str | None = None) -> list[dict]:
     """Run (or continue) every row x seed of the spec; returns the table rows. `data` and
@@ -83,7 +90,8 @@ def run_experiment(spec_path: str | Path, out: str | Path, seeds: list[int] | No
     checked before anything is made; `out` is locked while the experiment runs (one writer)."""
     from ugna.data.locking import hold
 
-    spec = load_spec(spec_path)
+    path = spec_path(spec)
+    spec = load_spec(path)
     seeds = seeds if seeds is not None else [int(s) for s in spec["seeds"]]
     rows = [r for r in spec["rows"] if not only or r["label"] in only]
     if only and len(rows) != len(only):
@@ -93,12 +101,12 @@ def run_experiment(spec_path: str | Path, out: str | Path, seeds: list[int] | No
         for row in rows:
             row_config(spec, row, seed, data, renderer)
     with hold(Path(out), "experiment directory", create=True):
-        return _run_rows(spec, Path(spec_path), Path(out), seeds, rows, data, progress, renderer)
+        return _run_rows(spec, path, Path(out), seeds, rows, data, progress, renderer)
 
 
 def row_config(spec: dict, row: dict, seed: int, data: str | None, renderer: str | None):
     """The RunConfig of one row x seed (the spec's base, the row's overrides, the options)."""
-    from ugna.vpr.config import resolve_config
+    from ugna.run.config import resolve_config
 
     overrides = {k: v for k, v in row.items() if k != "label"}
     extra = {"seed": seed, **({"data": data} if data else {}),
@@ -107,11 +115,11 @@ def row_config(spec: dict, row: dict, seed: int, data: str | None, renderer: str
                           spec.get("preset", "default"), _merge(_merge(spec["base"], overrides), extra))
 
 
-def _run_rows(spec: dict, spec_path: Path, out: Path, seeds: list[int], rows: list[dict],
+def _run_rows(spec: dict, path: Path, out: Path, seeds: list[int], rows: list[dict],
               data: str | None, progress: bool, renderer: str | None) -> list[dict]:
-    from ugna.train import resume, train
+    from ugna.run.pipeline import resume, train
 
-    title = spec.get("title") or spec_path.stem
+    title = spec.get("title") or path.stem
     for seed in seeds:  # seeds outermost: a stopped experiment has whole seeds of every row
         for row in rows:
             run_dir = out / slug(row["label"]) / f"seed{seed}"
@@ -121,13 +129,25 @@ def _run_rows(spec: dict, spec_path: Path, out: Path, seeds: list[int], rows: li
                 print(f"== {row['label']} seed {seed} -> {run_dir}", flush=True)
             if (run_dir / "config.yaml").is_file():
                 resume(run_dir, progress=progress)
-                write_table(out, collect(out, spec, seeds, rows), title, seeds)
-                continue
-            train(row_config(spec, row, seed, data, renderer), run_dir, progress=progress)
+            else:
+                train(row_config(spec, row, seed, data, renderer), run_dir, progress=progress)
             write_table(out, collect(out, spec, seeds, rows), title, seeds)  # partial so far
     table = collect(out, spec, seeds, rows)
-    write_table(out, table, title, seeds, paired_differences(out, spec, seeds))
+    write_table(out, table, title, seeds, paired_differences(out, spec, seeds),
+                validation_curves(out, rows))
     return table
+
+
+def validation_curves(out: Path, rows: list[dict]) -> dict[str, list[list[tuple[int, float]]]]:
+    """Row label -> per finished or running seed, its (epoch, validation R@1) points."""
+    curves = {}
+    for row in rows:
+        runs = []
+        for path in sorted((out / slug(row["label"])).glob("seed*/metrics.jsonl")):
+            recs = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+            runs.append([(r["epoch"], r["val_recall@1"]) for r in recs if "val_recall@1" in r])
+        curves[row["label"]] = runs
+    return curves
 
 
 def paired_differences(out: Path, spec: dict, seeds: list[int]) -> list[dict]:
@@ -187,102 +207,3 @@ def collect(out: Path, spec: dict, seeds: list[int], rows: list[dict]) -> list[d
             entry["thresholds"] = results[0]["thresholds"]["text"]
         table.append(entry)
     return table
-
-
-def write_table(out: Path, table: list[dict], title: str, seeds: list[int],
-                comparisons: list[dict] | None = None) -> None:
-    from ugna.data.imageio import atomic_write_bytes
-
-    out.mkdir(parents=True, exist_ok=True)
-    groups = [k[: -len(" R@1")] for k in (table[0] if table else {}) if k.endswith(" R@1")]
-    head = ["row", "runs", *[f"{g} R@{n}" for g in groups for n in (1, 5)], "train min"]
-    lines = [f"# {title}", "",
-             f"Test Recall@N (%), mean ± sample std over seeds {', '.join(map(str, seeds))}; "
-             + (table[0].get("thresholds", "") if table else ""), "",
-             "| " + " | ".join(head) + " |", "|" + "|".join("---" for _ in head) + "|"]
-    for e in table:
-        cells = [e["label"], str(e["runs"])]
-        for g in groups:
-            for n in (1, 5):
-                key = f"{g} R@{n}"
-                cells.append(f"{e[key]:.1f} ± {e[key + ' std']:.1f}" if key in e else "")
-        cells.append(f"{e['minutes']:.1f}" if "minutes" in e else "")
-        lines.append("| " + " | ".join(cells) + " |")
-    if comparisons:
-        lines += ["", "Paired differences of test R@1 (all queries, points), 95% bootstrap "
-                  "interval over test queries:", "",
-                  "| a - b | seeds | queries | difference | 95% interval |", "|---|---|---|---|---|"]
-        lines += [f"| {c['a']} - {c['b']} | {', '.join(map(str, c['seeds']))} | {c['queries']} | "
-                  f"{c['difference']:+.1f} | [{c['ci95'][0]:+.1f}, {c['ci95'][1]:+.1f}] |"
-                  for c in comparisons]
-    lines += ["", "![Recall@1](recall.png)", ""]
-    atomic_write_bytes(out / "table.md", "\n".join(lines).encode())
-    atomic_write_bytes(out / "table.json", (json.dumps(table, indent=2) + "\n").encode())
-    if comparisons:
-        atomic_write_bytes(out / "comparisons.json",
-                           (json.dumps(comparisons, indent=2) + "\n").encode())
-    buf = io.StringIO()
-    keys = list(dict.fromkeys(k for e in table for k in e if not k.endswith("values")))
-    w = csv.DictWriter(buf, fieldnames=keys, restval="", extrasaction="ignore")
-    w.writeheader()
-    w.writerows(table)
-    atomic_write_bytes(out / "table.csv", buf.getvalue().encode())
-    _plot(out / "recall.png", table, groups, title)
-    _plot_validation(out, table, title)
-
-
-def _plot_validation(out: Path, table: list[dict], title: str) -> None:
-    """``val-curves.png``: validation Recall@1 per epoch of every run (one colour per row, one
-    line per seed), so a reader sees whether the schedule let each row converge."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7.0, 4.0))
-    drawn = False
-    for i, e in enumerate(table):
-        for k, path in enumerate(sorted((out / slug(e["label"])).glob("seed*/metrics.jsonl"))):
-            rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-            pts = [(r["epoch"], r["val_recall@1"]) for r in rows if "val_recall@1" in r]
-            if pts:
-                x, y = zip(*pts)
-                ax.plot(x, y, color=f"C{i % 10}", lw=1, alpha=0.8, label=e["label"] if k == 0 else None)
-                drawn = True
-    if drawn:
-        ax.set_xlabel("epoch")
-        ax.set_ylabel("validation Recall@1 (%)")
-        ax.set_title(title, fontsize=9)
-        ax.legend(fontsize=7, ncol=2)
-        ax.grid(alpha=0.3)
-        fig.tight_layout()
-        fig.savefig(out / "val-curves.png", dpi=100)
-    plt.close(fig)
-
-
-def _plot(path: Path, table: list[dict], groups: list[str], title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    rows = [e for e in table if e["runs"]]
-    if not rows or not groups:
-        return
-    fig, ax = plt.subplots(figsize=(max(5.0, 1.1 * len(rows)), 3.8))
-    width = 0.8 / len(groups)
-    x = np.arange(len(rows))
-    for i, g in enumerate(groups):
-        means = [e[f"{g} R@1"] for e in rows]
-        stds = [e[f"{g} R@1 std"] for e in rows]
-        ax.bar(x + (i - (len(groups) - 1) / 2) * width, means, width, yerr=stds, capsize=3, label=g)
-    ax.set_xticks(x)
-    ax.set_xticklabels([e["label"] for e in rows], rotation=20, ha="right", fontsize=8)
-    ax.set_ylabel("test Recall@1 (%)")
-    ax.set_title(title, fontsize=9)
-    ax.legend(fontsize=8)
-    ax.grid(axis="y", alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-

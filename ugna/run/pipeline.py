@@ -4,9 +4,9 @@
 2. the renderer, when the paradigm or the data organisation synthesises views: fitted on the
    real training frames once and cached outside the run (`SynthesisConfig.renderer_dir`), so
    every later run on the same data and preset reuses it;
-3. the paradigm (`ugna.paradigms`) with the run's own store of synthetic views
-   (``RUN_DIR/views``, overlaid on the dataset: `ugna.views.RunStore`);
-4. the VPR epoch loop (`ugna.vpr.train`): early stopping, checkpoints, exact resume; the UE
+3. the paradigm (`ugna.synthesis.paradigms`) with the run's own store of synthetic views
+   (``RUN_DIR/views``, overlaid on the dataset: `ugna.synthesis.views.RunStore`);
+4. the VPR epoch loop (`ugna.run.loop`): early stopping, checkpoints, exact resume; the UE
    network is trained inside the loop when the ugna paradigm first needs it (``RUN_DIR/ue``);
 5. the test evaluation and ``report.md`` (config, timings, Recall@N table, plot, views made).
 """
@@ -19,18 +19,18 @@ import time
 from pathlib import Path
 
 from ugna.errors import UgnaError
-from ugna.paradigms import Synthesis, paradigm_class
-from ugna.views import RunStore, SyntheticViews
-from ugna.vpr.config import RunConfig, load_run_config
-from ugna.vpr.train import (check_new_run_dir, check_run_inputs, resolve_data, resume_run,
-                            run_dir_lock, start_run)
+from ugna.synthesis.paradigms import Synthesis, paradigm_class
+from ugna.synthesis.views import RunStore, SyntheticViews
+from ugna.run.config import RunConfig, load_run_config
+from ugna.run.loop import (check_new_run_dir, check_run_inputs, resolve_data, resume_run,
+                           run_dir_lock, start_run)
 
 REPORT = "report.md"
 RUN_INFO = "run-info.json"
 
 
 def needs_renderer(cfg: RunConfig) -> bool:
-    from ugna.organisation import ORGANISATIONS
+    from ugna.synthesis.organisation import ORGANISATIONS
 
     return paradigm_class(cfg.paradigm).renders or ORGANISATIONS[cfg.organisation()].base_renders
 
@@ -51,7 +51,7 @@ def prepare_synthesis(cfg: RunConfig, progress: bool = True) -> tuple[Synthesis,
     if not needs_renderer(cfg):
         return Synthesis(), {}
     from ugna.data.store import FrameStore
-    from ugna.render_eval import fit_or_load
+    from ugna.render import fit_or_load
 
     out = renderer_cache_dir(cfg)
     with FrameStore.open(cfg.data) as store:
@@ -129,56 +129,15 @@ def _write_info(run_dir: Path, info: dict) -> dict:
 
 def _finish(run_dir: Path, cfg: RunConfig, result: dict, seconds: float) -> dict:
     from ugna.data.imageio import atomic_write_bytes
-
-    info = _write_info(run_dir, {"wall_s_last_invocation": seconds})
-    atomic_write_bytes(run_dir / REPORT, run_report(run_dir, cfg, result, info).encode())
-    return result
-
-
-def run_report(run_dir: Path, cfg: RunConfig, result: dict, info: dict) -> str:
-    """A short Markdown report of a finished run."""
-    from ugna.metrics import RECALL_NS
-    from ugna.report.tables import markdown_table
+    from ugna.report.run import run_report
     from ugna.vpr.evaluate import short_thresholds
 
-    rows = [{"group": g, "queries": v["queries"],
-             **{f"R@{n}": v["recall"][str(n)] for n in RECALL_NS}, "chance R@1": v["chance"]["1"]}
-            for g, v in result["groups"].items()]
+    info = _write_info(run_dir, {"wall_s_last_invocation": seconds})
     history = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
-    epochs = [{"epoch": r["epoch"], "loss": r.get("loss"), "triplets": r.get("triplets"),
-               "failing": r.get("failing_queries"), "pos. own session": r.get("positives_own_session"),
-               "pos. shift m": r.get("positive_shift_m"), "pos. turn deg": r.get("positive_turn_deg"),
-               "val R@1": r.get("val_recall@1"), "failures": r.get("failures"),
-               "views added": r.get("views_added"), "synthetic in db": r.get("synthetic_views"),
-               "s": r.get("time_s")}
-              for r in history]
-    s = cfg.synthesis
-    lines = [
-        f"# Run {run_dir.name}", "",
-        f"- paradigm **{cfg.paradigm}**, data organisation **{cfg.organisation()}**, network "
-        f"**{cfg.model.network}** ({cfg.model.trunk.arch}, {cfg.model.image_size[0]}x"
-        f"{cfg.model.image_size[1]}), seed {cfg.seed}",
-        f"- data: `{cfg.data}`",
-        (f"- renderer **{s.renderer}** ({s.renderer_preset}), cached at `{info.get('renderer_dir')}`"
-         f" (fit {info.get('renderer_fit_s', float('nan')):.0f} s when it was made)"
-         if info.get("renderer_dir") else "- renderer: none (this run synthesises nothing)"),
-        f"- budget {s.budget} views per synthesis event (failures {s.failures} x K {s.K}), M {s.M}, "
-        f"selection {s.selection}, retain {s.retain}",
-        f"- best checkpoint: epoch {result['epoch']} of {result['epochs_run']} "
-        f"(stopped: {result.get('stop_reason')}); training {result['train_seconds'] / 60:.1f} min",
-        "",
-        f"## Test Recall@N ({short_thresholds(result['thresholds'])}, "
-        f"{result['database']} database frames)", "",
-        markdown_table(rows), "", "![Recall@N](recall-test.png)", "",
-        "## Epochs", "",
-        "triplets: (query, positive, negative) triplets trained; failing: queries whose top-1 "
-        "was not a positive when the epoch was mined; pos. own session / shift / turn: of the "
-        "mined positives, the share from the query's own session and the median camera shift "
-        "and turn from the query; failures: the training queries failing after the epoch (the "
-        "ugna paradigm's input).", "",
-        markdown_table(epochs), "",
-    ]
-    return "\n".join(lines)
+    text = run_report(run_dir.name, cfg, result, info, history,
+                      short_thresholds(result["thresholds"]))
+    atomic_write_bytes(run_dir / REPORT, text.encode())
+    return result
 
 
 def check_resume_args(given: list[str]) -> None:

@@ -23,10 +23,10 @@ are known), so chen / feldmann / ugna render in the same epochs. yu / zhou synth
 budget before training (what chen and ugna-without-retain hold at any time).
 
 Data organisation (`RunConfig.organisation()`: regular | ugna | ugna-literal) is a strategy of
-its own (`ugna.organisation`): who is query and who is database, which pairs are excluded, in
+its own (`ugna.synthesis.organisation`): who is query and who is database, which pairs are excluded, in
 whose appearance views are drawn. The paradigm asks it for each epoch's training sets.
 
-Views live in the run's own store (`ugna.views`), with provenance (renderer, epoch, source
+Views live in the run's own store (`ugna.synthesis.views`), with provenance (renderer, epoch, source
 query, uncertainty). Randomness comes only from the run's seeded generator (`ctx.rng`).
 """
 from __future__ import annotations
@@ -37,14 +37,15 @@ from typing import ClassVar
 
 import numpy as np
 
-from ugna.candidates import sample_candidates
+from ugna.synthesis.candidates import sample_candidates
 from ugna.data.frame import Frame, Provenance
 from ugna.data.positives import positives
 from ugna.errors import UgnaError
-from ugna.organisation import BASE_PREFIX, Organisation, create_organisation
+from ugna.render import Renderer
+from ugna.synthesis.organisation import BASE_PREFIX, Organisation, create_organisation
 from ugna.vpr.hooks import EpochHooks, TrainContext, TrainingSets
 from ugna.vpr.mining import top1_failures
-from ugna.views import RunStore, ViewRequest, camera_at, render_views
+from ugna.synthesis.views import RunStore, ViewRequest, camera_at, render_views
 
 
 @dataclass
@@ -52,7 +53,7 @@ class Synthesis:
     """What a synthesising paradigm is given: the fitted renderer, its name and directory
     (None for paradigms that render nothing), and the UE network's directory (ugna)."""
 
-    renderer: object | None = None
+    renderer: Renderer | None = None
     renderer_name: str = ""
     renderer_dir: Path | None = None
     ue_dir: Path | None = None
@@ -61,7 +62,7 @@ class Synthesis:
 class Paradigm(EpochHooks):
     """A training paradigm: named epoch hooks. Subclasses must set `name` and `description`.
 
-    The base class asks the data organisation (`ugna.organisation`) for the training sets and
+    The base class asks the data organisation (`ugna.synthesis.organisation`) for the training sets and
     keeps the views' books; subclasses add views in `prepare` (before training) and/or
     `synthesise` (after an epoch).
     """
@@ -152,7 +153,7 @@ class Paradigm(EpochHooks):
         return []
 
     # -- shared machinery -----------------------------------------------------------------
-    def renderer(self):
+    def renderer(self) -> Renderer:
         if self.synthesis.renderer is None:
             raise UgnaError(f"paradigm {self.name!r} needs a renderer but none was prepared")
         return self.synthesis.renderer
@@ -415,7 +416,7 @@ def _base_cache(synthesis: Synthesis, meta: dict, name: str):
     """The training-pose renders kept beside the fitted renderer, or None without a dir."""
     if synthesis.renderer_dir is None:
         return None
-    from ugna.views import RenderCache
+    from ugna.synthesis.views import RenderCache
 
     return RenderCache(Path(synthesis.renderer_dir), meta, name)
 
@@ -426,7 +427,7 @@ def _views(ctx: TrainContext, required: bool = True):
         return ctx.store.views
     if required:
         raise UgnaError(f"paradigm {ctx.cfg.paradigm!r} with the {ctx.cfg.organisation()!r} "
-                        "organisation makes synthetic views: run it with ugna.train.train "
+                        "organisation makes synthetic views: run it with ugna.run.pipeline.train "
                         "(`ugna train`), which gives the loop a store for them")
     return None
 

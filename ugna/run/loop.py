@@ -15,7 +15,7 @@ DataLoader (``num_workers=0``), ``torch.use_deterministic_algorithms(True)`` and
 faiss thread counts. Same seed, same machine, same thread count -> the same metrics (only the
 ``time_s`` fields differ).
 
-Paradigms plug in as `EpochHooks` strategy objects (`ugna.paradigms`); this module knows none.
+Paradigms plug in as `EpochHooks` strategy objects (`ugna.synthesis.paradigms`); this module knows none.
 """
 from __future__ import annotations
 
@@ -43,7 +43,7 @@ from ugna.errors import UgnaError
 from ugna.metrics import RECALL_NS
 from ugna.vpr.checkpoint import (checkpoint_path, load_checkpoint, restore_rng, rng_state,
                                  save_checkpoint)
-from ugna.vpr.config import CONFIG_FILE, RunConfig, load_run_config, save_run_config, with_data
+from ugna.run.config import CONFIG_FILE, RunConfig, load_run_config, save_run_config, with_data
 from ugna.vpr.data import ImageCache
 from ugna.vpr.epoch import train_epoch, validate
 from ugna.vpr.evaluate import evaluate_split, write_result

@@ -1,0 +1,87 @@
+"""The layer map of `ugna/__init__.py`: every import of every module (lazy ones inside
+functions included) points to its own layer or one below, and no two packages import each
+other in a circle."""
+import ast
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+LAYERS = [  # bottom first; a module belongs to the first prefix it starts with
+    ("ugna.errors", "ugna.cameras", "ugna.presets", "ugna.metrics", "ugna.gl"),
+    ("ugna.data",),
+    ("ugna.report", "ugna.render", "ugna.render_eval", "backends"),
+    ("ugna.vpr",),
+    ("ugna.ue",),
+    ("ugna.synthesis",),
+    ("ugna.run",),
+    ("ugna.cli", "ugna.__main__"),
+]
+
+
+def rank(module: str) -> int | None:
+    for i, prefixes in enumerate(LAYERS):
+        if any(module == p or module.startswith(p + ".") for p in prefixes):
+            return i
+    return None
+
+
+def package(module: str) -> str:
+    """ugna.vpr.epoch -> ugna.vpr; ugna.render -> ugna.render; backends.mesh.x -> backends."""
+    parts = module.split(".")
+    return "backends" if parts[0] == "backends" else ".".join(parts[:2])
+
+
+def modules() -> dict[str, Path]:
+    out = {}
+    for root in ("ugna", "backends"):
+        for path in (REPO / root).rglob("*.py"):
+            rel = path.relative_to(REPO).with_suffix("")
+            parts = list(rel.parts)
+            if parts[-1] == "__init__":
+                parts = parts[:-1]
+            out[".".join(parts)] = path
+    return out
+
+
+def imports(path: Path, module: str) -> set[str]:
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            found |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:  # relative import
+                base = module.split(".")[: -node.level + (path.name == "__init__.py")]
+                found.add(".".join(base + ([node.module] if node.module else [])))
+            elif node.module:
+                found.add(node.module)
+    return {m for m in found if m.split(".")[0] in ("ugna", "backends")}
+
+
+def test_every_module_is_in_a_layer():
+    assert [m for m in modules() if rank(m) is None and m not in ("ugna", "backends")] == []
+
+
+def test_imports_point_down_only():
+    upward = []
+    for mod, path in modules().items():
+        r = rank(mod)
+        for dep in imports(path, mod):
+            if r is not None and rank(dep) is not None and rank(dep) > r:
+                upward.append(f"{mod} imports {dep}")
+    assert upward == []
+
+
+def test_no_circle_between_packages():
+    edges: dict[str, set[str]] = {}
+    for mod, path in modules().items():
+        for dep in imports(path, mod):
+            a, b = package(mod), package(dep)
+            if a != b and a not in ("ugna", "backends") and b not in ("ugna", "backends"):
+                edges.setdefault(a, set()).add(b)
+
+    def reaches(start, goal, seen=()):
+        return any(n == goal or (n not in seen and reaches(n, goal, (*seen, n)))
+                   for n in edges.get(start, ()))
+
+    circles = sorted(f"{a} <-> {b}" for a, deps in edges.items() for b in deps if reaches(b, a))
+    assert circles == []

@@ -1,0 +1,48 @@
+"""The Markdown report of one training run (``RUN_DIR/report.md``): formatting only."""
+from __future__ import annotations
+
+from ugna.metrics import RECALL_NS
+from ugna.report.tables import markdown_table
+
+
+def run_report(name: str, cfg, result: dict, info: dict, history: list[dict],
+               thresholds: str) -> str:
+    """A short Markdown report of a finished run `name` (`cfg`: its RunConfig; `result`: its
+    test evaluation; `info`: run-info.json; `history`: metrics.jsonl's records)."""
+    rows = [{"group": g, "queries": v["queries"],
+             **{f"R@{n}": v["recall"][str(n)] for n in RECALL_NS}, "chance R@1": v["chance"]["1"]}
+            for g, v in result["groups"].items()]
+    epochs = [{"epoch": r["epoch"], "loss": r.get("loss"), "triplets": r.get("triplets"),
+               "failing": r.get("failing_queries"), "pos. own session": r.get("positives_own_session"),
+               "pos. shift m": r.get("positive_shift_m"), "pos. turn deg": r.get("positive_turn_deg"),
+               "val R@1": r.get("val_recall@1"), "failures": r.get("failures"),
+               "views added": r.get("views_added"), "synthetic in db": r.get("synthetic_views"),
+               "s": r.get("time_s")}
+              for r in history]
+    s = cfg.synthesis
+    lines = [
+        f"# Run {name}", "",
+        f"- paradigm **{cfg.paradigm}**, data organisation **{cfg.organisation()}**, network "
+        f"**{cfg.model.network}** ({cfg.model.trunk.arch}, {cfg.model.image_size[0]}x"
+        f"{cfg.model.image_size[1]}), seed {cfg.seed}",
+        f"- data: `{cfg.data}`",
+        (f"- renderer **{s.renderer}** ({s.renderer_preset}), cached at `{info.get('renderer_dir')}`"
+         f" (fit {info.get('renderer_fit_s', float('nan')):.0f} s when it was made)"
+         if info.get("renderer_dir") else "- renderer: none (this run synthesises nothing)"),
+        f"- budget {s.budget} views per synthesis event (failures {s.failures} x K {s.K}), M {s.M}, "
+        f"selection {s.selection}, retain {s.retain}",
+        f"- best checkpoint: epoch {result['epoch']} of {result['epochs_run']} "
+        f"(stopped: {result.get('stop_reason')}); training {result['train_seconds'] / 60:.1f} min",
+        "",
+        f"## Test Recall@N ({thresholds}, "
+        f"{result['database']} database frames)", "",
+        markdown_table(rows), "", "![Recall@N](recall-test.png)", "",
+        "## Epochs", "",
+        "triplets: (query, positive, negative) triplets trained; failing: queries whose top-1 "
+        "was not a positive when the epoch was mined; pos. own session / shift / turn: of the "
+        "mined positives, the share from the query's own session and the median camera shift "
+        "and turn from the query; failures: the training queries failing after the epoch (the "
+        "ugna paradigm's input).", "",
+        markdown_table(epochs), "",
+    ]
+    return "\n".join(lines)
