@@ -232,7 +232,7 @@ def _field_help(key: str) -> str:
     if isinstance(default, tuple):
         default = " ".join(map(str, default))
     assert name in {f.name for f in dataclasses.fields(cls)}
-    doc = field_docs(cls).get(name, "").rstrip(".")
+    doc = field_docs(cls).get(name, "").rstrip(".").replace("%", "%%")  # argparse formats help
     shown = default if default not in ("", None) else "none"
     rng = field_range(cls, name)
     return f"{doc} ({f'{rng}; ' if rng else ''}default before presets: {shown})"

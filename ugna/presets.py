@@ -246,7 +246,8 @@ def config_to_plain(cfg: Any) -> Any:
 
 
 def field_docs(cls: type) -> dict[str, str]:
-    """The one-line docstring under each field of a dataclass (for ``--help`` texts)."""
+    """The docstring under each field of a dataclass, its first paragraph on one line (for
+    ``--help`` texts)."""
     try:
         tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
     except (OSError, TypeError):
@@ -257,5 +258,5 @@ def field_docs(cls: type) -> dict[str, str]:
         if (isinstance(prev, ast.AnnAssign) and isinstance(prev.target, ast.Name)
                 and isinstance(node, ast.Expr) and isinstance(node.value, ast.Constant)
                 and isinstance(node.value.value, str)):
-            docs[prev.target.id] = node.value.value.strip().splitlines()[0]
+            docs[prev.target.id] = " ".join(inspect.cleandoc(node.value.value).split("\n\n")[0].split())
     return docs
