@@ -86,9 +86,13 @@ def test_fit_render_psnr_with_the_oracle(tmp_path, tiny_world):
     rep = json.loads((tmp_path / "report" / "report.json").read_text())
     assert rep["rows"][0]["renderer"] == "oracle" and rep["rows"][0]["PSNR"] > 40
     # the lighting-blind ceiling: the same geometry under each training session's lighting
-    ceiling = {r["renderer"]: r["PSNR"] for r in rep["rows"][1:]}
+    ceiling = {r["renderer"]: r["PSNR"] for r in rep["rows"][1:3]}
     assert set(ceiling) == {"oracle, train-db lighting", "oracle, train-query lighting"}
     assert all(10 < p < rep["rows"][0]["PSNR"] for p in ceiling.values())
+    # the baselines that know nothing, last: below the oracle under any training lighting
+    base = {r["renderer"]: r["PSNR"] for r in rep["rows"][3:]}
+    assert set(base) == {"flat (training mean colour)", "nearest training image"}
+    assert all(5 < p < min(ceiling.values()) for p in base.values())
     assert (tmp_path / "report" / "sheet.png").is_file() and "PSNR" in out
 
 
@@ -106,6 +110,8 @@ def test_psnr_reports_what_runs_and_says_why_the_oracle_cannot(tmp_path):
     res = ugna("psnr", tmp_path / "rep", "--renderers", "oracle,mesh", "--data", tmp_path / "fern",
                "--preset", "tiny", "--quiet")
     rep = json.loads((tmp_path / "rep" / "report.json").read_text())
-    assert [r["renderer"] for r in rep["rows"]] == ["mesh"] and rep["rows"][0]["frames"] == 3
+    assert [r["renderer"] for r in rep["rows"]] == ["mesh", "flat (training mean colour)",
+                                                    "nearest training image"]
+    assert rep["rows"][0]["frames"] == 3
     assert "embedded-world" in rep["skipped"]["oracle"] and "oracle: not evaluated" in res.stderr
     assert "`oracle` not evaluated" in (tmp_path / "rep" / "report.md").read_text()

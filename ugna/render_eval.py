@@ -84,6 +84,43 @@ def score_row(name: str, preds: list, gts: list, fit_s: float, render_s: float) 
             "fit s": fit_s, "ms/frame": 1000 * render_s / len(gts), "frames": len(gts)}
 
 
+BASELINE_FRAMES = 200
+"""Training frames the flat baseline's mean colour is taken from (evenly spread)."""
+
+
+def baseline_rows(store: FrameStore, frames: list, gts: list) -> tuple[list[dict], dict]:
+    """The scores of renderers that know nothing -> (rows, sheet columns): ``flat`` (every
+    pixel the training frames' mean colour) and ``nearest training image`` (the real training
+    frame whose camera is nearest to the held-out one - among those looking within 45 degrees
+    of it when there are any - resized to its size). A backend below them learned nothing."""
+    import cv2
+
+    from ugna.cameras import viewing_angle_deg
+
+    train = store.frames(split="train", synthetic=False)
+    if not train:
+        return [], {}
+    idx = np.linspace(0, len(train) - 1, min(BASELINE_FRAMES, len(train))).round().astype(int)
+    mean = np.mean([store.image(train[i]).reshape(-1, 3).mean(0) for i in idx], axis=0)
+    t0 = time.perf_counter()
+    flat = [np.broadcast_to(np.round(mean).astype(np.uint8), gt.shape).copy() for gt in gts]
+    flat_s = time.perf_counter() - t0
+    centres = np.array([f.camera.center for f in train])
+    forwards = np.array([f.camera.forward for f in train])
+    t0 = time.perf_counter()
+    near = []
+    for f, gt in zip(frames, gts):
+        d = np.linalg.norm(centres - f.camera.center, axis=1)
+        facing = viewing_angle_deg(f.camera.forward, forwards) <= 45.0
+        d = np.where(facing, d, np.inf) if facing.any() else d
+        img = store.image(train[int(np.argmin(d))])
+        near.append(cv2.resize(img, (gt.shape[1], gt.shape[0]), interpolation=cv2.INTER_AREA))
+    near_s = time.perf_counter() - t0
+    rows = [score_row("flat (training mean colour)", flat, gts, 0.0, flat_s),
+            score_row("nearest training image", near, gts, 0.0, near_s)]
+    return rows, {"nearest training image": near}
+
+
 def evaluate_renderers(names: list[str], data: Path, out: Path, opts: EvalOptions,
                        progress: bool = True) -> tuple[list[dict], dict[str, str]]:
     """Fit or load each renderer, score it on the held-out frames, write the report into `out`
@@ -103,6 +140,8 @@ def evaluate_renderers(names: list[str], data: Path, out: Path, opts: EvalOption
         gts = [store.image(f) for f in frames]
         pick = np.linspace(0, len(frames) - 1, min(opts.sheet_views, len(frames))).round().astype(int)
         sheet["ground truth"] = [gts[i] for i in pick]
+        base_rows, base_sheet = baseline_rows(store, frames, gts)
+        sheet.update({k: [v[i] for i in pick] for k, v in base_sheet.items()})
         for name in names:
             try:
                 renderer, fit_s = fit_or_load(name, store, out / name, opts.preset, opts.refit,
@@ -118,11 +157,15 @@ def evaluate_renderers(names: list[str], data: Path, out: Path, opts: EvalOption
     if not rows:
         raise UgnaError(f"{data}: no renderer could be evaluated: "
                         + "; ".join(f"{n}: {why}" for n, why in skipped.items()))
+    rows += base_rows
     title = f"{Path(data).name}: {opts.split} split, preset {opts.preset}"
     doc = {"data": str(data), "split": opts.split, "preset": opts.preset, "rows": rows,
            "skipped": skipped}
     atomic_write_bytes(out / "report.json", json.dumps(doc, indent=2).encode())
     notes = [f"`{n}` not evaluated: {why}" for n, why in skipped.items()]
+    notes.append("`flat` and `nearest training image` are baselines that know nothing of the "
+                 "scene (the training frames' mean colour; the nearest real training frame, "
+                 "resized): a renderer below them learned nothing.")
     if any(r["renderer"].startswith("oracle, ") for r in rows):
         notes.append("`oracle, S lighting`: the ground-truth geometry under training session S's "
                      "lighting and transient objects, not the held-out frame's: the ceiling of a "
