@@ -1,0 +1,142 @@
+"""`GaussiansConfig`: every knob of the `gaussians` backend, each default once on its field.
+
+The defaults are a **CPU default**: training images downscaled to a 128-pixel longest side, the
+paper's learning rates and L1 + D-SSIM loss, and its densification schedule compressed to a
+short fit (Kerbl et al. 2023 densify every 100 of 15 000 iterations and reset opacity every
+3 000; here the same steps over 3 000 iterations) under a wall-clock cap. No torch here: the
+class is read by ``ugna renderers`` without loading the backend.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from ugna.presets import require
+
+Background = Literal["mean", "black"]
+InitPoints = Literal["sparse", "random"]
+RasterBackend = Literal["auto", "torch", "gsplat"]
+
+
+@dataclass(frozen=True)
+class GaussiansConfig:
+    """Initialisation, optimisation, densification and rasterisation of one 3DGS fit."""
+
+    # -- runtime ---------------------------------------------------------------------------
+    threads: int = 2
+    """CPU threads torch uses while fitting and rendering."""
+    seed: int = 0
+    """Seed of initialisation, view order and densification (same seed, same data: same fit)."""
+    backend: RasterBackend = "auto"
+    """Rasteriser: our plain-PyTorch one, gsplat's CUDA one, or auto (gsplat where it and a
+    CUDA device are present, else PyTorch)."""
+    # -- initialisation ----------------------------------------------------------------------
+    init_points: InitPoints = "sparse"
+    """Initial means: the store's sparse points else pycolmap's known-pose triangulation of the
+    training frames (sparse), or uniform in the cameras' bounding box (random)."""
+    max_init_points: int = 20000
+    """At most this many initial Gaussians (a seeded random subset of the points)."""
+    random_points: int = 4000
+    """Initial Gaussians of the random initialisation (also the fallback when too few points)."""
+    init_opacity: float = 0.1
+    """Opacity of every initial Gaussian."""
+    sparse_max_size: int = 640
+    """Longest image side (pixels) for SIFT in the sparse initialisation."""
+    max_features: int = 4000
+    """SIFT features kept per image in the sparse initialisation."""
+    exhaustive_max: int = 60
+    """Sparse initialisation: match all pairs up to this many frames, else pose neighbours."""
+    match_neighbours: int = 12
+    """Sparse initialisation: known-pose neighbours matched per image beyond exhaustive_max."""
+    # -- representation ----------------------------------------------------------------------
+    sh_degree: int = 3
+    """Highest spherical-harmonics degree of the view-dependent colour (0 = diffuse)."""
+    sh_increase_every: int = 500
+    """Raise the active SH degree by one every this many iterations (paper: 1000)."""
+    # -- optimisation ------------------------------------------------------------------------
+    iterations: int = 3000
+    """Optimisation steps, one training image each (the fit also stops at max_seconds)."""
+    max_seconds: float = 540.0
+    """Wall-clock cap of the fit in seconds (0 = none; with a cap a fit is not bit-reproducible)."""
+    train_max_size: int = 128
+    """Longest side (pixels) of the training images (downscaled, INTER_AREA)."""
+    lr_means: float = 1.6e-4
+    """Initial learning rate of the means, times the scene extent (paper)."""
+    lr_means_final: float = 1.6e-6
+    """Final learning rate of the means (log-linear decay over the iterations), times extent."""
+    lr_sh_dc: float = 2.5e-3
+    """Learning rate of the degree-0 SH coefficients (paper)."""
+    lr_sh_rest: float = 1.25e-4
+    """Learning rate of the higher SH coefficients (paper: lr_sh_dc / 20)."""
+    lr_opacity: float = 0.05
+    """Learning rate of the opacity logits (paper)."""
+    lr_scales: float = 5e-3
+    """Learning rate of the log-scales (paper)."""
+    lr_quats: float = 1e-3
+    """Learning rate of the rotation quaternions (paper)."""
+    ssim_weight: float = 0.2
+    """lambda of the loss (1 - lambda) L1 + lambda D-SSIM (paper: 0.2)."""
+    # -- densification -------------------------------------------------------------------------
+    densify_from: int = 100
+    """First iteration of densification (paper: 500)."""
+    densify_until: int = 1500
+    """Last iteration of densification (paper: 15 000)."""
+    densify_every: int = 100
+    """Clone / split / prune every this many iterations (paper: 100)."""
+    densify_grad: float = 2e-4
+    """Mean view-space gradient norm (NDC units, as in the paper) above which a Gaussian is
+    cloned (small) or split (large)."""
+    percent_dense: float = 0.01
+    """Gaussians larger than this fraction of the scene extent are split, smaller ones cloned."""
+    opacity_reset_every: int = 1000
+    """Reset all opacities to at most 0.01 every this many iterations (0 = never; paper: 3000)."""
+    prune_opacity: float = 0.005
+    """Prune Gaussians whose opacity fell below this (paper)."""
+    prune_extent: float = 0.1
+    """After the first opacity reset, prune Gaussians larger than this fraction of the extent."""
+    max_gaussians: int = 60000
+    """Densification stops adding Gaussians beyond this many per scene (bounds CPU time)."""
+    # -- appearance ----------------------------------------------------------------------------
+    appearance: bool = True
+    """Learn a per-training-image affine colour transform (3x3 + bias) and reuse it at render."""
+    lr_appearance: float = 1e-3
+    """Learning rate of the appearance transforms."""
+    appearance_match_rmse: float = 0.03
+    """A query image whose 16x16 thumbnail is within this RMSE of a training image's (0-1
+    colours) takes that image's transform; else its session's mean transform; else identity."""
+    # -- rasterisation ---------------------------------------------------------------------
+    tile_size: int = 16
+    """Side of the screen tiles Gaussians are binned into, pixels."""
+    chunk: int = 64
+    """Gaussians composited per tile and pass (depth order); passes stop when all saturate."""
+    eps2d: float = 0.3
+    """Screen-space low-pass filter added to each projected covariance, pixels^2 (paper)."""
+    near_plane: float = 0.01
+    """Gaussians nearer than this camera depth (world units) are culled."""
+    background: Background = "mean"
+    """Colour behind the Gaussians: the mean training-image colour or black."""
+    depth_min_alpha: float = 0.5
+    """Depth output is 0 (nothing hit) where the accumulated opacity is below this."""
+
+    def __post_init__(self) -> None:
+        checks = [
+            (self.threads >= 1, "threads must be >= 1"),
+            (0 <= self.sh_degree <= 3, "sh_degree must be 0..3"),
+            (self.iterations >= 1 and self.sh_increase_every >= 1, "iterations and "
+             "sh_increase_every must be >= 1"),
+            (self.max_seconds >= 0, "max_seconds must be >= 0 (0 = no cap)"),
+            (self.train_max_size >= 8, "train_max_size must be >= 8"),
+            (self.densify_every >= 1, "densify_every must be >= 1"),
+            (self.densify_from <= self.densify_until, "densify_from must be <= densify_until"),
+            (0 < self.init_opacity < 1, "init_opacity must be in (0, 1)"),
+            (0 <= self.ssim_weight <= 1, "ssim_weight must be in [0, 1]"),
+            (self.tile_size in (8, 16, 32), "tile_size must be 8, 16 or 32"),
+            (self.chunk >= 1 and self.max_init_points >= 1 and self.random_points >= 1,
+             "chunk, max_init_points and random_points must be >= 1"),
+            (self.max_gaussians >= self.random_points, "max_gaussians must be >= random_points"),
+            (self.init_points in ("sparse", "random"), "init_points must be 'sparse' or 'random'"),
+            (self.background in ("mean", "black"), "background must be 'mean' or 'black'"),
+            (self.backend in ("auto", "torch", "gsplat"), "backend must be auto, torch or gsplat"),
+        ]
+        for ok, message in checks:
+            require(ok, message, type(self).__name__)

@@ -1,0 +1,196 @@
+"""The plain-PyTorch rasteriser: EWA projection, tile binning, depth-ordered compositing.
+
+Pixel convention (`ugna.cameras`): the centre of the top-left pixel is (0, 0). Every step is
+differentiable through autograd except the binning (integer work under no_grad). Compositing
+runs per screen tile in passes of `chunk` Gaussians in depth order, each pass one batched
+tensor computation over all tiles that still have Gaussians and unsaturated pixels; the
+transmittance carries over from pass to pass, so no Gaussian of a crowded tile is dropped.
+
+Owns: `project`, `bin_tiles`, `composite`, `rasterize`. Does not own: fitting, gsplat.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from backends.gaussians.model import Gaussians, covariances, sh_colours
+
+ALPHA_MIN = 1.0 / 255.0
+"""Contributions with a smaller alpha are skipped (paper)."""
+ALPHA_MAX = 0.99
+"""Alpha is clamped here so that the transmittance never reaches 0 (paper)."""
+T_MIN = 1e-4
+"""A tile stops compositing once all its pixels' transmittance is below this (paper)."""
+
+
+@dataclass(frozen=True)
+class RasterSettings:
+    tile_size: int = 16
+    chunk: int = 64
+    eps2d: float = 0.3
+    near_plane: float = 0.01
+
+
+@dataclass(frozen=True)
+class Projected:
+    """The visible Gaussians on screen (index `ids` into the model)."""
+
+    ids: Tensor  # [M] int64 model index
+    means2d: Tensor  # [M, 2] pixels
+    conics: Tensor  # [M, 3] inverse 2-D covariance (a, b, c) of [[a, b], [b, c]]
+    depths: Tensor  # [M] camera z
+    lam_max: Tensor  # [M] largest eigenvalue of the 2-D covariance, pixels^2
+
+
+def project(means: Tensor, covs: Tensor, w2c: Tensor, K: Tensor, width: int, height: int,
+            eps2d: float = 0.3) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """EWA splatting of world Gaussians (means [N, 3], covariances [N, 3, 3]) into a pinhole
+    camera (w2c [4, 4], K [3, 3]): (means2d [N, 2], conics [N, 3], depths [N], lam_max [N],
+    ok [N] bool). The Jacobian is taken at the mean, its x/z and y/z clamped to 1.3x the field
+    of view as in the paper; `eps2d` is the screen-space low-pass filter."""
+    R, t = w2c[:3, :3], w2c[:3, 3]
+    p = means @ R.T + t
+    z = p[:, 2].clamp_min(1e-6)
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    tan_x, tan_y = 0.5 * width / fx, 0.5 * height / fy
+    tx = z * (p[:, 0] / z).clamp(-(cx / fx + 0.3 * tan_x), (width - cx) / fx + 0.3 * tan_x)
+    ty = z * (p[:, 1] / z).clamp(-(cy / fy + 0.3 * tan_y), (height - cy) / fy + 0.3 * tan_y)
+    zero = torch.zeros_like(z)
+    J = torch.stack([fx / z, zero, -fx * tx / z ** 2,
+                     zero, fy / z, -fy * ty / z ** 2], -1).reshape(-1, 2, 3)
+    M = J @ R
+    cov2d = M @ covs @ M.transpose(1, 2)
+    a, b, c = cov2d[:, 0, 0] + eps2d, cov2d[:, 0, 1], cov2d[:, 1, 1] + eps2d
+    det = a * c - b * b
+    ok = det > 1e-12
+    det = torch.where(ok, det, torch.ones_like(det))
+    conics = torch.stack([c / det, -b / det, a / det], -1)
+    mid = 0.5 * (a + c)
+    lam_max = mid + torch.sqrt((mid * mid - det).clamp_min(0.1))
+    means2d = torch.stack([fx * p[:, 0] / z + cx, fy * p[:, 1] / z + cy], -1)
+    return means2d, conics, p[:, 2], lam_max, ok
+
+
+def screen_radii(lam_max: Tensor, opacities: Tensor) -> Tensor:
+    """Pixel radius beyond which a Gaussian's alpha is below ALPHA_MIN (at most 3 sigma), [M]."""
+    k = torch.sqrt(2.0 * torch.log((opacities / ALPHA_MIN).clamp_min(1.0))).clamp_max(3.0)
+    return torch.sqrt(lam_max) * k
+
+
+@torch.no_grad()
+def bin_tiles(means2d: Tensor, radii: Tensor, depths: Tensor, width: int, height: int,
+              tile: int) -> tuple[Tensor, Tensor]:
+    """(tile id, Gaussian index) [P] of every (tile, Gaussian) overlap, sorted by tile, then
+    by depth front to back. means2d [M, 2], radii [M] (0 = not drawn), depths [M]."""
+    ntx, nty = math.ceil(width / tile), math.ceil(height / tile)
+    u, v = means2d[:, 0], means2d[:, 1]
+    on = ((radii > 0) & (u + radii >= 0) & (u - radii <= width - 1)
+          & (v + radii >= 0) & (v - radii <= height - 1))
+    idx = torch.nonzero(on).squeeze(1)
+    r, u, v = radii[idx], u[idx], v[idx]
+    x0 = torch.floor((u - r) / tile).clamp(0, ntx - 1).long()
+    x1 = torch.floor((u + r) / tile).clamp(0, ntx - 1).long()
+    y0 = torch.floor((v - r) / tile).clamp(0, nty - 1).long()
+    y1 = torch.floor((v + r) / tile).clamp(0, nty - 1).long()
+    w = x1 - x0 + 1
+    counts = w * (y1 - y0 + 1)
+    total = int(counts.sum())
+    which = torch.repeat_interleave(torch.arange(len(idx)), counts)
+    local = torch.arange(total) - torch.repeat_interleave(torch.cumsum(counts, 0) - counts, counts)
+    tiles = (y0[which] + local // w[which]) * ntx + x0[which] + local % w[which]
+    rank = torch.empty(len(idx), dtype=torch.long)
+    rank[torch.argsort(depths[idx], stable=True)] = torch.arange(len(idx))
+    order = torch.argsort(tiles * max(1, len(idx)) + rank[which], stable=True)
+    return tiles[order], idx[which[order]]
+
+
+def tile_pixels(width: int, height: int, tile: int) -> Tensor:
+    """Pixel-centre coordinates (x, y) of every tile's pixels, [T, tile * tile, 2]."""
+    ntx, nty = math.ceil(width / tile), math.ceil(height / tile)
+    ys, xs = torch.meshgrid(torch.arange(nty * tile), torch.arange(ntx * tile), indexing="ij")
+    grid = torch.stack([xs, ys], -1).float().reshape(nty, tile, ntx, tile, 2)
+    return grid.permute(0, 2, 1, 3, 4).reshape(nty * ntx, tile * tile, 2)
+
+
+def untile(x: Tensor, width: int, height: int, tile: int) -> Tensor:
+    """[T, tile * tile, D] per-tile pixels -> the image [H, W, D]."""
+    ntx, nty = math.ceil(width / tile), math.ceil(height / tile)
+    img = x.reshape(nty, ntx, tile, tile, -1).permute(0, 2, 1, 3, 4)
+    return img.reshape(nty * tile, ntx * tile, -1)[:height, :width]
+
+
+def composite(means2d: Tensor, conics: Tensor, opacities: Tensor, colours: Tensor,
+              depths: Tensor, tiles: Tensor, gids: Tensor, width: int, height: int,
+              tile: int = 16, chunk: int = 64) -> tuple[Tensor, Tensor, Tensor]:
+    """Front-to-back alpha compositing of the binned Gaussians (means2d [M, 2], conics [M, 3],
+    opacities [M], colours [M, 3], depths [M]; tiles / gids from `bin_tiles`):
+    (colour [H, W, 3] without background, alpha-weighted depth [H, W], transmittance [H, W])."""
+    n_tiles = math.ceil(width / tile) * math.ceil(height / tile)
+    pix = tile_pixels(width, height, tile)
+    feats = torch.cat([means2d, conics, opacities[:, None], colours, depths[:, None]], 1)
+    feats = torch.cat([feats, feats.new_zeros(1, feats.shape[1])])  # the empty slot: opacity 0
+    counts = torch.bincount(tiles, minlength=n_tiles)
+    pos = torch.arange(len(tiles)) - (torch.cumsum(counts, 0) - counts)[tiles]
+    colour = feats.new_zeros(n_tiles, tile * tile, 3)
+    depth = feats.new_zeros(n_tiles, tile * tile)
+    trans = feats.new_ones(n_tiles, tile * tile)
+    active = torch.nonzero(counts > 0).squeeze(1)
+    start = 0
+    while len(active):
+        sel = (pos >= start) & (pos < start + chunk)
+        table = torch.full((n_tiles, chunk), len(means2d), dtype=torch.long)
+        table[tiles[sel], pos[sel] - start] = gids[sel]
+        f = feats[table[active]]  # [A, C, 10]
+        w, t_out = _pass_weights(pix[active], f, trans[active])
+        colour = colour.index_add(0, active, w @ f[..., 6:9])
+        depth = depth.index_add(0, active, (w @ f[..., 9:10]).squeeze(-1))
+        trans = trans.index_copy(0, active, t_out)
+        start += chunk
+        with torch.no_grad():
+            keep = (counts[active] > start) & (trans[active] > T_MIN).any(1)
+        active = active[keep]
+    return (untile(colour, width, height, tile), untile(depth[..., None], width, height, tile)[..., 0],
+            untile(trans[..., None], width, height, tile)[..., 0])
+
+
+def _pass_weights(pix: Tensor, f: Tensor, t_in: Tensor) -> tuple[Tensor, Tensor]:
+    """One compositing pass: pixels [A, P, 2], Gaussian features [A, C, 10], incoming
+    transmittance [A, P] -> (blending weights [A, P, C], outgoing transmittance [A, P])."""
+    dx = pix[:, :, None, 0] - f[:, None, :, 0]
+    dy = pix[:, :, None, 1] - f[:, None, :, 1]
+    power = (-0.5 * (f[:, None, :, 2] * dx * dx + f[:, None, :, 4] * dy * dy)
+             - f[:, None, :, 3] * dx * dy)
+    alpha = (f[:, None, :, 5] * torch.exp(power.clamp_max(0.0))).clamp_max(ALPHA_MAX)
+    alpha = torch.where(alpha >= ALPHA_MIN, alpha, torch.zeros_like(alpha))
+    one_minus = 1.0 - alpha
+    t = torch.cumprod(torch.cat([t_in[:, :, None], one_minus], -1), -1)
+    return alpha * t[..., :-1], t[..., -1]
+
+
+def rasterize(g: Gaussians, w2c: Tensor, K: Tensor, width: int, height: int, degree: int,
+              settings: RasterSettings = RasterSettings()) -> dict[str, Tensor]:
+    """Render the Gaussians `g` into one camera (w2c [4, 4], K [3, 3]) with SH bands up to
+    `degree`: colour [H, W, 3] (no background), depth (alpha-weighted) [H, W], transmittance
+    [H, W], and for densification means2d [M, 2], radii [M], ids [M] of the visible ones."""
+    with torch.no_grad():
+        z = g.means @ w2c[2, :3] + w2c[2, 3]
+        ids = torch.nonzero(z > settings.near_plane).squeeze(1)
+    means = g.means[ids]
+    covs = covariances(g.log_scales[ids], g.quats[ids])
+    means2d, conics, depths, lam_max, ok = project(means, covs, w2c, K, width, height,
+                                                   settings.eps2d)
+    opac = torch.sigmoid(g.opacity_logits[ids])
+    centre = -w2c[:3, :3].T @ w2c[:3, 3]
+    dirs = torch.nn.functional.normalize(means - centre, dim=-1)
+    colours = sh_colours(torch.cat([g.sh_dc[ids], g.sh_rest[ids]], 1), dirs, degree)
+    with torch.no_grad():
+        radii = torch.where(ok & (opac >= ALPHA_MIN), screen_radii(lam_max, opac),
+                            torch.zeros_like(lam_max))
+        tiles, gids = bin_tiles(means2d, radii, depths, width, height, settings.tile_size)
+    colour, depth, trans = composite(means2d, conics, opac, colours, depths, tiles, gids, width,
+                                     height, settings.tile_size, settings.chunk)
+    return {"colour": colour, "depth": depth, "transmittance": trans, "means2d": means2d,
+            "radii": radii, "ids": ids}

@@ -1,0 +1,271 @@
+"""`GaussiansRenderer`: fit = 3DGS per scene from the training frames, render = rasterise.
+
+One set of Gaussians per scene (`Frame.scene`; the embedded world's streets lie 1 km apart),
+a camera is rendered by the scene whose training camera centres are nearest. Initial points:
+the store's sparse points if it has them, else pycolmap's known-pose triangulation of the
+scene's training frames (`backends.mesh.sparse`), else random points on the training rays.
+
+Saved state: ``gaussians.json`` (schema version, config, per-scene camera centres, background,
+sessions and statistics; plain JSON), one standard 3DGS ``gaussians-NN.ply`` per scene, and
+``appearance.npz`` (per-training-image colour transforms and thumbnails).
+"""
+from __future__ import annotations
+
+import json
+import shutil
+import time
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from backends.gaussians.config import GaussiansConfig
+from ugna.cameras import Camera
+from ugna.errors import UgnaError
+from ugna.render import Appearance, FitReport, Renderer, RendererSpec, RenderOutput
+
+STATE_FILE = "gaussians.json"
+APPEARANCE_FILE = "appearance.npz"
+SCHEMA_VERSION = 1
+SPARSE_DIR = "sparse-init"
+
+
+@dataclass
+class FittedScene:
+    """One scene's Gaussians and what rendering it needs."""
+
+    name: str
+    gaussians: Any  # model.Gaussians
+    centres: np.ndarray  # [C, 3] training camera centres
+    background: list[float]  # RGB in [0, 1]
+    transforms: np.ndarray  # [F, 12] per-training-image appearance transforms
+    thumbs: np.ndarray  # [F, 768] training-image thumbnails
+    sessions: list[str]  # [F] training-image sessions
+    stats: dict
+
+
+def group_by_scene(frames: Sequence) -> dict[str, list]:
+    groups: dict[str, list] = {}
+    for f in frames:
+        groups.setdefault(f.scene, []).append(f)
+    return groups
+
+
+class GaussiansRenderer(Renderer):
+    spec = RendererSpec(
+        name="gaussians",
+        description="3-D Gaussian splatting (Kerbl et al. 2023) from pycolmap sparse points, "
+                    "plain-PyTorch tile rasteriser (gsplat on CUDA), per-image appearance",
+        config=GaussiansConfig, requires=("torch", "cv2", "pycolmap"), depth=True,
+        appearance=True)
+
+    def __init__(self, config: GaussiansConfig | None = None):
+        super().__init__(config)
+        self._scenes: dict[str, FittedScene] = {}
+
+    # -- fitting -------------------------------------------------------------------------------
+    def fit(self, frames: Sequence, store, workdir: Path, progress: bool = True) -> FitReport:
+        from backends.nerf.runtime import torch_runtime
+
+        t0 = time.perf_counter()
+        groups = group_by_scene(frames)
+        if not groups:
+            raise UgnaError("gaussians: no frames to fit")
+        cfg, total = self.config, sum(len(g) for g in groups.values())
+        self._scenes, done = {}, 0
+        with torch_runtime(cfg.threads):
+            for k, (name, group) in enumerate(groups.items()):
+                deadline = None
+                if cfg.max_seconds:  # each scene gets its share of the remaining budget
+                    left = cfg.max_seconds - (time.perf_counter() - t0)
+                    deadline = time.perf_counter() + left * len(group) / (total - done)
+                self._scenes[name] = self._fit_scene(name, group, store, Path(workdir) / SPARSE_DIR
+                                                     / f"{k:02d}", deadline, progress)
+                done += len(group)
+        shutil.rmtree(Path(workdir) / SPARSE_DIR, ignore_errors=True)
+        details = {name: s.stats for name, s in self._scenes.items()}
+        return FitReport(time.perf_counter() - t0, frames=total, details={"scenes": details})
+
+    def _fit_scene(self, name: str, group: list, store, sparse_dir: Path, deadline,
+                   progress: bool) -> FittedScene:
+        import torch
+
+        from backends.gaussians import appearance
+        from backends.gaussians.gsplat_path import rasterizer
+        from backends.gaussians.train import (TrainView, fit_scene, initial_gaussians,
+                                              scene_extent)
+        from backends.mesh.views import resize_view
+
+        cfg = self.config
+        seed = (cfg.seed * 1_000_003 + zlib.crc32(name.encode())) % (2 ** 31)
+        images = [store.image(f) for f in group]
+        views = []
+        for f, im in zip(group, images):
+            v = resize_view(f.camera, im, cfg.train_max_size)
+            views.append(TrainView(v.camera, torch.from_numpy(v.rgb.astype(np.float32) / 255.0)))
+        centres = np.array([f.camera.center for f in group])
+        extent = scene_extent(centres)
+        points, init = self._initial_points(group, images, store, sparse_dir)
+        g = initial_gaussians(points, views, cfg, extent, np.random.default_rng(seed))
+        bg = (np.mean([im.reshape(-1, 3).mean(0) for im in images], 0) / 255.0
+              if cfg.background == "mean" else np.zeros(3))
+        raster_fn = rasterizer(cfg.backend)
+        device = "cpu" if raster_fn.__name__ == "rasterize" else "cuda"
+        g = type(g)(**{k: v.to(device) for k, v in g.tensors().items()})
+        for v in views:
+            v.target = v.target.to(device)
+        if progress:
+            print(f"gaussians: scene {name}: {len(group)} frames, {g.n} initial Gaussians ({init})")
+        g, transforms, info = fit_scene(
+            views, g, cfg, extent, torch.tensor(bg, dtype=torch.float32, device=device),
+            torch.Generator().manual_seed(seed), deadline, progress, raster_fn)
+        g = type(g)(**{k: v.cpu() for k, v in g.tensors().items()})
+        info.update(init=init, extent=round(extent, 4), frames=len(group), rasteriser=device)
+        return FittedScene(name, g, centres, [float(c) for c in bg], transforms,
+                           np.stack([appearance.thumbnail(im) for im in images]),
+                           [f.session for f in group], info)
+
+    def _initial_points(self, group: list, images: list, store,
+                        sparse_dir: Path) -> tuple[tuple[np.ndarray, np.ndarray] | None, str]:
+        """((xyz, rgb) or None, where they came from)."""
+        from backends.mesh.views import resize_view
+        from backends.nerf.scene import load_points
+
+        if self.config.init_points == "random":
+            return None, "random"
+        xyz = load_points(store.root)
+        if xyz is not None:
+            xyz, rgb = colour_points(xyz, [f.camera for f in group], images)
+            if len(xyz) >= 64:
+                return (xyz, rgb), "store points"
+        from backends.mesh.sparse import reconstruct_sparse
+
+        cfg = self.config
+        views = [resize_view(f.camera, im, cfg.sparse_max_size) for f, im in zip(group, images)]
+        scratch = sparse_dir.parent / f".colmap-{sparse_dir.name}"
+        try:
+            sparse = reconstruct_sparse(views, sparse_dir, cfg.max_features, cfg.exhaustive_max,
+                                        cfg.match_neighbours, scratch=scratch, seed=cfg.seed)
+        except UgnaError as e:
+            return None, f"random (sparse failed: {e})"
+        finally:
+            shutil.rmtree(scratch, ignore_errors=True)
+        return (sparse.xyz, sparse.rgb), f"sparse ({len(sparse.xyz)} points)"
+
+    # -- rendering -----------------------------------------------------------------------------
+    def render(self, cameras: Sequence[Camera],
+               appearance: Appearance | None = None) -> RenderOutput:
+        """RGB and metric z-depth (alpha-normalised; 0 where the opacity is below
+        depth_min_alpha); the appearance picks each scene's colour transform."""
+        import torch
+
+        from backends.nerf.runtime import torch_runtime
+
+        if not self._scenes:
+            raise UgnaError("gaussians: render called before fit or load")
+        cams = list(cameras)
+        rgb = np.zeros((len(cams), cams[0].height, cams[0].width, 3), np.uint8)
+        depth = np.zeros(rgb.shape[:3], np.float32)
+        with torch_runtime(self.config.threads), torch.no_grad():
+            for i, cam in enumerate(cams):
+                rgb[i], depth[i] = self._render_camera(self._scene_for(cam), cam, appearance)
+        return RenderOutput(rgb=rgb, depth=depth)
+
+    def _render_camera(self, scene: FittedScene, cam: Camera, app: Appearance | None):
+        import torch
+
+        from backends.gaussians import appearance
+        from backends.gaussians.gsplat_path import rasterizer
+        from backends.gaussians.train import camera_tensors, raster_settings
+
+        cfg = self.config
+        raster_fn = rasterizer(cfg.backend)
+        device = "cpu" if raster_fn.__name__ == "rasterize" else "cuda"
+        g = scene.gaussians
+        if device != "cpu":
+            g = type(g)(**{k: v.to(device) for k, v in g.tensors().items()})
+        w2c, K = (t.to(device) for t in camera_tensors(cam))
+        out = raster_fn(g, w2c, K, cam.width, cam.height, g.degree, raster_settings(cfg))
+        bg = torch.tensor(scene.background, device=device)
+        img = out["colour"] + out["transmittance"][..., None] * bg
+        if cfg.appearance:
+            t = appearance.choose(scene.transforms, scene.thumbs, scene.sessions,
+                                  None if app is None else app.image,
+                                  None if app is None else app.session, cfg.appearance_match_rmse)
+            img = appearance.apply(img, torch.as_tensor(t, dtype=torch.float32, device=device))
+        alpha = 1.0 - out["transmittance"]
+        z = torch.where(alpha >= cfg.depth_min_alpha, out["depth"] / alpha.clamp_min(1e-6),
+                        torch.zeros_like(alpha))
+        rgb = (img.clamp(0, 1) * 255.0 + 0.5).to(torch.uint8)
+        return rgb.cpu().numpy(), z.clamp_min(0).float().cpu().numpy()
+
+    def _scene_for(self, cam: Camera) -> FittedScene:
+        scenes = list(self._scenes.values())
+        dist = [np.min(np.linalg.norm(s.centres - cam.center, axis=1)) for s in scenes]
+        return scenes[int(np.argmin(dist))]
+
+    # -- persistence ---------------------------------------------------------------------------
+    def save(self, path: Path) -> None:
+        """gaussians.json, one 3DGS gaussians-NN.ply per scene, appearance.npz into `path`."""
+        from backends.gaussians.plyio import write_gaussians_ply
+        from ugna.data.imageio import atomic_write_bytes
+        from ugna.presets import config_to_plain
+
+        if not self._scenes:
+            raise UgnaError("gaussians: nothing to save (fit or load first)")
+        path = Path(path)
+        path.mkdir(parents=True, exist_ok=True)
+        scenes, arrays = [], {}
+        for k, s in enumerate(self._scenes.values()):
+            write_gaussians_ply(path / f"gaussians-{k:02d}.ply", s.gaussians)
+            arrays[f"transforms_{k}"], arrays[f"thumbs_{k}"] = s.transforms, s.thumbs
+            scenes.append({"name": s.name, "ply": f"gaussians-{k:02d}.ply",
+                           "centres": s.centres.tolist(), "background": s.background,
+                           "sessions": s.sessions, "stats": s.stats})
+        tmp = path / f".{APPEARANCE_FILE}.tmp"
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
+        tmp.replace(path / APPEARANCE_FILE)
+        doc = {"schema_version": SCHEMA_VERSION, "renderer": self.spec.name,
+               "config": config_to_plain(self.config), "scenes": scenes}
+        atomic_write_bytes(path / STATE_FILE, json.dumps(doc, indent=2).encode())
+
+    @classmethod
+    def load(cls, path: Path) -> "GaussiansRenderer":
+        """Read what `save` wrote (never fits)."""
+        from backends.gaussians.plyio import read_gaussians_ply
+        from ugna.data.files import read_json_object
+        from ugna.presets import apply_overrides
+
+        path = Path(path)
+        state = path / STATE_FILE
+        if not state.is_file():
+            raise UgnaError(f"{path}: no {STATE_FILE}; not a saved gaussians renderer")
+        doc = read_json_object(state, STATE_FILE)
+        if doc.get("schema_version") != SCHEMA_VERSION:
+            raise UgnaError(f"{state}: schema version {doc.get('schema_version')!r}, "
+                            f"expected {SCHEMA_VERSION}")
+        obj = cls(apply_overrides(GaussiansConfig(), doc["config"], str(state)))
+        with np.load(path / APPEARANCE_FILE) as arrays:
+            for k, s in enumerate(doc["scenes"]):
+                obj._scenes[s["name"]] = FittedScene(
+                    s["name"], read_gaussians_ply(path / s["ply"]), np.asarray(s["centres"]),
+                    list(s["background"]), arrays[f"transforms_{k}"], arrays[f"thumbs_{k}"],
+                    list(s["sessions"]), s["stats"])
+        return obj
+
+
+def colour_points(xyz: np.ndarray, cameras: list[Camera],
+                  images: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The points [N, 3] seen by at least one camera, coloured by the first that sees them."""
+    rgb = np.zeros((len(xyz), 3), np.uint8)
+    seen = np.zeros(len(xyz), bool)
+    for cam, im in zip(cameras, images):
+        uv, z = cam.project(xyz)
+        u, v = np.round(uv[:, 0]).astype(int), np.round(uv[:, 1]).astype(int)
+        hit = ~seen & (z > 0) & (u >= 0) & (u < im.shape[1]) & (v >= 0) & (v < im.shape[0])
+        rgb[hit] = im[v[hit], u[hit]]
+        seen |= hit
+    return xyz[seen], rgb[seen]
