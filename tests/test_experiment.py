@@ -77,3 +77,26 @@ def test_bootstrap_interval_covers_the_mean_and_shrinks_with_more_queries():
     lo2, hi2 = bootstrap_interval(large, 2000)
     assert lo2 < large.mean() < hi2 and hi2 - lo2 < 5
     assert bootstrap_interval(np.full(30, 7.0), 100) == (7.0, 7.0)
+
+
+def test_parallel_cells_give_the_serial_numbers(tiny_world, tmp_path, capsys):
+    """--jobs 2: two runs at once in worker processes (one fits nothing, one shares the
+    training-pose render cache) write the same metrics and table as one after the other."""
+    rows = [{"label": "regular", "paradigm": "regular"},
+            {"label": "ours", "paradigm": "ugna", "synthesis": {"organisation": "ugna"}}]
+    spec = _spec(tmp_path, tmp_path / "oracle", rows)
+    for jobs, out in ((1, tmp_path / "serial"), (2, tmp_path / "parallel")):
+        assert main(["experiment", str(spec), "--out", str(out), "--data", str(tiny_world),
+                     "--quiet", "--seeds", "0", "--jobs", str(jobs)]) == 0
+    capsys.readouterr()
+
+    def metrics(out, row):
+        lines = (out / row / "seed0" / "metrics.jsonl").read_text().splitlines()
+        return [{k: v for k, v in json.loads(x).items() if k != "time_s"} for x in lines]
+
+    for row in ("regular", "ours"):
+        assert metrics(tmp_path / "parallel", row) == metrics(tmp_path / "serial", row)
+    serial, parallel = (json.loads((tmp_path / o / "table.json").read_text())
+                        for o in ("serial", "parallel"))
+    strip = lambda t: [{k: v for k, v in e.items() if k != "minutes"} for e in t]  # noqa: E731
+    assert strip(parallel) == strip(serial)

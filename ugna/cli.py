@@ -409,8 +409,18 @@ def _cmd_experiment(args: argparse.Namespace) -> None:
     from ugna.run.experiment import run_experiment
 
     run_experiment(args.spec, args.out, seeds=args.seeds, only=args.only, data=args.data,
-                   renderer=args.renderer, progress=not args.quiet)
+                   renderer=args.renderer, progress=not args.quiet, jobs=args.jobs)
     print((Path(args.out) / "table.md").read_text())
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text!r}")
+    return value
 
 
 def _add_experiment_command(sub: argparse._SubParsersAction) -> None:
@@ -430,6 +440,12 @@ def _add_experiment_command(sub: argparse._SubParsersAction) -> None:
                    "embedded world)")
     p.add_argument("--renderer", help="synthesis renderer of every run (default: the spec's; "
                    "`ugna renderers` lists them)")
+    p.add_argument("--jobs", type=_positive_int, default=1,
+                   help="runs at once, each in its own process (>= 1; default: %(default)s). "
+                        "Give each run train.num_threads = cores / jobs. Several machines: run "
+                        "disjoint --seeds / --only into separate OUT folders, copy the ROW/seedK "
+                        "folders into one OUT and run the same command there once more: "
+                        "finished runs are read, not redone, and the table is written")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=_cmd_experiment)
 

@@ -87,6 +87,23 @@ def acquire(directory: str | Path, what: str = "directory", create: bool = False
         raise BusyError(directory, e.pid, what) from None
 
 
+def wait_acquire(directory: str | Path, what: str = "directory", create: bool = False,
+                 poll_s: float = 0.5, timeout_s: float = 3600.0) -> DirLock:
+    """`acquire`, waiting while another process holds the lock (for shared caches that
+    concurrent runs fill: the second waits and then finds the first one's work); `BusyError`
+    after `timeout_s`."""
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return acquire(directory, what, create)
+        except BusyError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(poll_s)
+
+
 @contextmanager
 def hold(directory: str | Path, what: str = "directory", create: bool = False) -> Iterator[DirLock]:
     """`acquire` for the block."""

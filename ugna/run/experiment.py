@@ -84,10 +84,12 @@ def slug(label: str) -> str:
 
 def run_experiment(spec: str | Path, out: str | Path, seeds: list[int] | None = None,
                    only: list[str] | None = None, data: str | None = None,
-                   progress: bool = True, renderer: str | None = None) -> list[dict]:
+                   progress: bool = True, renderer: str | None = None,
+                   jobs: int = 1) -> list[dict]:
     """Run (or continue) every row x seed of the spec; returns the table rows. `data` and
-    `renderer` (synthesis.renderer) replace the spec's for every run. Every row's config is
-    checked before anything is made; `out` is locked while the experiment runs (one writer)."""
+    `renderer` (synthesis.renderer) replace the spec's for every run; `jobs` > 1 runs that
+    many cells at once in worker processes. Every row's config is checked before anything is
+    made; `out` is locked while the experiment runs (one writer)."""
     from ugna.data.locking import hold
 
     path = spec_path(spec)
@@ -101,7 +103,7 @@ def run_experiment(spec: str | Path, out: str | Path, seeds: list[int] | None = 
         for row in rows:
             row_config(spec, row, seed, data, renderer)
     with hold(Path(out), "experiment directory", create=True):
-        return _run_rows(spec, path, Path(out), seeds, rows, data, progress, renderer)
+        return _run_rows(spec, path, Path(out), seeds, rows, data, progress, renderer, jobs)
 
 
 def row_config(spec: dict, row: dict, seed: int, data: str | None, renderer: str | None):
@@ -116,26 +118,88 @@ def row_config(spec: dict, row: dict, seed: int, data: str | None, renderer: str
 
 
 def _run_rows(spec: dict, path: Path, out: Path, seeds: list[int], rows: list[dict],
-              data: str | None, progress: bool, renderer: str | None) -> list[dict]:
-    from ugna.run.pipeline import resume, train
-
+              data: str | None, progress: bool, renderer: str | None, jobs: int = 1) -> list[dict]:
     title = spec.get("title") or path.stem
-    for seed in seeds:  # seeds outermost: a stopped experiment has whole seeds of every row
+    cells = []  # seeds outermost: a stopped serial experiment has whole seeds of every row
+    for seed in seeds:
         for row in rows:
             run_dir = out / slug(row["label"]) / f"seed{seed}"
-            if (run_dir / "eval-test.json").is_file():
-                continue
+            if not (run_dir / "eval-test.json").is_file():
+                resumed = (run_dir / "config.yaml").is_file()
+                cells.append((row["label"], seed, run_dir,
+                              None if resumed else row_config(spec, row, seed, data, renderer)))
+    if jobs <= 1:
+        for label, seed, run_dir, cfg in cells:
             if progress:
-                print(f"== {row['label']} seed {seed} -> {run_dir}", flush=True)
-            if (run_dir / "config.yaml").is_file():
-                resume(run_dir, progress=progress)
-            else:
-                train(row_config(spec, row, seed, data, renderer), run_dir, progress=progress)
+                print(f"== {label} seed {seed} -> {run_dir}", flush=True)
+            run_cell(run_dir, cfg, progress)
             write_table(out, collect(out, spec, seeds, rows), title, seeds)  # partial so far
+    else:
+        _run_parallel(cells, jobs, progress,
+                      lambda: write_table(out, collect(out, spec, seeds, rows), title, seeds))
     table = collect(out, spec, seeds, rows)
     write_table(out, table, title, seeds, paired_differences(out, spec, seeds),
                 validation_curves(out, rows))
     return table
+
+
+def run_cell(run_dir: Path, cfg, progress: bool = False) -> None:
+    """One cell: train `cfg` into `run_dir`, or resume the run there when `cfg` is None."""
+    from ugna.run.pipeline import resume, train
+
+    if cfg is None:
+        resume(run_dir, progress=progress)
+    else:
+        train(cfg, run_dir, progress=progress)
+
+
+def _cell_in_child(run_dir: Path, cfg) -> str:
+    """`run_cell` in a worker process -> '' or the one-line error (exceptions stay here: ours
+    carry arguments a pickled copy would lose)."""
+    from ugna.errors import UgnaError
+
+    try:
+        run_cell(run_dir, cfg, progress=False)
+        return ""
+    except UgnaError as e:
+        return str(e)
+
+
+def _run_parallel(cells: list, jobs: int, progress: bool, on_done) -> None:
+    """Cells in `jobs` worker processes (spawned: each sets its own torch threads and seeds).
+    The renderers they need are fitted (or loaded) here first, one at a time, so that no two
+    cells fit the same one; the training-pose render cache they share waits for its writer."""
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from multiprocessing import get_context
+
+    from ugna.run.config import load_run_config
+    from ugna.run.loop import resolve_data
+    from ugna.run.pipeline import needs_renderer, prepare_synthesis, renderer_cache_dir
+
+    prepared = set()
+    resolved = []
+    for label, seed, run_dir, cfg in cells:
+        full = resolve_data(cfg, progress) if cfg is not None else load_run_config(run_dir)
+        if needs_renderer(full) and renderer_cache_dir(full) not in prepared:
+            prepare_synthesis(full, progress)  # fits once (or loads a finished fit)
+            prepared.add(renderer_cache_dir(full))
+        resolved.append((label, seed, run_dir, full if cfg is not None else None))
+    failed = []
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
+        futures = {pool.submit(_cell_in_child, run_dir, cfg): (label, seed, run_dir)
+                   for label, seed, run_dir, cfg in resolved}
+        if progress:
+            print(f"== {len(futures)} runs in {jobs} processes", flush=True)
+        for fut in as_completed(futures):
+            label, seed, run_dir = futures[fut]
+            error = fut.result()
+            if error:
+                failed.append(f"{label} seed {seed}: {error}")
+            elif progress:
+                print(f"== done: {label} seed {seed} -> {run_dir}", flush=True)
+            on_done()
+    if failed:
+        raise UgnaError("experiment runs failed (the others are kept): " + "; ".join(failed))
 
 
 def validation_curves(out: Path, rows: list[dict]) -> dict[str, list[list[tuple[int, float]]]]:

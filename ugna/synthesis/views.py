@@ -83,7 +83,25 @@ def _views_meta(meta: dict) -> dict:
 
 class RenderCache(SyntheticViews):
     """Renders that depend only on the fitted renderer (the training poses), kept in a frame
-    store beside it so that every run on the same renderer copies instead of rendering."""
+    store beside it so that every run on the same renderer copies instead of rendering.
+
+    Concurrent runs on one renderer (``ugna experiment --jobs``) share it: opening waits while
+    another process holds it (it is filling it), then finds that one's renders."""
+
+    def __init__(self, run_dir: Path, meta: dict, folder: str = VIEWS_DIR):
+        from ugna.data.locking import wait_acquire
+
+        self._wait_lock = wait_acquire(Path(run_dir) / folder, "training-pose render cache",
+                                       create=True)
+        try:
+            super().__init__(run_dir, meta, folder)
+        except BaseException:
+            self._wait_lock.release()
+            raise
+
+    def close(self) -> None:
+        super().close()
+        self._wait_lock.release()
 
     def lookup(self, names: Sequence[str]) -> dict[str, bytes]:
         """name -> encoded image bytes of the cached renders among `names`."""
