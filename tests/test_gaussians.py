@@ -49,10 +49,11 @@ def test_one_isotropic_gaussian_head_on_is_the_analytic_footprint():
 
 
 def test_an_off_centre_gaussian_lands_where_the_camera_projects_it():
-    out = render(gaussians([[0.2, -0.1, 2.0]], [0.02], [0.9], [[1, 1, 1]]))
+    """u = f x / z + cx = 50 * 0.17 + 31.5 = 40, v = 50 * -0.09 + 23.5 = 19."""
+    out = render(gaussians([[0.17, -0.09, 2.0]], [0.02], [0.9], [[1, 1, 1]]))
     alpha = 1 - out["transmittance"]
     v, u = np.unravel_index(int(alpha.argmax()), alpha.shape)
-    assert (u, v) == (round(F * 0.1 + (W - 1) / 2 + 0.5 - 0.5), round(-F * 0.05 + (H - 1) / 2))
+    assert (u, v) == (40, 19)
 
 
 def test_two_gaussians_composite_front_to_back_whatever_their_order():

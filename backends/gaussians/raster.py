@@ -107,12 +107,35 @@ def bin_tiles(means2d: Tensor, radii: Tensor, depths: Tensor, width: int, height
     return tiles[order], idx[which[order]]
 
 
-def tile_pixels(width: int, height: int, tile: int) -> Tensor:
-    """Pixel-centre coordinates (x, y) of every tile's pixels, [T, tile * tile, 2]."""
+LOG_ALPHA_MIN = math.log(ALPHA_MIN)
+LOG_ALPHA_MAX = math.log(ALPHA_MAX)
+EMPTY_LOG_OPACITY = -1e4
+"""Log-opacity of the padding slot of a pass (alpha exactly 0, finite gradients)."""
+
+
+def tile_centres(width: int, height: int, tile: int) -> Tensor:
+    """Pixel coordinates (x, y) of every tile's centre, [T, 2] (tiles row-major)."""
     ntx, nty = math.ceil(width / tile), math.ceil(height / tile)
-    ys, xs = torch.meshgrid(torch.arange(nty * tile), torch.arange(ntx * tile), indexing="ij")
-    grid = torch.stack([xs, ys], -1).float().reshape(nty, tile, ntx, tile, 2)
-    return grid.permute(0, 2, 1, 3, 4).reshape(nty * ntx, tile * tile, 2)
+    ys, xs = torch.meshgrid(torch.arange(nty), torch.arange(ntx), indexing="ij")
+    return (torch.stack([xs, ys], -1).reshape(-1, 2) * tile + (tile - 1) / 2).float()
+
+
+def pixel_features(tile: int) -> Tensor:
+    """[x^2, xy, y^2, x, y, 1] of a tile's pixels relative to its centre, [tile * tile, 6]:
+    a Gaussian's log-alpha at every pixel of a tile is one matrix product with these."""
+    ys, xs = torch.meshgrid(torch.arange(tile), torch.arange(tile), indexing="ij")
+    x, y = xs.reshape(-1).float() - (tile - 1) / 2, ys.reshape(-1).float() - (tile - 1) / 2
+    return torch.stack([x * x, x * y, y * y, x, y, torch.ones_like(x)], -1)
+
+
+def log_alpha_coefficients(f: Tensor, centres: Tensor) -> Tensor:
+    """The quadratic form of each Gaussian's log-alpha in tile-local pixel coordinates:
+    features f [A, C, >=6] (u, v, a, b, c, log-opacity), tile centres [A, 2] -> [A, C, 6]
+    such that log alpha(x, y) = [x^2, xy, y^2, x, y, 1] . coefficients."""
+    du, dv = f[..., 0] - centres[:, None, 0], f[..., 1] - centres[:, None, 1]
+    a, b, c = f[..., 2], f[..., 3], f[..., 4]
+    const = f[..., 5] - (0.5 * a * du * du + b * du * dv + 0.5 * c * dv * dv)
+    return torch.stack([-0.5 * a, -b, -0.5 * c, a * du + b * dv, c * dv + b * du, const], -1)
 
 
 def untile(x: Tensor, width: int, height: int, tile: int) -> Tensor:
@@ -122,20 +145,21 @@ def untile(x: Tensor, width: int, height: int, tile: int) -> Tensor:
     return img.reshape(nty * tile, ntx * tile, -1)[:height, :width]
 
 
-def composite(means2d: Tensor, conics: Tensor, opacities: Tensor, colours: Tensor,
+def composite(means2d: Tensor, conics: Tensor, log_opacities: Tensor, colours: Tensor,
               depths: Tensor, tiles: Tensor, gids: Tensor, width: int, height: int,
               tile: int = 16, chunk: int = 64) -> tuple[Tensor, Tensor, Tensor]:
     """Front-to-back alpha compositing of the binned Gaussians (means2d [M, 2], conics [M, 3],
-    opacities [M], colours [M, 3], depths [M]; tiles / gids from `bin_tiles`):
+    log-opacities [M], colours [M, 3], depths [M]; tiles / gids from `bin_tiles`):
     (colour [H, W, 3] without background, alpha-weighted depth [H, W], transmittance [H, W])."""
     n_tiles = math.ceil(width / tile) * math.ceil(height / tile)
-    pix = tile_pixels(width, height, tile)
-    feats = torch.cat([means2d, conics, opacities[:, None], colours, depths[:, None]], 1)
-    feats = torch.cat([feats, feats.new_zeros(1, feats.shape[1])])  # the empty slot: opacity 0
+    centres, pix = tile_centres(width, height, tile).to(means2d), pixel_features(tile).to(means2d)
+    feats = torch.cat([means2d, conics, log_opacities[:, None], colours, depths[:, None]], 1)
+    empty = feats.new_zeros(1, feats.shape[1])
+    empty[0, 5] = EMPTY_LOG_OPACITY
+    feats = torch.cat([feats, empty])
     counts = torch.bincount(tiles, minlength=n_tiles)
     pos = torch.arange(len(tiles)) - (torch.cumsum(counts, 0) - counts)[tiles]
-    colour = feats.new_zeros(n_tiles, tile * tile, 3)
-    depth = feats.new_zeros(n_tiles, tile * tile)
+    colour = feats.new_zeros(n_tiles, tile * tile, 4)  # RGB and depth
     trans = feats.new_ones(n_tiles, tile * tile)
     active = torch.nonzero(counts > 0).squeeze(1)
     start = 0
@@ -144,30 +168,33 @@ def composite(means2d: Tensor, conics: Tensor, opacities: Tensor, colours: Tenso
         table = torch.full((n_tiles, chunk), len(means2d), dtype=torch.long)
         table[tiles[sel], pos[sel] - start] = gids[sel]
         f = feats[table[active]]  # [A, C, 10]
-        w, t_out = _pass_weights(pix[active], f, trans[active])
-        colour = colour.index_add(0, active, w @ f[..., 6:9])
-        depth = depth.index_add(0, active, (w @ f[..., 9:10]).squeeze(-1))
+        w, t_out = _pass_weights(pix, log_alpha_coefficients(f, centres[active]), trans[active])
+        colour = colour.index_add(0, active, w @ f[..., 6:10])
         trans = trans.index_copy(0, active, t_out)
         start += chunk
         with torch.no_grad():
             keep = (counts[active] > start) & (trans[active] > T_MIN).any(1)
         active = active[keep]
-    return (untile(colour, width, height, tile), untile(depth[..., None], width, height, tile)[..., 0],
-            untile(trans[..., None], width, height, tile)[..., 0])
+    image = untile(torch.cat([colour, trans[..., None]], -1), width, height, tile)
+    return image[..., :3], image[..., 3], image[..., 4]
 
 
-def _pass_weights(pix: Tensor, f: Tensor, t_in: Tensor) -> tuple[Tensor, Tensor]:
-    """One compositing pass: pixels [A, P, 2], Gaussian features [A, C, 10], incoming
-    transmittance [A, P] -> (blending weights [A, P, C], outgoing transmittance [A, P])."""
-    dx = pix[:, :, None, 0] - f[:, None, :, 0]
-    dy = pix[:, :, None, 1] - f[:, None, :, 1]
-    power = (-0.5 * (f[:, None, :, 2] * dx * dx + f[:, None, :, 4] * dy * dy)
-             - f[:, None, :, 3] * dx * dy)
-    alpha = (f[:, None, :, 5] * torch.exp(power.clamp_max(0.0))).clamp_max(ALPHA_MAX)
-    alpha = torch.where(alpha >= ALPHA_MIN, alpha, torch.zeros_like(alpha))
-    one_minus = 1.0 - alpha
-    t = torch.cumprod(torch.cat([t_in[:, :, None], one_minus], -1), -1)
-    return alpha * t[..., :-1], t[..., -1]
+def _pass_weights(pix: Tensor, coef: Tensor, t_in: Tensor) -> tuple[Tensor, Tensor]:
+    """One compositing pass: pixel features [P, 6], log-alpha coefficients [A, C, 6] (depth
+    order), incoming transmittance [A, P] -> (blending weights [A, P, C], outgoing
+    transmittance [A, P])."""
+    log_alpha = pix @ coef.transpose(1, 2)  # [A, P, C]
+    if torch.is_grad_enabled():
+        alpha = torch.exp(log_alpha.clamp(LOG_ALPHA_MIN - 1.0, LOG_ALPHA_MAX))  # no denormals
+        alpha = torch.where(log_alpha >= LOG_ALPHA_MIN, alpha, torch.zeros_like(alpha))
+        t = torch.cumprod(torch.cat([t_in[:, :, None], 1.0 - alpha], -1), -1)
+        return t[..., :-1] - t[..., 1:], t[..., -1]
+    # the same in place; alpha <= 0.99 keeps 1 - alpha >= 0.01, so dividing by it is exact enough
+    skip = log_alpha < LOG_ALPHA_MIN
+    one_minus = (log_alpha.clamp_(LOG_ALPHA_MIN - 1.0, LOG_ALPHA_MAX).exp_()
+                 .masked_fill_(skip, 0.0).neg_().add_(1.0))
+    t = torch.cumprod(one_minus, -1).mul_(t_in[:, :, None])  # transmittance after each
+    return t.div(one_minus).sub_(t), t[..., -1]
 
 
 def rasterize(g: Gaussians, w2c: Tensor, K: Tensor, width: int, height: int, degree: int,
@@ -182,15 +209,16 @@ def rasterize(g: Gaussians, w2c: Tensor, K: Tensor, width: int, height: int, deg
     covs = covariances(g.log_scales[ids], g.quats[ids])
     means2d, conics, depths, lam_max, ok = project(means, covs, w2c, K, width, height,
                                                    settings.eps2d)
-    opac = torch.sigmoid(g.opacity_logits[ids])
+    log_opac = torch.nn.functional.logsigmoid(g.opacity_logits[ids])
     centre = -w2c[:3, :3].T @ w2c[:3, 3]
     dirs = torch.nn.functional.normalize(means - centre, dim=-1)
     colours = sh_colours(torch.cat([g.sh_dc[ids], g.sh_rest[ids]], 1), dirs, degree)
     with torch.no_grad():
+        opac = torch.exp(log_opac)
         radii = torch.where(ok & (opac >= ALPHA_MIN), screen_radii(lam_max, opac),
                             torch.zeros_like(lam_max))
         tiles, gids = bin_tiles(means2d, radii, depths, width, height, settings.tile_size)
-    colour, depth, trans = composite(means2d, conics, opac, colours, depths, tiles, gids, width,
+    colour, depth, trans = composite(means2d, conics, log_opac, colours, depths, tiles, gids, width,
                                      height, settings.tile_size, settings.chunk)
     return {"colour": colour, "depth": depth, "transmittance": trans, "means2d": means2d,
             "radii": radii, "ids": ids}
