@@ -23,8 +23,9 @@ class GaussiansConfig:
     """Initialisation, optimisation, densification and rasterisation of one 3DGS fit."""
 
     # -- runtime ---------------------------------------------------------------------------
-    threads: int = 2
-    """CPU threads torch uses while fitting and rendering."""
+    threads: int = 1
+    """CPU threads torch uses while fitting and rendering (1: the per-tile tensors are small;
+    with 2 threads on a 2-core machine busy with other work a fit ran 3-25x slower)."""
     seed: int = 0
     """Seed of initialisation, view order and densification (same seed, same data: same fit)."""
     backend: RasterBackend = "auto"
@@ -93,7 +94,8 @@ class GaussiansConfig:
     prune_opacity: float = 0.005
     """Prune Gaussians whose opacity fell below this (paper)."""
     prune_extent: float = 0.1
-    """After the first opacity reset, prune Gaussians larger than this fraction of the extent."""
+    """Prune Gaussians larger than this fraction of the scene extent at every densification
+    (the paper starts this after the first opacity reset; short fits may have none)."""
     max_gaussians: int = 60000
     """Densification stops adding Gaussians beyond this many per scene (bounds CPU time)."""
     # -- appearance ----------------------------------------------------------------------------

@@ -155,10 +155,9 @@ def _density_control(g, opt, stats: DensityStats, out, cfg: GaussiansConfig, ext
     if grad is not None:
         stats.add(grad, out["ids"], out["radii"], w, h)
     if step >= cfg.densify_from and step % cfg.densify_every == 0:
-        reset_done = cfg.opacity_reset_every and step > cfg.opacity_reset_every
         g = densify_and_prune(g, opt, stats, cfg.densify_grad, cfg.percent_dense * extent,
-                              cfg.max_gaussians, cfg.prune_opacity,
-                              cfg.prune_extent * extent if reset_done else None, generator)
+                              cfg.max_gaussians, cfg.prune_opacity, cfg.prune_extent * extent,
+                              generator)
         stats.__init__(g.n, g.means.device)
     if cfg.opacity_reset_every and step % cfg.opacity_reset_every == 0:
         reset_opacity(g, opt)
