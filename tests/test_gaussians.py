@@ -10,7 +10,8 @@ torch = pytest.importorskip("torch")
 from backends.gaussians import appearance  # noqa: E402
 from backends.gaussians.density import DensityStats, densify_and_prune  # noqa: E402
 from backends.gaussians.model import Gaussians, rgb_to_sh_dc  # noqa: E402
-from backends.gaussians.plyio import ply_fields, read_gaussians_ply, write_gaussians_ply  # noqa: E402
+from backends.gaussians.plyio import (ply_fields, read_gaussians_ply,  # noqa: E402
+                                      write_gaussians_ply)
 from backends.gaussians.raster import ALPHA_MIN, RasterSettings, rasterize  # noqa: E402
 
 torch.set_num_threads(1)
@@ -40,7 +41,8 @@ def test_one_isotropic_gaussian_head_on_is_the_analytic_footprint():
     out = render(gaussians([[0, 0, 2.0]], [0.05], [0.8], [[1, 1, 1]]))
     sigma = F * 0.05 / 2.0
     ys, xs = torch.meshgrid(torch.arange(H) * 1.0, torch.arange(W) * 1.0, indexing="ij")
-    expected = 0.8 * torch.exp(-0.5 * ((xs - (W - 1) / 2) ** 2 + (ys - (H - 1) / 2) ** 2) / sigma ** 2)
+    r2 = (xs - (W - 1) / 2) ** 2 + (ys - (H - 1) / 2) ** 2
+    expected = 0.8 * torch.exp(-0.5 * r2 / sigma ** 2)
     expected = torch.where(expected >= ALPHA_MIN, expected, torch.zeros_like(expected))
     alpha = 1 - out["transmittance"]
     assert torch.allclose(alpha, expected, atol=1e-6)
@@ -68,7 +70,8 @@ def test_two_gaussians_composite_front_to_back_whatever_their_order():
         a1 = 0.6 * math.exp(-0.5 * 0.5 / (F * 0.1 / 2) ** 2)
         a2 = 0.7 * math.exp(-0.5 * 0.5 / (F * 0.2 / 4) ** 2)
         assert torch.allclose(c, torch.tensor([a1, (1 - a1) * a2, 0.0]), atol=1e-5)
-        assert float(out["transmittance"][centre[0], centre[1]]) == pytest.approx((1 - a1) * (1 - a2), abs=1e-6)
+        t = float(out["transmittance"][centre[0], centre[1]])
+        assert t == pytest.approx((1 - a1) * (1 - a2), abs=1e-6)
     assert torch.allclose(front_first["colour"], back_first["colour"], atol=1e-6)
 
 
@@ -76,8 +79,8 @@ def test_compositing_in_passes_equals_one_pass():
     """A tile crowded with more Gaussians than one pass holds composites them all, in order."""
     rng = np.random.default_rng(0)
     n = 40
-    g = gaussians(np.c_[rng.uniform(-0.2, 0.2, (n, 2)), rng.uniform(2, 5, n)], rng.uniform(0.02, 0.1, n),
-                  rng.uniform(0.1, 0.6, n), rng.uniform(0, 1, (n, 3)))
+    g = gaussians(np.c_[rng.uniform(-0.2, 0.2, (n, 2)), rng.uniform(2, 5, n)],
+                  rng.uniform(0.02, 0.1, n), rng.uniform(0.1, 0.6, n), rng.uniform(0, 1, (n, 3)))
     one = render(g, RasterSettings(eps2d=0.3, chunk=64))
     many = render(g, RasterSettings(eps2d=0.3, chunk=3))
     assert torch.allclose(one["colour"], many["colour"], atol=1e-5)
@@ -95,7 +98,8 @@ def test_gradients_match_finite_differences():
 
     def loss(means, log_scales, quats, logits, dc):
         g = Gaussians(means, log_scales, quats, logits, dc, g0.sh_rest)
-        out = rasterize(g, torch.eye(4, dtype=torch.float64), k, 8, 8, 0, RasterSettings(eps2d=0.3))
+        out = rasterize(g, torch.eye(4, dtype=torch.float64), k, 8, 8, 0,
+                        RasterSettings(eps2d=0.3))
         return (out["colour"] * weights).sum() + out["depth"].sum() + out["transmittance"].sum()
 
     inputs = tuple(t.clone().requires_grad_(True) for t in
@@ -118,7 +122,8 @@ def test_ply_export_is_the_standard_3dgs_layout_and_round_trips(tmp_path):
     for name, t in g.tensors().items():
         assert torch.equal(getattr(back, name), t), name
     # f_rest is channel-major: f_rest_1 is the red coefficient of the second band
-    raw = np.frombuffer((tmp_path / "g.ply").read_bytes().split(b"end_header\n")[1], "<f4").reshape(50, 62)
+    body = (tmp_path / "g.ply").read_bytes().split(b"end_header\n")[1]
+    raw = np.frombuffer(body, "<f4").reshape(50, 62)
     assert raw[0, 10] == g.sh_rest[0, 1, 0] and raw[0, 9 + 15] == g.sh_rest[0, 0, 1]
 
 
@@ -131,7 +136,7 @@ def test_a_high_gradient_large_gaussian_is_split_and_a_small_one_cloned():
     stats.grad[:], stats.count[:] = torch.tensor([1.0, 1.0, 0.0]), 1
     new = densify_and_prune(g, opt, stats, 0.5, dense_size=0.1, max_gaussians=100,
                             min_opacity=0.005, max_size=None, generator=torch.Generator())
-    # kept: the small one; dropped: the split parent and the transparent one; added: clone + 2 children
+    # kept: the small one; dropped: the split parent, the transparent one; added: clone, 2 children
     assert new.n == 4
     assert torch.allclose(new.scales()[-2:], torch.full((2, 3), 0.5 / 1.6))
     assert [p.shape[0] for grp in opt.param_groups for p in grp["params"]] == [4] * 6

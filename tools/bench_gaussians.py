@@ -9,8 +9,8 @@ Without --data the tiny embedded world is generated once into OUT/world. The fit
 `ugna.metrics.psnr` on the real ``test`` frames at their stored size, each rendered with its
 own appearance (image + session: a held-out image matches no training image, so this is the
 session's mean transform) and without appearance. Render times are the mean over the
-held-out cameras after one warm-up render. Prints one JSON object and writes it to
-OUT/bench.json.
+held-out cameras after one warm-up render. The fit is saved in OUT/fit (``ugna render``
+reads it); the numbers are printed as one JSON object and written to OUT/bench.json.
 """
 from __future__ import annotations
 
@@ -24,7 +24,7 @@ import yaml
 
 from ugna.data.store import FrameStore
 from ugna.metrics import psnr
-from ugna.render import Appearance, create_renderer, renderer_config
+from ugna.render import Appearance, create_renderer, renderer_config, save_fitted
 
 
 def heldout(store: FrameStore, max_test: int) -> list:
@@ -49,8 +49,8 @@ def held_out_psnr(r, store: FrameStore, frames: list) -> dict:
         gt = store.image(f)
         own.append(psnr(r.render([f.camera], Appearance(image=gt, session=f.session)).rgb[0], gt))
         static.append(psnr(r.render([f.camera]).rgb[0], gt))
-    return {"psnr": round(float(np.mean(own)), 2), "psnr_no_appearance": round(float(np.mean(static)), 2),
-            "n_test": len(frames)}
+    return {"psnr": round(float(np.mean(own)), 2),
+            "psnr_no_appearance": round(float(np.mean(static)), 2), "n_test": len(frames)}
 
 
 def main() -> None:
@@ -81,6 +81,8 @@ def main() -> None:
         report = r.fit(store.frames(split="train", synthetic=False), store, args.out / "fit",
                        progress=False)
         fit_s = time.perf_counter() - t0
+        save_fitted(r, args.out / "fit", {"data": str(Path(data).resolve()), "preset": args.preset,
+                                          "overrides": overrides, "fit_seconds": fit_s})
         scenes = report.details["scenes"]
         frames = heldout(store, args.max_test)
         doc = {"data": str(data), "preset": args.preset, "overrides": overrides,

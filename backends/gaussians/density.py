@@ -46,7 +46,8 @@ def rebuild(g: Gaussians, opt: torch.optim.Optimizer, keep: Tensor,
         if state:
             n_new = len(extra[name])
             for k in ("exp_avg", "exp_avg_sq"):
-                state[k] = torch.cat([state[k][keep], state[k].new_zeros(n_new, *state[k].shape[1:])])
+                zeros = state[k].new_zeros(n_new, *state[k].shape[1:])
+                state[k] = torch.cat([state[k][keep], zeros])
             opt.state[data] = state
         group["params"] = [data]
         new[name] = data

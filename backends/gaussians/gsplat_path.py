@@ -43,7 +43,8 @@ def rasterize_gsplat(g: Gaussians, w2c: Tensor, K: Tensor, width: int, height: i
     radii = meta["radii"][0]
     if radii.ndim == 2:  # gsplat >= 1.5 gives per-axis radii
         radii = radii.max(-1).values
-    return {"colour": out[0, ..., :3], "depth": out[0, ..., 3], "transmittance": 1 - alpha[0, ..., 0],
+    return {"colour": out[0, ..., :3], "depth": out[0, ..., 3],
+            "transmittance": 1 - alpha[0, ..., 0],
             "means2d": meta["means2d"][0], "radii": radii.float(),
             "ids": torch.arange(g.n, device=g.means.device)}
 

@@ -2,9 +2,10 @@
 
 Pixel convention (`ugna.cameras`): the centre of the top-left pixel is (0, 0). Every step is
 differentiable through autograd except the binning (integer work under no_grad). Compositing
-runs per screen tile in passes of `chunk` Gaussians in depth order, each pass one batched
-tensor computation over all tiles that still have Gaussians and unsaturated pixels; the
-transmittance carries over from pass to pass, so no Gaussian of a crowded tile is dropped.
+runs per screen tile in passes of `chunk` Gaussians (doubling up to 4 x `chunk`) in depth
+order, each pass one batched tensor computation over all tiles that still have Gaussians and
+unsaturated pixels; the transmittance carries over from pass to pass, so no Gaussian of a
+crowded tile is dropped.
 
 Owns: `project`, `bin_tiles`, `composite`, `rasterize`. Does not own: fitting, gsplat.
 """
@@ -28,8 +29,8 @@ T_MIN = 1e-4
 
 @dataclass(frozen=True)
 class RasterSettings:
-    tile_size: int = 16
-    chunk: int = 64
+    tile_size: int = 8
+    chunk: int = 32
     eps2d: float = 0.3
     near_plane: float = 0.01
 
@@ -109,6 +110,8 @@ def bin_tiles(means2d: Tensor, radii: Tensor, depths: Tensor, width: int, height
 
 LOG_ALPHA_MIN = math.log(ALPHA_MIN)
 LOG_ALPHA_MAX = math.log(ALPHA_MAX)
+MAX_PASS_GROWTH = 4
+"""Passes double in width from `chunk` up to this many times it (fewer passes in deep tiles)."""
 EMPTY_LOG_OPACITY = -1e4
 """Log-opacity of the padding slot of a pass (alpha exactly 0, finite gradients)."""
 
@@ -147,7 +150,7 @@ def untile(x: Tensor, width: int, height: int, tile: int) -> Tensor:
 
 def composite(means2d: Tensor, conics: Tensor, log_opacities: Tensor, colours: Tensor,
               depths: Tensor, tiles: Tensor, gids: Tensor, width: int, height: int,
-              tile: int = 16, chunk: int = 64) -> tuple[Tensor, Tensor, Tensor]:
+              tile: int = 8, chunk: int = 32) -> tuple[Tensor, Tensor, Tensor]:
     """Front-to-back alpha compositing of the binned Gaussians (means2d [M, 2], conics [M, 3],
     log-opacities [M], colours [M, 3], depths [M]; tiles / gids from `bin_tiles`):
     (colour [H, W, 3] without background, alpha-weighted depth [H, W], transmittance [H, W])."""
@@ -158,20 +161,22 @@ def composite(means2d: Tensor, conics: Tensor, log_opacities: Tensor, colours: T
     empty[0, 5] = EMPTY_LOG_OPACITY
     feats = torch.cat([feats, empty])
     counts = torch.bincount(tiles, minlength=n_tiles)
-    pos = torch.arange(len(tiles)) - (torch.cumsum(counts, 0) - counts)[tiles]
+    pos = torch.arange(len(tiles)) - (torch.cumsum(counts, 0) - counts)[tiles]  # depth rank
+    by_pos = torch.argsort(pos, stable=True)  # a pass's pairs are then one contiguous slice
+    tiles, gids, pos = tiles[by_pos], gids[by_pos], pos[by_pos]
     colour = feats.new_zeros(n_tiles, tile * tile, 4)  # RGB and depth
     trans = feats.new_ones(n_tiles, tile * tile)
     active = torch.nonzero(counts > 0).squeeze(1)
-    start = 0
+    start, span = 0, chunk
     while len(active):
-        sel = (pos >= start) & (pos < start + chunk)
-        table = torch.full((n_tiles, chunk), len(means2d), dtype=torch.long)
-        table[tiles[sel], pos[sel] - start] = gids[sel]
+        lo, hi = torch.searchsorted(pos, torch.tensor([start, start + span])).tolist()
+        table = torch.full((n_tiles, span), len(means2d), dtype=torch.long)
+        table[tiles[lo:hi], pos[lo:hi] - start] = gids[lo:hi]
         f = feats[table[active]]  # [A, C, 10]
         w, t_out = _pass_weights(pix, log_alpha_coefficients(f, centres[active]), trans[active])
         colour = colour.index_add(0, active, w @ f[..., 6:10])
         trans = trans.index_copy(0, active, t_out)
-        start += chunk
+        start, span = start + span, min(2 * span, MAX_PASS_GROWTH * chunk)
         with torch.no_grad():
             keep = (counts[active] > start) & (trans[active] > T_MIN).any(1)
         active = active[keep]

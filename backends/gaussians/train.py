@@ -99,7 +99,7 @@ def fit_scene(views: list[TrainView], g: Gaussians, cfg: GaussiansConfig, extent
     stats, settings = DensityStats(g.n, device), raster_settings(cfg)
     cams = [tuple(t.to(device) for t in v.tensors()) for v in views]
     targets = [v.target.to(device) for v in views]
-    order, it, t0, losses = torch.zeros(0, dtype=torch.long), 0, time.perf_counter(), []
+    order, done, t0, losses = torch.zeros(0, dtype=torch.long), 0, time.perf_counter(), []
     for it in range(cfg.iterations):
         if deadline is not None and time.perf_counter() > deadline:
             break
@@ -123,6 +123,7 @@ def fit_scene(views: list[TrainView], g: Gaussians, cfg: GaussiansConfig, extent
             app_opt.step()
             app_opt.zero_grad(set_to_none=True)
         losses.append(loss.item())
+        done = it + 1
         g = _density_control(g, opt, stats, out, cfg, extent, it, w, h, generator)
         if stats.grad.shape[0] != g.n:
             stats = DensityStats(g.n, device)
@@ -130,9 +131,9 @@ def fit_scene(views: list[TrainView], g: Gaussians, cfg: GaussiansConfig, extent
             print(f"  it {it + 1}: loss {np.mean(losses[-100:]):.4f}, {g.n} Gaussians, "
                   f"{(it + 1) / (time.perf_counter() - t0):.1f} it/s", flush=True)
     seconds = time.perf_counter() - t0
-    info = {"iterations": it + 1 if cfg.iterations else 0, "gaussians": g.n,
-            "seconds": round(seconds, 3), "final_loss": float(np.mean(losses[-50:])),
-            "iterations_per_second": round((it + 1) / max(seconds, 1e-9), 3)}
+    info = {"iterations": done, "gaussians": g.n, "seconds": round(seconds, 3),
+            "final_loss": float(np.mean(losses[-50:])) if losses else float("nan"),
+            "iterations_per_second": round(done / max(seconds, 1e-9), 3)}
     return g.detached(), transforms.detach().cpu().numpy().copy(), info
 
 
