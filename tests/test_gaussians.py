@@ -173,3 +173,39 @@ def test_gsplat_parity():
     assert torch.allclose(ours["colour"], theirs["colour"].cpu(), atol=2e-2)
     assert torch.allclose(ours["transmittance"], theirs["transmittance"].cpu(), atol=2e-2)
     assert torch.allclose(ours["depth"], theirs["depth"].cpu(), atol=5e-2)
+
+
+def test_importing_the_backend_loads_no_torch():
+    import subprocess
+    import sys
+
+    code = "import sys, backends.gaussians; print('torch' in sys.modules)"
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert res.stdout.strip() == "False"
+
+
+def test_a_training_image_renders_in_its_own_learned_appearance(tmp_path):
+    """The renderer applies the transform of the training image a query image matches (and
+    the same after save / load); without an appearance, the identity."""
+    from ugna.cameras import Camera
+    from ugna.render import Appearance
+    from backends.gaussians.config import GaussiansConfig
+    from backends.gaussians.renderer import FittedScene, GaussiansRenderer
+
+    g = gaussians([[0, 0, 2.0]], [0.2], [0.9], [[0.5, 0.5, 0.5]])
+    rng = np.random.default_rng(1)
+    images = [rng.integers(0, 255, (48, 64, 3), dtype=np.uint8) for _ in range(2)]
+    transforms = appearance.identity(2).numpy()
+    transforms[1, 9:] = [0.2, 0.0, -0.2]
+    r = GaussiansRenderer(GaussiansConfig(background="black"))
+    r._scenes["s"] = FittedScene("s", g, np.zeros((1, 3)), [0.0, 0.0, 0.0], transforms,
+                                 np.stack([appearance.thumbnail(im) for im in images]),
+                                 ["a", "b"], {})
+    cam = Camera(np.eye(4), K.numpy().astype(np.float64), W, H)
+    plain = r.render([cam]).rgb[0].astype(int)
+    own = r.render([cam], Appearance(image=images[1], session="b")).rgb[0].astype(int)
+    centre = own[H // 2, W // 2] - plain[H // 2, W // 2]
+    assert abs(centre[0] - 51) <= 1 and centre[1] == 0 and abs(centre[2] + 51) <= 1
+    r.save(tmp_path)
+    again = GaussiansRenderer.load(tmp_path)
+    assert np.array_equal(again.render([cam], Appearance(image=images[1])).rgb[0], own)
