@@ -7,7 +7,8 @@ import pytest
 
 from ugna.data.store import FrameStore
 from ugna.metrics import chance_recall_at_n, recall_at_n
-from ugna.vpr.evaluate import (format_recall, knn, plot_recall, query_groups, recall_report)
+from ugna.report.figures import plot_recall
+from ugna.vpr.evaluate import format_recall, knn, query_groups, recall_report
 
 
 def brute_recall(db: np.ndarray, q: np.ndarray, pos: list[np.ndarray], n: int) -> float:

@@ -133,31 +133,6 @@ def format_recall(result: dict) -> str:
     return "\n".join(lines)
 
 
-def plot_recall(result: dict, path: Path) -> Path:
-    """Recall@N curves (N = 1..20) per query group, thresholds in the title (PNG, Agg)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(5.5, 4))
-    ns = np.arange(1, CURVE_MAX_N + 1)
-    for name, g in result["groups"].items():
-        ax.plot(ns, g["curve"], marker="o", ms=3, label=f"{name} ({g['queries']} queries)")
-    ax.set_xlabel("N")
-    ax.set_ylabel("Recall@N (%)")
-    ax.set_xticks([1, 5, 10, 15, 20])
-    ax.set_ylim(0, 100)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    title = result.get("title", f"{result['split']} split")
-    ax.set_title(f"{title}\n{result['thresholds']['text']}", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return Path(path)
-
-
 def write_result(result: dict, run_dir: Path) -> tuple[Path, Path]:
     """``eval-<split>.json`` and ``recall-<split>.png`` in `run_dir`."""
     from ugna.data.imageio import atomic_write_bytes
@@ -165,4 +140,6 @@ def write_result(result: dict, run_dir: Path) -> tuple[Path, Path]:
     split = result["split"]
     json_path = Path(run_dir) / f"eval-{split}.json"
     atomic_write_bytes(json_path, (json.dumps(result, indent=2) + "\n").encode())
+    from ugna.report.figures import plot_recall
+
     return json_path, plot_recall(result, Path(run_dir) / f"recall-{split}.png")
