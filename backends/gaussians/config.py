@@ -96,8 +96,10 @@ class GaussiansConfig:
     prune_extent: float = 0.1
     """Prune Gaussians larger than this fraction of the scene extent at every densification
     (the paper starts this after the first opacity reset; short fits may have none)."""
-    max_gaussians: int = 60000
-    """Densification stops adding Gaussians beyond this many per scene (bounds CPU time)."""
+    max_gaussians: int = 15000
+    """Densification stops adding Gaussians beyond this many per scene (bounds CPU time; fern,
+    300 s fit: 15 000 gave 18.7 dB, 5.3 it/s, 64 ms per 96x128 view; 60 000 gave 42 000
+    Gaussians, 18.3 dB, 4.1 it/s, 220 ms)."""
     # -- appearance ----------------------------------------------------------------------------
     appearance: bool = True
     """Learn a per-training-image affine colour transform (3x3 + bias) and reuse it at render."""
