@@ -227,3 +227,18 @@ def fit_or_load(name: str, store, out: Path, preset: str, refit: bool = False,
                                     "fit_seconds": seconds, "fit_frames": report.frames,
                                     "details": report.details})
     return renderer, seconds
+
+
+def read_saved_state(path: Path, state_file: str, schema_version: int, name: str) -> dict:
+    """The JSON state a backend's `save` wrote into directory `path` (`state_file`), checked
+    for its schema version; one `UgnaError` naming the file otherwise."""
+    from ugna.data.files import read_json_object
+
+    state = Path(path) / state_file
+    if not state.is_file():
+        raise UgnaError(f"{path}: no {state_file}; not a saved {name} renderer")
+    doc = read_json_object(state, state_file)
+    if doc.get("schema_version") != schema_version:
+        raise UgnaError(f"{state}: schema version {doc.get('schema_version')!r}, "
+                        f"expected {schema_version}")
+    return doc

@@ -34,21 +34,16 @@ def write_gaussians_ply(path: Path, g: Gaussians) -> None:
 
 
 def read_gaussians_ply(path: Path) -> Gaussians:
-    try:
-        raw = Path(path).read_bytes()
-    except FileNotFoundError:
-        raise DataError(path, "Gaussians PLY file is missing") from None
-    end = raw.find(b"end_header\n")
-    if not raw.startswith(b"ply\n") or end < 0:
-        raise DataError(path, "not a PLY file")
-    lines = raw[:end].decode("ascii", errors="replace").splitlines()
+    from backends.mesh.plyio import split_ply
+
+    header, body = split_ply(path, "Gaussians PLY file")
+    lines = header.splitlines()
     names = [ln.split()[2] for ln in lines if ln.startswith("property float ")]
     counts = [int(ln.split()[2]) for ln in lines if ln.startswith("element vertex ")]
     rest = sum(n.startswith("f_rest_") for n in names) // 3
     if "format binary_little_endian 1.0" not in lines or names != ply_fields(rest) or not counts:
         raise DataError(path, "not a binary 3DGS PLY (x y z nx ny nz f_dc_* f_rest_* opacity "
                               "scale_* rot_*)")
-    body = raw[end + len(b"end_header\n"):]
     n = counts[0]
     if len(body) != n * len(names) * 4:
         raise DataError(path, "PLY file is truncated or has extra data")

@@ -236,17 +236,12 @@ class GaussiansRenderer(Renderer):
     def load(cls, path: Path) -> "GaussiansRenderer":
         """Read what `save` wrote (never fits)."""
         from backends.gaussians.plyio import read_gaussians_ply
-        from ugna.data.files import read_json_object
         from ugna.presets import apply_overrides
+        from ugna.render import read_saved_state
 
         path = Path(path)
         state = path / STATE_FILE
-        if not state.is_file():
-            raise UgnaError(f"{path}: no {STATE_FILE}; not a saved gaussians renderer")
-        doc = read_json_object(state, STATE_FILE)
-        if doc.get("schema_version") != SCHEMA_VERSION:
-            raise UgnaError(f"{state}: schema version {doc.get('schema_version')!r}, "
-                            f"expected {SCHEMA_VERSION}")
+        doc = read_saved_state(path, STATE_FILE, SCHEMA_VERSION, "gaussians")
         obj = cls(apply_overrides(GaussiansConfig(), doc["config"], str(state)))
         with np.load(path / APPEARANCE_FILE) as arrays:
             for k, s in enumerate(doc["scenes"]):

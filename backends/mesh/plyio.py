@@ -45,21 +45,27 @@ def write_points_ply(path: Path, points: np.ndarray, rgb: np.ndarray) -> None:
     atomic_write_bytes(path, header.encode() + _vertex_block(points, rgb))
 
 
-def _read(path: Path) -> tuple[dict[str, int], bytes]:
-    """(element counts, binary body) of a PLY written by this module."""
+def split_ply(path: Path, what: str = "PLY file") -> tuple[str, bytes]:
+    """(header text, body bytes) of a PLY file; one `DataError` naming it if it is missing or
+    not a PLY."""
     try:
         data = Path(path).read_bytes()
     except FileNotFoundError:
-        raise DataError(path, "PLY file is missing") from None
+        raise DataError(path, f"{what} is missing") from None
     end = data.find(b"end_header\n")
     if not data.startswith(b"ply\n") or end < 0:
         raise DataError(path, "not a PLY file")
-    header = data[:end].decode("ascii", errors="replace")
+    return data[:end].decode("ascii", errors="replace"), data[end + len(b"end_header\n"):]
+
+
+def _read(path: Path) -> tuple[dict[str, int], bytes]:
+    """(element counts, binary body) of a PLY written by this module."""
+    header, body = split_ply(path)
     if "format binary_little_endian 1.0" not in header or _VERTEX_HEADER not in header:
         raise DataError(path, "unexpected PLY layout (expected this backend's binary format)")
     counts = {ln.split()[1]: int(ln.split()[2]) for ln in header.splitlines()
               if ln.startswith("element ")}
-    return counts, data[end + len(b"end_header\n"):]
+    return counts, body
 
 
 def _split_vertices(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

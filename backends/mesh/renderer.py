@@ -179,17 +179,12 @@ class _Reconstructed(Renderer):
         """Read what `save` wrote (never reconstructs)."""
         from backends.mesh.plyio import read_mesh_ply, read_points_ply
         from backends.mesh.sparse import concat_sparse, read_sparse
-        from ugna.data.files import read_json_object
         from ugna.presets import apply_overrides
+        from ugna.render import read_saved_state
 
         path = Path(path)
         state = path / STATE_FILE
-        if not state.is_file():
-            raise UgnaError(f"{path}: no {STATE_FILE}; not a saved {cls.spec.name} renderer")
-        doc = read_json_object(state, STATE_FILE)
-        if doc.get("schema_version") != SCHEMA_VERSION:
-            raise UgnaError(f"{state}: schema version {doc.get('schema_version')!r}, "
-                            f"expected {SCHEMA_VERSION}")
+        doc = read_saved_state(path, STATE_FILE, SCHEMA_VERSION, cls.spec.name)
         obj = cls(apply_overrides(cls.spec.config(), doc["config"], str(state)))
         vertices, faces, vrgb = read_mesh_ply(path / MESH_FILE)
         points, prgb = read_points_ply(path / POINTS_FILE)
