@@ -33,7 +33,7 @@ def write_table(out: Path, table: list[dict], title: str, seeds: list[int],
         cells.append(f"{e['minutes']:.1f}" if "minutes" in e else "")
         lines.append("| " + " | ".join(cells) + " |")
     if comparisons:
-        lines += ["", "Paired differences of test R@1 (all queries, points), 95% bootstrap "
+        lines += ["", "Paired differences of test R@1 (all queries, percentage points), 95% bootstrap "
                   "interval over test queries:", "",
                   "| a - b | seeds | queries | difference | 95% interval |", "|---|---|---|---|---|"]
         lines += [f"| {c['a']} - {c['b']} | {', '.join(map(str, c['seeds']))} | {c['queries']} | "
