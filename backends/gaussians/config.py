@@ -25,7 +25,7 @@ class GaussiansConfig:
     # -- runtime ---------------------------------------------------------------------------
     threads: int = 1
     """CPU threads torch uses while fitting and rendering (1: the per-tile tensors are small;
-    with 2 threads on a 2-core machine busy with other work a fit ran 3-25x slower)."""
+    the measurement is in RESULTS.md)."""
     seed: int = 0
     """Seed of initialisation, view order and densification (same seed, same data: same fit)."""
     backend: RasterBackend = "auto"
@@ -97,9 +97,8 @@ class GaussiansConfig:
     """Prune Gaussians larger than this fraction of the scene extent at every densification
     (the paper starts this after the first opacity reset; short fits may have none)."""
     max_gaussians: int = 15000
-    """Densification stops adding Gaussians beyond this many per scene (bounds CPU time; fern,
-    300 s fit: 15 000 gave 18.7 dB, 5.3 it/s, 64 ms per 96x128 view; 60 000 gave 42 000
-    Gaussians, 18.3 dB, 4.1 it/s, 220 ms)."""
+    """Densification stops adding Gaussians beyond this many per scene (bounds CPU time; the
+    fern A/B is in RESULTS.md)."""
     # -- appearance ----------------------------------------------------------------------------
     appearance: bool = True
     """Learn a per-training-image affine colour transform (3x3 + bias) and reuse it at render."""
@@ -110,8 +109,8 @@ class GaussiansConfig:
     colours) takes that image's transform; else its session's mean transform; else identity."""
     # -- rasterisation ---------------------------------------------------------------------
     tile_size: int = 8
-    """Side of the screen tiles Gaussians are binned into, pixels (8: fits on fern trained
-    1.85x faster than with 16, renders 1.5-2x faster)."""
+    """Side of the screen tiles Gaussians are binned into, pixels (8 measured faster than 16
+    on fern: RESULTS.md)."""
     chunk: int = 32
     """Gaussians composited per tile in the first pass (depth order; later passes double, up
     to 4x); a tile stops when all its pixels saturate."""
