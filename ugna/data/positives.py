@@ -70,20 +70,31 @@ def positives(queries: list[Frame], database: list[Frame], th: Thresholds,
               rule: PairRule = PairRule()) -> list[np.ndarray]:
     """For each query, sorted indices into `database` of its positives (less `rule`'s
     exclusions)."""
-    pos = _within(queries, database, th.pos_dist, th.pos_angle)
     if not rule.active:
-        return pos
-    return [np.setdiff1d(p, x, assume_unique=True)
-            for p, x in zip(pos, excluded(queries, database, th, rule))]
+        return _within(queries, database, th.pos_dist, th.pos_angle)
+    return training_pairs(queries, database, th, rule)[0]
+
+
+def training_pairs(queries: list[Frame], database: list[Frame], th: Thresholds,
+                   rule: PairRule) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
+    """(positives less `rule`'s exclusions, non-negatives, excluded) for each query, each
+    radius searched once (what mining and failure detection need together)."""
+    pos = _within(queries, database, th.pos_dist, th.pos_angle)
+    near = non_negatives(queries, database, th)
+    excl = excluded(queries, database, th, rule, near)
+    if rule.active:
+        pos = [np.setdiff1d(p, x, assume_unique=True) for p, x in zip(pos, excl)]
+    return pos, near, excl
 
 
 def excluded(queries: list[Frame], database: list[Frame], th: Thresholds,
-             rule: PairRule) -> list[np.ndarray]:
+             rule: PairRule, near: list[np.ndarray] | None = None) -> list[np.ndarray]:
     """For each query, sorted indices of the database frames `rule` forbids pairing it with
-    (all within ``neg_dist``: own-pose views, and own-session frames with ``cross_session``)."""
+    (all within ``neg_dist``: own-pose views, and own-session frames with ``cross_session``;
+    `near`: the queries' `non_negatives`, when already known)."""
     if not rule.active:
         return [np.zeros(0, dtype=np.int64) for _ in queries]
-    near = non_negatives(queries, database, th)
+    near = non_negatives(queries, database, th) if near is None else near
     if not database:
         return near
     dc, df, _ = _arrays(database)

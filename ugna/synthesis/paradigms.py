@@ -39,7 +39,6 @@ import numpy as np
 
 from ugna.synthesis.candidates import sample_candidates
 from ugna.data.frame import Frame, Provenance
-from ugna.data.positives import positives
 from ugna.errors import UgnaError
 from ugna.render import Renderer
 from ugna.synthesis.organisation import BASE_PREFIX, Organisation, create_organisation
@@ -380,15 +379,15 @@ def find_failures(ctx: TrainContext, sets: TrainingSets) -> list[int]:
     """Indices of the training queries whose top-1 database frame (current network, exact L2,
     the pairs ``sets.rule`` excludes skipped) is not a positive; queries without any positive
     cannot fail and are skipped."""
-    from ugna.data.positives import excluded
+    from ugna.data.positives import training_pairs
     from ugna.vpr.data import FrameImages
     from ugna.vpr.evaluate import embed
 
     batch = ctx.cfg.train.eval_batch
     q = embed(ctx.model, FrameImages(sets.queries, ctx.images), batch)
     db = embed(ctx.model, FrameImages(sets.database, ctx.images), batch)
-    return top1_failures(q, db, positives(sets.queries, sets.database, ctx.thresholds, sets.rule),
-                         excluded(sets.queries, sets.database, ctx.thresholds, sets.rule))
+    pos, _, excl = training_pairs(sets.queries, sets.database, ctx.thresholds, sets.rule)
+    return top1_failures(q, db, pos, excl)
 
 
 def select_candidates(uncertainty: np.ndarray | None, k: int, rng: np.random.Generator,

@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from ugna.cameras import viewing_angle_deg
 from ugna.data.frame import Frame
-from ugna.data.positives import excluded, non_negatives, positives
+from ugna.data.positives import training_pairs
 from ugna.metrics import RECALL_NS
 from ugna.vpr.data import FrameImages
 from ugna.vpr.evaluate import evaluate_split
@@ -78,11 +78,9 @@ def mine_epoch(ctx: TrainContext, sets: TrainingSets,
     cache = DescriptorCache.refresh(ctx.model, FrameImages(q_frames, ctx.images), database,
                                     ctx.cfg.train.eval_batch)
     t = ctx.cfg.train
-    pos = positives(q_frames, sets.database, ctx.thresholds, sets.rule)
-    triplets = mine_triplets(cache, pos, non_negatives(q_frames, sets.database, ctx.thresholds),
-                             t.negatives, t.margin)
-    failing = top1_failures(cache.queries, cache.database, pos,
-                            excluded(q_frames, sets.database, ctx.thresholds, sets.rule))
+    pos, near, excl = training_pairs(q_frames, sets.database, ctx.thresholds, sets.rule)
+    triplets = mine_triplets(cache, pos, near, t.negatives, t.margin)
+    failing = top1_failures(cache.queries, cache.database, pos, excl)
     remap = [Triplet(int(chosen[tr.query]), tr.positive, tr.negatives) for tr in triplets]
     return remap, len(chosen), len(failing)
 
