@@ -7,7 +7,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 
 LAYERS = [  # bottom first; a module belongs to the first prefix it starts with
-    ("ugna.errors", "ugna.cameras", "ugna.presets", "ugna.metrics", "ugna.gl"),
+    ("ugna.errors", "ugna.cameras", "ugna.presets", "ugna.metrics", "ugna.gl", "ugna.devices"),
     ("ugna.data",),
     ("ugna.report", "ugna.render", "ugna.render_eval", "backends"),
     ("ugna.vpr",),

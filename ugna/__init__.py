@@ -25,7 +25,8 @@ Layers, top to bottom; a module imports only from its own layer or the layers be
 ``data/``          frames, the crash-safe frame store, locks, importers, the embedded world
 ``metrics``,       PSNR / SSIM / Recall@N (`metrics`); config presets and validation
 ``presets``,       (`presets`, presets in ``ugna/configs/``); camera conventions (`cameras`);
-``cameras``, …     off-screen GL (`gl`); `errors`
+``cameras``,       torch devices and mixed precision (`devices`: the one reader of a
+``devices``, …     ``--device`` option); off-screen GL (`gl`); `errors`
 =================  ===============================================================================
 
 Importing ``ugna`` stays light: no torch-heavy backend, pyrender or OpenGL is imported here.
