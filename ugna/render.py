@@ -18,6 +18,7 @@ from typing import Any, Callable, ClassVar, Sequence
 import numpy as np
 
 from ugna.cameras import Camera
+from ugna.devices import DEFAULT_DEVICE, resolve_device
 from ugna.errors import UgnaError
 
 ENTRY_POINT_GROUP = "ugna.renderers"
@@ -100,7 +101,15 @@ class Renderer(ABC):
     @classmethod
     @abstractmethod
     def load(cls, path: Path) -> "Renderer":
-        """Rebuild a fitted renderer from `save`'s directory without fitting again."""
+        """Rebuild a fitted renderer from `save`'s directory without fitting again (on the
+        CPU; `to` moves it)."""
+
+    def to(self, device) -> "Renderer":
+        """Fit and render on the torch `device` from now on (a ``torch.device`` that
+        `ugna.devices.resolve_device` gave); returns self. Backends that run no torch
+        (OpenGL, numpy) keep this no-op: they render CPU numpy images either way, as every
+        backend returns them."""
+        return self
 
 
 # -- registry ----------------------------------------------------------------------------------
@@ -201,22 +210,25 @@ def load_fitted(path: Path) -> Renderer:
 
 
 def fit_or_load(name: str, store, out: Path, preset: str, refit: bool = False,
-                progress: bool = True, overrides: dict | None = None) -> tuple[Renderer, float]:
+                progress: bool = True, overrides: dict | None = None,
+                device: str = DEFAULT_DEVICE) -> tuple[Renderer, float]:
     """(renderer, fit seconds): `name` fitted on the real train frames of `store` (a frame
     store) and saved into `out`, unless a matching fit is there (same data, preset and config
-    `overrides`), which is loaded. Fitting holds `out`'s lock: a second process fitting into
-    it is refused at once, naming the first one's PID."""
+    `overrides`), which is loaded; either way on `device` (auto | cpu | cuda | cuda:N, see
+    `Renderer.to`; where it was fitted does not matter). Fitting holds `out`'s lock: a second
+    process fitting into it is refused at once, naming the first one's PID."""
     import time
 
     from ugna.data.locking import hold
 
+    where = resolve_device(device)
     info = fitted_info(out)
     overrides = dict(overrides or {})
     same = (info and info.get("data") == str(store.root.resolve())
             and info.get("preset") == preset and info.get("overrides", {}) == overrides)
     if same and not refit:
-        return load_fitted(out), float(info.get("fit_seconds", float("nan")))
-    renderer = create_renderer(name, renderer_config(name, preset, overrides))
+        return load_fitted(out).to(where), float(info.get("fit_seconds", float("nan")))
+    renderer = create_renderer(name, renderer_config(name, preset, overrides)).to(where)
     train = store.frames(split="train", synthetic=False)
     with hold(out, "renderer directory", create=True):
         t0 = time.perf_counter()

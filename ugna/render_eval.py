@@ -23,6 +23,7 @@ from tqdm import tqdm
 
 from ugna.data.imageio import atomic_write_bytes
 from ugna.data.store import FrameStore
+from ugna.devices import DEFAULT_DEVICE, resolve_device
 from ugna.errors import UgnaError
 from ugna.metrics import psnr, ssim
 from ugna.render import Appearance, Renderer, fit_or_load, get_renderer, load_fitted
@@ -40,6 +41,9 @@ class EvalOptions:
     """Renderer preset (``configs/renderers/<name>.yaml``)."""
     refit: bool = False
     """Fit again even if OUT/<renderer> already holds a fit of the same data and preset."""
+    device: str = DEFAULT_DEVICE
+    """Torch device the renderers fit and render on: auto | cpu | cuda | cuda:N (OpenGL and
+    numpy backends ignore it)."""
 
 
 def heldout_frames(store: FrameStore, split: str, max_frames: int) -> list:
@@ -130,6 +134,7 @@ def evaluate_renderers(names: list[str], data: Path, out: Path, opts: EvalOption
 
     for name in names:  # a misspelt name fails before anything is fitted
         get_renderer(name)
+    resolve_device(opts.device)  # so does a device this machine lacks
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows, sheet, skipped = [], {}, {}
@@ -145,7 +150,7 @@ def evaluate_renderers(names: list[str], data: Path, out: Path, opts: EvalOption
         for name in names:
             try:
                 renderer, fit_s = fit_or_load(name, store, out / name, opts.preset, opts.refit,
-                                              progress)
+                                              progress, device=opts.device)
             except UgnaError as e:  # e.g. the oracle on a dataset that is not the embedded world
                 skipped[name] = str(e)
                 continue
@@ -197,11 +202,13 @@ def _cameras_from_json(path: Path) -> list:
 
 
 def render_to_pngs(renderer_dir: Path, out: Path, cameras: str | None = None, data: str | None = None,
-                   split: str = "test", depth: bool = False, progress: bool = True) -> int:
-    """Render a JSON camera list, or a dataset split's frames (with their appearance), to PNGs."""
+                   split: str = "test", depth: bool = False, progress: bool = True,
+                   device: str = DEFAULT_DEVICE) -> int:
+    """Render a JSON camera list, or a dataset split's frames (with their appearance), to PNGs
+    (on the torch `device`: auto | cpu | cuda | cuda:N, for the backends that run torch)."""
     from ugna.data.imageio import atomic_write_bytes, encode_png
 
-    renderer = load_fitted(renderer_dir)
+    renderer = load_fitted(renderer_dir).to(resolve_device(device))
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     if cameras is not None:

@@ -29,8 +29,8 @@ class GaussiansConfig:
     seed: int = 0
     """Seed of initialisation, view order and densification (same seed, same data: same fit)."""
     backend: RasterBackend = "auto"
-    """Rasteriser: our plain-PyTorch one, gsplat's CUDA one, or auto (gsplat where it and a
-    CUDA device are present, else PyTorch)."""
+    """Rasteriser: our plain-PyTorch one (any device), gsplat's CUDA one, or auto (gsplat when
+    the renderer runs on a CUDA device, `--device`, and gsplat is installed, else PyTorch)."""
     # -- initialisation ----------------------------------------------------------------------
     init_points: InitPoints = "sparse"
     """Initial means: the store's sparse points else pycolmap's known-pose triangulation of the

@@ -1,7 +1,8 @@
 """The GPU path: the same Gaussians rasterised by ``gsplat.rasterization`` on a CUDA device.
 
 Returns what `raster.rasterize` returns (same keys, same meaning), so that fitting and
-rendering do not know which rasteriser ran. gsplat puts pixel centres at (i + 0.5, j + 0.5);
+rendering do not know which rasteriser ran. `rasterizer` picks one for a config's backend and
+the renderer's device: gsplat only on CUDA, the plain-PyTorch rasteriser on any device. gsplat puts pixel centres at (i + 0.5, j + 0.5);
 ours (`ugna.cameras`) at (i, j), hence the half-pixel shift of the principal point.
 Untested on this project's CPU machines: the parity test (tests/test_gaussians.py) checks it
 where gsplat and a GPU are present.
@@ -49,13 +50,21 @@ def rasterize_gsplat(g: Gaussians, w2c: Tensor, K: Tensor, width: int, height: i
             "ids": torch.arange(g.n, device=g.means.device)}
 
 
-def rasterizer(backend: str):
-    """The rasterise function for a config's `backend` (auto: gsplat where available)."""
+def rasterizer(backend: str, device: torch.device | str = "cpu"):
+    """The rasterise function for a config's `backend` on `device`: ``gsplat`` needs a CUDA
+    device and gsplat; ``auto`` is gsplat on a CUDA device where gsplat is installed, else the
+    plain-PyTorch rasteriser (``torch``), which runs on any device."""
     from backends.gaussians.raster import rasterize
     from ugna.errors import UgnaError
 
+    on_cuda = torch.device(device).type == "cuda"
     ok, why = gsplat_available()
+    if backend == "gsplat" and not on_cuda:
+        raise UgnaError(f"gaussians: backend 'gsplat' needs a CUDA device, the renderer runs on "
+                        f"{device} (pass --device cuda, or use backend=torch or auto)")
     if backend == "gsplat" and not ok:
         raise UgnaError(f"gaussians: backend 'gsplat' cannot run here: {why} "
                         "(use backend=torch or auto)")
-    return rasterize_gsplat if backend == "gsplat" or (backend == "auto" and ok) else rasterize
+    if backend == "gsplat" or (backend == "auto" and ok and on_cuda):
+        return rasterize_gsplat
+    return rasterize

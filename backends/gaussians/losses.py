@@ -24,7 +24,7 @@ def _blur(x: Tensor, w: Tensor) -> Tensor:
 
 def ssim(a: Tensor, b: Tensor) -> Tensor:
     """Mean SSIM of two images [H, W, 3] in [0, 1] (needs H, W >= 11)."""
-    w = _window().to(a.dtype)
+    w = _window().to(a)  # a's dtype and device
     x, y = a.permute(2, 0, 1)[None], b.permute(2, 0, 1)[None]
     mx, my = _blur(x, w), _blur(y, w)
     sxx = _blur(x * x, w) - mx * mx

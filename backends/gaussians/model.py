@@ -85,7 +85,8 @@ def nearest_sq_distances(x: Tensor, k: int = 3, block: int = 2048) -> Tensor:
     out = []
     for i in range(0, len(x), block):
         d2 = torch.cdist(x[i:i + block], x).square()
-        d2[torch.arange(d2.shape[0]), torch.arange(i, i + d2.shape[0])] = float("inf")
+        d2[torch.arange(d2.shape[0], device=x.device),
+           torch.arange(i, i + d2.shape[0], device=x.device)] = float("inf")
         kk = min(k, max(1, len(x) - 1))
         out.append(d2.topk(kk, dim=1, largest=False).values.mean(1))
     return torch.cat(out)

@@ -27,7 +27,7 @@ def write_gaussians_ply(path: Path, g: Gaussians) -> None:
     cols = [g.means, torch.zeros_like(g.means), g.sh_dc[:, 0],
             g.sh_rest.transpose(1, 2).reshape(g.n, 3 * rest), g.opacity_logits[:, None],
             g.log_scales, g.quats]
-    data = torch.cat([c.detach().float() for c in cols], 1).numpy().astype("<f4")
+    data = torch.cat([c.detach().float() for c in cols], 1).cpu().numpy().astype("<f4")
     header = (f"ply\nformat binary_little_endian 1.0\nelement vertex {g.n}\n"
               + "".join(f"property float {name}\n" for name in ply_fields(rest)) + "end_header\n")
     atomic_write_bytes(Path(path), header.encode() + np.ascontiguousarray(data).tobytes())

@@ -91,6 +91,7 @@ def bin_tiles(means2d: Tensor, radii: Tensor, depths: Tensor, width: int, height
     on = ((radii > 0) & (u + radii >= 0) & (u - radii <= width - 1)
           & (v + radii >= 0) & (v - radii <= height - 1))
     idx = torch.nonzero(on).squeeze(1)
+    dev = idx.device
     r, u, v = radii[idx], u[idx], v[idx]
     x0 = torch.floor((u - r) / tile).clamp(0, ntx - 1).long()
     x1 = torch.floor((u + r) / tile).clamp(0, ntx - 1).long()
@@ -99,11 +100,12 @@ def bin_tiles(means2d: Tensor, radii: Tensor, depths: Tensor, width: int, height
     w = x1 - x0 + 1
     counts = w * (y1 - y0 + 1)
     total = int(counts.sum())
-    which = torch.repeat_interleave(torch.arange(len(idx)), counts)
-    local = torch.arange(total) - torch.repeat_interleave(torch.cumsum(counts, 0) - counts, counts)
+    which = torch.repeat_interleave(torch.arange(len(idx), device=dev), counts)
+    local = (torch.arange(total, device=dev)
+             - torch.repeat_interleave(torch.cumsum(counts, 0) - counts, counts))
     tiles = (y0[which] + local // w[which]) * ntx + x0[which] + local % w[which]
-    rank = torch.empty(len(idx), dtype=torch.long)
-    rank[torch.argsort(depths[idx], stable=True)] = torch.arange(len(idx))
+    rank = torch.empty(len(idx), dtype=torch.long, device=dev)
+    rank[torch.argsort(depths[idx], stable=True)] = torch.arange(len(idx), device=dev)
     order = torch.argsort(tiles * max(1, len(idx)) + rank[which], stable=True)
     return tiles[order], idx[which[order]]
 
@@ -161,7 +163,8 @@ def composite(means2d: Tensor, conics: Tensor, log_opacities: Tensor, colours: T
     empty[0, 5] = EMPTY_LOG_OPACITY
     feats = torch.cat([feats, empty])
     counts = torch.bincount(tiles, minlength=n_tiles)
-    pos = torch.arange(len(tiles)) - (torch.cumsum(counts, 0) - counts)[tiles]  # depth rank
+    dev = tiles.device
+    pos = torch.arange(len(tiles), device=dev) - (torch.cumsum(counts, 0) - counts)[tiles]  # rank
     by_pos = torch.argsort(pos, stable=True)  # a pass's pairs are then one contiguous slice
     tiles, gids, pos = tiles[by_pos], gids[by_pos], pos[by_pos]
     colour = feats.new_zeros(n_tiles, tile * tile, 4)  # RGB and depth
@@ -169,8 +172,8 @@ def composite(means2d: Tensor, conics: Tensor, log_opacities: Tensor, colours: T
     active = torch.nonzero(counts > 0).squeeze(1)
     start, span = 0, chunk
     while len(active):
-        lo, hi = torch.searchsorted(pos, torch.tensor([start, start + span])).tolist()
-        table = torch.full((n_tiles, span), len(means2d), dtype=torch.long)
+        lo, hi = torch.searchsorted(pos, torch.tensor([start, start + span], device=dev)).tolist()
+        table = torch.full((n_tiles, span), len(means2d), dtype=torch.long, device=dev)
         table[tiles[lo:hi], pos[lo:hi] - start] = gids[lo:hi]
         f = feats[table[active]]  # [A, C, 10]
         w, t_out = _pass_weights(pix, log_alpha_coefficients(f, centres[active]), trans[active])

@@ -8,6 +8,9 @@ scene's training frames (`backends.mesh.sparse`), else random points on the trai
 Saved state: ``gaussians.json`` (schema version, config, per-scene camera centres, background,
 sessions and statistics; plain JSON), one standard 3DGS ``gaussians-NN.ply`` per scene, and
 ``appearance.npz`` (per-training-image colour transforms and thumbnails).
+
+Fits and renders run on the renderer's torch device (`to`; the CPU unless moved) with the
+rasteriser `gsplat_path.rasterizer` picks for it; renders come back as CPU numpy images.
 """
 from __future__ import annotations
 
@@ -64,6 +67,17 @@ class GaussiansRenderer(Renderer):
     def __init__(self, config: GaussiansConfig | None = None):
         super().__init__(config)
         self._scenes: dict[str, FittedScene] = {}
+        self._device = "cpu"
+
+    def to(self, device) -> "GaussiansRenderer":
+        """Fit and render on the torch `device` (the fitted Gaussians move there)."""
+        from backends.gaussians.gsplat_path import rasterizer
+
+        rasterizer(self.config.backend, device)  # backend gsplat on a CPU: one clear error now
+        self._device = device
+        for s in self._scenes.values():
+            s.gaussians = _moved(s.gaussians, device)
+        return self
 
     # -- fitting -------------------------------------------------------------------------------
     def fit(self, frames: Sequence, store, workdir: Path, progress: bool = True) -> FitReport:
@@ -111,9 +125,9 @@ class GaussiansRenderer(Renderer):
         g = initial_gaussians(points, views, cfg, extent, np.random.default_rng(seed))
         bg = (np.mean([im.reshape(-1, 3).mean(0) for im in images], 0) / 255.0
               if cfg.background == "mean" else np.zeros(3))
-        raster_fn = rasterizer(cfg.backend)
-        device = "cpu" if raster_fn.__name__ == "rasterize" else "cuda"
-        g = type(g)(**{k: v.to(device) for k, v in g.tensors().items()})
+        device = self._device
+        raster_fn = rasterizer(cfg.backend, device)
+        g = _moved(g, device)
         for v in views:
             v.target = v.target.to(device)
         if progress:
@@ -121,8 +135,9 @@ class GaussiansRenderer(Renderer):
         g, transforms, info = fit_scene(
             views, g, cfg, extent, torch.tensor(bg, dtype=torch.float32, device=device),
             torch.Generator().manual_seed(seed), deadline, progress, raster_fn)
-        g = type(g)(**{k: v.cpu() for k, v in g.tensors().items()})
-        info.update(init=init, extent=round(extent, 4), frames=len(group), rasteriser=device)
+        info.update(init=init, extent=round(extent, 4), frames=len(group),
+                    rasteriser="gsplat" if raster_fn.__name__ == "rasterize_gsplat" else "torch",
+                    device=str(device))
         return FittedScene(name, g, centres, [float(c) for c in bg], transforms,
                            np.stack([appearance.thumbnail(im) for im in images]),
                            [f.session for f in group], info)
@@ -181,11 +196,9 @@ class GaussiansRenderer(Renderer):
         from backends.gaussians.train import camera_tensors, raster_settings
 
         cfg = self.config
-        raster_fn = rasterizer(cfg.backend)
-        device = "cpu" if raster_fn.__name__ == "rasterize" else "cuda"
-        g = scene.gaussians
-        if device != "cpu":
-            g = type(g)(**{k: v.to(device) for k, v in g.tensors().items()})
+        device = self._device
+        raster_fn = rasterizer(cfg.backend, device)
+        g = scene.gaussians  # on `device` (`to`)
         w2c, K = (t.to(device) for t in camera_tensors(cam))
         out = raster_fn(g, w2c, K, cam.width, cam.height, g.degree, raster_settings(cfg))
         bg = torch.tensor(scene.background, device=device)
@@ -250,6 +263,11 @@ class GaussiansRenderer(Renderer):
                     list(s["background"]), arrays[f"transforms_{k}"], arrays[f"thumbs_{k}"],
                     list(s["sessions"]), s["stats"])
         return obj
+
+
+def _moved(g, device):
+    """Gaussians `g` with every tensor on `device`."""
+    return type(g)(**{k: v.to(device) for k, v in g.tensors().items()})
 
 
 def colour_points(xyz: np.ndarray, cameras: list[Camera],

@@ -62,7 +62,7 @@ def random_points(views: list[TrainView], n: int, extent: float,
         u, v = rng.uniform(0, cam.width - 1), rng.uniform(0, cam.height - 1)
         ray = np.linalg.solve(cam.K, [u, v, 1.0]) / inv[k]
         xyz[k] = cam.c2w[:3, :3] @ ray + cam.c2w[:3, 3]
-        rgb[k] = (img[int(round(v)), int(round(u))].numpy() * 255).astype(np.uint8)
+        rgb[k] = (img[int(round(v)), int(round(u))].cpu().numpy() * 255).astype(np.uint8)
     return xyz, rgb
 
 

@@ -51,7 +51,8 @@ class HistogramCodes(nn.Module):
 
     def indices(self, histograms: np.ndarray) -> torch.Tensor:
         """int percentages [B, bins] -> long table indices [B, bins] (clamped into the vocab)."""
-        return torch.as_tensor(np.clip(histograms, 0, self.vocab - 1), dtype=torch.long)
+        return torch.as_tensor(np.clip(histograms, 0, self.vocab - 1), dtype=torch.long,
+                               device=self.appearance.weight.device)
 
     def forward(self, idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """idx [B, bins] long -> appearance codes [B, app_dim], transient codes [B, transient_dim]."""
@@ -70,13 +71,13 @@ class HistogramCodes(nn.Module):
 def _interpolate_rows(table: torch.Tensor, rows: torch.Tensor) -> torch.Tensor:
     """table [V, E] with rows outside sorted `rows` [K] replaced by linear interpolation."""
     v = table.shape[0]
-    pos = torch.arange(v, dtype=torch.float32)
-    idx = torch.searchsorted(rows, torch.arange(v))  # [V] first used row >= position
+    pos = torch.arange(v, dtype=torch.float32, device=table.device)
+    idx = torch.searchsorted(rows, torch.arange(v, device=table.device))  # [V] first used >= pos
     lo, hi = (idx - 1).clamp_min(0), idx.clamp_max(rows.numel() - 1)
     r_lo, r_hi = rows[lo].float(), rows[hi].float()
     frac = torch.where(r_hi > r_lo, (pos - r_lo) / (r_hi - r_lo).clamp_min(1e-8),
                        torch.zeros_like(pos)).clamp(0, 1)[:, None]
     out = table[rows[lo]] * (1 - frac) + table[rows[hi]] * frac
-    keep = torch.zeros(v, dtype=torch.bool)
+    keep = torch.zeros(v, dtype=torch.bool, device=table.device)
     keep[rows] = True
     return torch.where(keep[:, None], table, out)

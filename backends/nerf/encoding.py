@@ -21,6 +21,6 @@ def positional_encoding(x: torch.Tensor, freqs: int) -> torch.Tensor:
     x = x.float()
     if freqs == 0:
         return x
-    bands = (2.0 ** torch.arange(freqs, dtype=torch.float32)) * math.pi  # [F]
+    bands = (2.0 ** torch.arange(freqs, dtype=torch.float32, device=x.device)) * math.pi  # [F]
     angles = (x[..., None, :] * bands[:, None]).flatten(-2)  # [..., F * D]
     return torch.cat([x, torch.sin(angles), torch.cos(angles)], dim=-1)

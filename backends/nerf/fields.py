@@ -21,6 +21,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from ugna.devices import amp_dtype
+
 STATIC_CHANNELS = 4
 TRANSIENT_CHANNELS = 9
 TRANSIENT_DENSITY_BIAS = -4.0
@@ -105,7 +107,7 @@ class NerfMLP(nn.Module):
 
     def _density(self, raw: torch.Tensor, noise_std: float, generator) -> torch.Tensor:
         if noise_std > 0:
-            raw = raw + noise_std * torch.randn(raw.shape, generator=generator)
+            raw = raw + noise_std * torch.randn(raw.shape, generator=generator, device=raw.device)
         return F.softplus(raw) if self.shape.density_activation == "softplus" else F.relu(raw)
 
 
@@ -160,6 +162,20 @@ def _fused_inference(x: torch.Tensor) -> bool:
 
 _FUSED: bool | None = None
 """Force the fused kernels on or off (tests compare both); None: where `cpu_bf16`."""
+
+
+def mlp_dtype(device: torch.device, bf16: bool, training: bool) -> torch.dtype | None:
+    """The reduced precision the fast path's MLPs run in on `device`, or None (float32).
+    `bf16` is the config's request. On the CPU it is honoured where `cpu_bf16`; on CUDA the
+    device's autocast dtype (`ugna.devices.amp_dtype`): bfloat16, or float16 on GPUs without
+    bf16, and float16 there only without gradients (training it would need loss scaling).
+    Positional encodings and compositing stay float32 on every device."""
+    if not bf16:
+        return None
+    if device.type == "cpu":
+        return torch.bfloat16 if cpu_bf16() else None
+    dtype = amp_dtype(device)
+    return dtype if dtype == torch.bfloat16 or not training else None
 
 
 @functools.cache

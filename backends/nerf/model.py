@@ -9,7 +9,7 @@ from torch import nn
 
 from backends.nerf.appearance import HistogramCodes
 from backends.nerf.encoding import encoding_dim, positional_encoding
-from backends.nerf.fields import FieldShape, NerfMLP, cpu_bf16
+from backends.nerf.fields import FieldShape, NerfMLP, mlp_dtype
 from backends.nerf.occupancy import OccupancyGrid
 from backends.nerf.scene import SceneFrame
 
@@ -83,6 +83,7 @@ class SceneModel(nn.Module):
     def coarse_density(self, x: torch.Tensor, bf16: bool) -> torch.Tensor:
         """Coarse density at points [P, 3] -> [P] (for the occupancy grid)."""
         x_enc = self.encode_points(x)
-        bf16 = bf16 and cpu_bf16()
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-            return self.coarse.density(x_enc.to(torch.bfloat16) if bf16 else x_enc)
+        dtype = mlp_dtype(x.device, bf16, training=False)
+        with torch.autocast(x.device.type, dtype=dtype or torch.bfloat16,
+                            enabled=dtype is not None):
+            return self.coarse.density(x_enc.to(dtype) if dtype else x_enc)

@@ -50,7 +50,7 @@ class OccupancyGrid(nn.Module):
     def occupied(self, points: torch.Tensor) -> torch.Tensor:
         """points [..., 3] -> bool [...]: False only inside the box, in an empty cell."""
         if not bool(self.active):
-            return torch.ones(points.shape[:-1], dtype=torch.bool)
+            return torch.ones(points.shape[:-1], dtype=torch.bool, device=points.device)
         rel = (points - self.box_min) / (self.box_max - self.box_min)  # [..., 3]
         idx = (rel * self.cells).floor().long()
         inside = ((idx >= 0) & (idx < self.cells)).all(dim=-1)
@@ -69,10 +69,11 @@ class OccupancyGrid(nn.Module):
         """Re-measure a random `fraction` of the cells with `density_fn` (points [P, 3] -> [P]).
         Cells never measured stay occupied."""
         n = int(self.density.numel())
-        pick = torch.randperm(n, generator=generator)[: max(1, int(n * fraction))]
+        pick = torch.randperm(n, generator=generator, device=generator.device)
+        pick = pick[: max(1, int(n * fraction))]
         c1, c2 = int(self.cells[1]), int(self.cells[2])
         ijk = torch.stack([pick // (c1 * c2), (pick // c2) % c1, pick % c2], dim=-1).float()
-        jitter = torch.rand(ijk.shape, generator=generator)
+        jitter = torch.rand(ijk.shape, generator=generator, device=ijk.device)
         pts = self.box_min + (ijk + jitter) / self.cells * (self.box_max - self.box_min)
         sigma = torch.cat([density_fn(p) for p in pts.split(chunk)])
         flat = self.density.view(-1)

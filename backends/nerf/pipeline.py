@@ -7,7 +7,8 @@ while training, composites the transient head with the static field (NeRF-W); re
 static field only.
 
 Two paths with the same maths: the **fast** path skips samples in empty occupancy-grid cells
-(they get density 0 without evaluating the networks) and runs the MLPs under bf16 autocast;
+(they get density 0 without evaluating the networks) and runs the MLPs under bf16 autocast
+(`fields.mlp_dtype`: where the CPU has native bf16; on CUDA, bf16, or float16 for renders);
 when rendering (``prune``) it also stops evaluating a ray's coarse samples once its
 transmittance is below `TERMINATE_T` (early ray termination) and does not re-evaluate, in
 the fine pass, coarse samples whose coarse weight is below `PRUNE_WEIGHT` (free or occluded
@@ -20,7 +21,7 @@ from dataclasses import dataclass
 
 import torch
 
-from backends.nerf.fields import STATIC_CHANNELS, cpu_bf16
+from backends.nerf.fields import STATIC_CHANNELS, mlp_dtype
 from backends.nerf.model import SceneModel
 from backends.nerf.rays import points_at_depth
 from backends.nerf.sampling import importance_samples, stratified_samples
@@ -63,8 +64,8 @@ def render_rays(model: SceneModel, origins: torch.Tensor, dirs: torch.Tensor,
     jittered stratification, random importance samples and density noise."""
     r = origins.shape[0]
     frame = model.frame
-    near = torch.full((r,), frame.near)
-    far = torch.full((r,), frame.far)
+    near = torch.full((r,), frame.near, device=origins.device)
+    far = torch.full((r,), frame.far, device=origins.device)
     dir_norm = dirs.norm(dim=-1)
     d_enc = model.encode_dirs(dirs)
     t_c = stratified_samples(near, far, settings.coarse_samples, settings.disparity, generator)
@@ -120,7 +121,7 @@ def _evaluate(model: SceneModel, which: str, origins, dirs, t, d_enc, settings: 
     channels = _channels(net, settings)
     r, n = pts.shape[:2]
     if keep is None:
-        rows = torch.arange(r).repeat_interleave(n)
+        rows = torch.arange(r, device=pts.device).repeat_interleave(n)
         flat_pts = pts.reshape(-1, 3)
     else:  # flat indices and index_select / index_copy: much faster on CPU than [rows, cols]
         flat = keep.reshape(-1).nonzero().squeeze(1)
@@ -129,7 +130,7 @@ def _evaluate(model: SceneModel, which: str, origins, dirs, t, d_enc, settings: 
     out = _run(model, which, flat_pts, rows, d_enc, app, transient, settings, generator)
     if keep is None:
         return out.reshape(r, n, channels), out.shape[0]
-    raw = torch.zeros(r * n, channels).index_copy(0, flat, out)
+    raw = torch.zeros(r * n, channels, device=out.device).index_copy(0, flat, out)
     return raw.view(r, n, channels), out.shape[0]
 
 
@@ -137,15 +138,16 @@ def _run(model, which: str, pts, rows, d_enc, app, transient, settings: PassSett
          generator) -> torch.Tensor:
     """One network on flat points [P, 3] of rays `rows` [P] (per-ray inputs d_enc [R, Dd],
     app [R, A], transient [R, T]) -> [P, C] float32. On the fast path the encodings are
-    cast to bf16 once, so that every concatenation inside the MLP stays in bf16."""
+    cast to the MLPs' reduced precision (`fields.mlp_dtype`) once, so that every
+    concatenation inside the MLP stays in it."""
     net = getattr(model, which)
     if pts.shape[0] == 0:
-        return torch.zeros(0, _channels(net, settings))
+        return torch.zeros(0, _channels(net, settings), device=pts.device)
     noise = settings.density_noise if generator is not None else 0.0
-    bf16 = settings.fast and settings.bf16 and cpu_bf16()
-    dtype = torch.bfloat16 if bf16 else torch.float32
+    low = mlp_dtype(pts.device, settings.fast and settings.bf16, torch.is_grad_enabled())
+    dtype = low or torch.float32
     cast = lambda x: None if x is None else x.to(dtype)  # noqa: E731
-    with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+    with torch.autocast(pts.device.type, dtype=low or torch.bfloat16, enabled=low is not None):
         return net(cast(model.encode_points(pts, which)), rows, cast(d_enc), cast(app), cast(transient),
                    noise, generator, with_transient=settings.transient).float()
 

@@ -2,7 +2,8 @@
 
 One NeRF per scene of the dataset (`Frame.scene`; the embedded world's streets lie 1 km
 apart, Cambridge's scenes are separate captures), each in its own normalised coordinates
-(`scene.SceneFrame`). A camera is rendered by the scene whose training camera centres are
+(`scene.SceneFrame`). Fits and renders run on the renderer's torch device (`to`; the CPU
+unless moved), renders come back as CPU numpy images. A camera is rendered by the scene whose training camera centres are
 nearest to it. Fitting writes resumable checkpoints to ``WORKDIR/checkpoints/`` and removes
 them once every scene is done; a killed fit started again with the same data and config
 resumes where it stopped.
@@ -51,6 +52,14 @@ class NerfRendererBase(Renderer):
     def __init__(self, config=None):
         super().__init__(config)
         self._scenes: dict[str, FittedScene] = {}
+        self._device = "cpu"
+
+    def to(self, device) -> "NerfRendererBase":
+        """Fit and render on the torch `device` (the fitted scenes move there)."""
+        self._device = device
+        for scene in self._scenes.values():
+            scene.model.to(device)
+        return self
 
     # -- recipe hooks ---------------------------------------------------------------------
     def histogram_spec(self):
@@ -97,10 +106,10 @@ class NerfRendererBase(Renderer):
         cams = [f.camera for f in group]
         frame = scene_frame(cams, cfg, points, frame_bounds(store.meta, group))
         seed = scene_seed(cfg.seed, name)
-        model = seeded_model(lambda: self._new_model(frame), seed)
-        generator = torch.Generator().manual_seed(seed)
+        model = seeded_model(lambda: self._new_model(frame), seed).to(self._device)
+        generator = torch.Generator(device=self._device).manual_seed(seed)
         rays = training_rays(cams, [store.image(f) for f in group], frame, cfg.train_scale,
-                             self._bins())
+                             self._bins()).to(self._device)
         ckpt = ckpt_dir / f"{_slug(name)}.pt"
         stats = train_scene(model, rays, cfg, self.recipe(), generator, ckpt,
                             self._signature(name, group), budget, progress,
@@ -157,13 +166,13 @@ class NerfRendererBase(Renderer):
         from backends.nerf.train import pass_settings
 
         model = scene.model
-        origins, dirs = camera_rays(cam, model.frame)
+        origins, dirs = (t.to(self._device) for t in camera_rays(cam, model.frame))
         settings = pass_settings(self.config, model, self.recipe(), training=False)
         rgb, depth = render_image_rays(model, origins, dirs, settings, self.config.chunk_rays,
                                        self.appearance_code(model, appearance))
-        image = (rgb.numpy() * 255.0 + 0.5).astype(np.uint8).reshape(cam.height, cam.width, 3)
+        image = (rgb.cpu().numpy() * 255.0 + 0.5).astype(np.uint8).reshape(cam.height, cam.width, 3)
         # float64 division whatever the type of `scale`, so a loaded model gives the same bits
-        z = (depth.numpy().astype(np.float64) / float(model.frame.scale)).astype(np.float32)
+        z = (depth.cpu().numpy().astype(np.float64) / float(model.frame.scale)).astype(np.float32)
         z = z.reshape(cam.height, cam.width)
         return image, z
 

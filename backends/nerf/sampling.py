@@ -16,9 +16,10 @@ def stratified_samples(near: torch.Tensor, far: torch.Tensor, n: int, disparity:
                        generator: torch.Generator | None = None) -> torch.Tensor:
     """Sorted depths [R, n] in [near, far]; near [R], far [R]. Jittered iff `generator`."""
     r = near.shape[0]
-    offset = (torch.rand(r, n, generator=generator) if generator is not None
-              else torch.full((r, n), 0.5))
-    s = (torch.arange(n, dtype=torch.float32) + offset) / n  # [R, n] in (0, 1)
+    dev = near.device
+    offset = (torch.rand(r, n, generator=generator, device=dev) if generator is not None
+              else torch.full((r, n), 0.5, device=dev))
+    s = (torch.arange(n, dtype=torch.float32, device=dev) + offset) / n  # [R, n] in (0, 1)
     near, far = near[:, None], far[:, None]
     if disparity:
         return 1.0 / (1.0 / near * (1.0 - s) + 1.0 / far * s)
@@ -39,9 +40,9 @@ def importance_samples(t: torch.Tensor, weights: torch.Tensor, n: int,
     cdf[:, -1] = 1.0
     r = t.shape[0]
     if generator is not None:
-        u = torch.rand(r, n, generator=generator)
+        u = torch.rand(r, n, generator=generator, device=t.device)
     else:
-        u = torch.linspace(0.5 / n, 1.0 - 0.5 / n, n).expand(r, n)
+        u = torch.linspace(0.5 / n, 1.0 - 0.5 / n, n, device=t.device).expand(r, n)
     u = u.contiguous()
     hi = torch.searchsorted(cdf, u, right=True).clamp(1, cdf.shape[-1] - 1)  # [R, n]
     lo = hi - 1

@@ -1,9 +1,11 @@
 """Training one scene's NeRF: ray batches, schedule, progress bar, checkpoints with resume.
 
-Every random draw (initialisation happens before, in `seeded_model`) comes from the scene's
-seeded `torch.Generator`: ray batches, stratification jitter, importance samples, density
-noise, occupancy-grid updates. A checkpoint holds the networks, the optimiser, the generator
-state and the step, so a killed fit resumes to the same numbers as an uninterrupted one.
+Every random draw (initialisation happens before, in `seeded_model`, on the CPU) comes from
+the scene's seeded `torch.Generator`, on the model's device: ray batches, stratification
+jitter, importance samples, density noise, occupancy-grid updates. A checkpoint holds the
+networks, the optimiser, the generator state and the step, so a killed fit resumes to the
+same numbers as an uninterrupted one (on the same kind of device: a CPU generator's state
+does not fit a CUDA one, so a checkpoint of the other kind starts the fit again).
 The learning rate decays exponentially from `lr` to `lr_final`; the schedule's progress is
 the larger of step / iterations and elapsed / the scene's time budget (when one is set).
 """
@@ -48,6 +50,11 @@ class TrainRays:
     @property
     def count(self) -> int:
         return int(self.dirs.shape[0])
+
+    def to(self, device) -> "TrainRays":
+        """The same rays with their tensors on `device`."""
+        return TrainRays(self.origins.to(device), self.frame_of.to(device), self.dirs.to(device),
+                         self.rgb.to(device), self.histograms)
 
 
 def training_rays(cameras: Sequence, images: Sequence[np.ndarray], frame: SceneFrame,
@@ -161,7 +168,8 @@ def _step(model, rays: TrainRays, cfg, recipe: Recipe, settings: PassSettings, o
           generator, hist_idx) -> tuple[float, int]:
     """One optimiser step on a random batch, in sub-batches of cfg.train_chunk_rays whose
     gradients accumulate -> (fine MSE of the batch, samples evaluated)."""
-    idx = torch.randint(rays.count, (cfg.batch_rays,), generator=generator)
+    idx = torch.randint(rays.count, (cfg.batch_rays,), generator=generator,
+                        device=generator.device)
     opt.zero_grad(set_to_none=True)
     sq_err, samples = 0.0, 0
     for part in idx.split(cfg.train_chunk_rays):
@@ -227,6 +235,8 @@ def _resume(path: Path | None, signature: str, model, opt, generator) -> dict:
         return fresh
     if not isinstance(ckpt, dict) or ckpt.get("signature") != signature:
         return fresh
+    if ckpt.get("device", "cpu") != generator.device.type:  # its generator state would not fit
+        return fresh
     model.load_state_dict(ckpt["model"])
     opt.load_state_dict(ckpt["optimizer"])
     generator.set_state(ckpt["generator"])
@@ -237,5 +247,6 @@ def _save(path: Path, signature: str, model, opt, generator, step: int, elapsed:
           ema: float) -> None:
     buf = io.BytesIO()
     torch.save({"signature": signature, "model": model.state_dict(), "optimizer": opt.state_dict(),
-                "generator": generator.get_state(), "step": step, "elapsed": elapsed, "ema": ema}, buf)
+                "generator": generator.get_state(), "device": generator.device.type,
+                "step": step, "elapsed": elapsed, "ema": ema}, buf)
     atomic_write_bytes(Path(path), buf.getvalue())
