@@ -85,11 +85,12 @@ def slug(label: str) -> str:
 def run_experiment(spec: str | Path, out: str | Path, seeds: list[int] | None = None,
                    only: list[str] | None = None, data: str | None = None,
                    progress: bool = True, renderer: str | None = None,
-                   jobs: int = 1) -> list[dict]:
-    """Run (or continue) every row x seed of the spec; returns the table rows. `data` and
-    `renderer` (synthesis.renderer) replace the spec's for every run; `jobs` > 1 runs that
-    many cells at once in worker processes. Every row's config is checked before anything is
-    made; `out` is locked while the experiment runs (one writer)."""
+                   jobs: int = 1, device: str | None = None) -> list[dict]:
+    """Run (or continue) every row x seed of the spec; returns the table rows. `data`,
+    `renderer` (synthesis.renderer) and `device` (train.device) replace the spec's for every
+    new run (a killed run resumes with its saved config); `jobs` > 1 runs that many cells at
+    once in worker processes. Every row's config is checked before anything is made; `out` is
+    locked while the experiment runs (one writer)."""
     from ugna.data.locking import hold
 
     path = spec_path(spec)
@@ -101,24 +102,28 @@ def run_experiment(spec: str | Path, out: str | Path, seeds: list[int] | None = 
         raise UgnaError(f"--only names a row the spec lacks; rows: {known}")
     for seed in seeds:
         for row in rows:
-            row_config(spec, row, seed, data, renderer)
+            row_config(spec, row, seed, data, renderer, device)
     with hold(Path(out), "experiment directory", create=True):
-        return _run_rows(spec, path, Path(out), seeds, rows, data, progress, renderer, jobs)
+        return _run_rows(spec, path, Path(out), seeds, rows, data, progress, renderer, jobs,
+                         device)
 
 
-def row_config(spec: dict, row: dict, seed: int, data: str | None, renderer: str | None):
+def row_config(spec: dict, row: dict, seed: int, data: str | None, renderer: str | None,
+               device: str | None = None):
     """The RunConfig of one row x seed (the spec's base, the row's overrides, the options)."""
     from ugna.run.config import resolve_config
 
     overrides = {k: v for k, v in row.items() if k != "label"}
     extra = {"seed": seed, **({"data": data} if data else {}),
-             **({"synthesis": {"renderer": renderer}} if renderer else {})}
+             **({"synthesis": {"renderer": renderer}} if renderer else {}),
+             **({"train": {"device": device}} if device else {})}
     return resolve_config(spec.get("network", "mixvpr"), spec.get("size", "default"),
                           spec.get("preset", "default"), _merge(_merge(spec["base"], overrides), extra))
 
 
 def _run_rows(spec: dict, path: Path, out: Path, seeds: list[int], rows: list[dict],
-              data: str | None, progress: bool, renderer: str | None, jobs: int = 1) -> list[dict]:
+              data: str | None, progress: bool, renderer: str | None, jobs: int = 1,
+              device: str | None = None) -> list[dict]:
     title = spec.get("title") or path.stem
     cells = []  # seeds outermost: a stopped serial experiment has whole seeds of every row
     for seed in seeds:
@@ -127,7 +132,8 @@ def _run_rows(spec: dict, path: Path, out: Path, seeds: list[int], rows: list[di
             if not (run_dir / "eval-test.json").is_file():
                 resumed = (run_dir / "config.yaml").is_file()
                 cells.append((row["label"], seed, run_dir,
-                              None if resumed else row_config(spec, row, seed, data, renderer)))
+                              None if resumed else row_config(spec, row, seed, data, renderer,
+                                                              device)))
     if jobs <= 1:
         for label, seed, run_dir, cfg in cells:
             if progress:

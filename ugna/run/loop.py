@@ -13,7 +13,9 @@ validation. At the end the best checkpoint is evaluated on the test split.
 Determinism: seeds for torch / numpy / Python, a seeded torch generator for the shuffling
 DataLoader (``num_workers=0``), ``torch.use_deterministic_algorithms(True)`` and fixed torch /
 faiss thread counts. Same seed, same machine, same thread count -> the same metrics (only the
-``time_s`` fields differ).
+``time_s`` fields differ). That holds on the CPU; on CUDA (``train.device``, `ugna.devices`)
+the network runs in mixed precision and some kernels have no deterministic version, so
+numbers may differ from run to run.
 
 Paradigms plug in as `EpochHooks` strategy objects (`ugna.synthesis.paradigms`); this module knows none.
 """
@@ -39,6 +41,7 @@ from ugna.data.imageio import atomic_write_bytes
 from ugna.data.locking import LOCK_FILE, acquire
 from ugna.data.positives import Thresholds
 from ugna.data.store import FrameStore
+from ugna.devices import grad_scaler, resolve_device
 from ugna.errors import UgnaError
 from ugna.metrics import RECALL_NS
 from ugna.vpr.checkpoint import (checkpoint_path, load_checkpoint, restore_rng, rng_state,
@@ -96,6 +99,8 @@ class LoopState:
     optimizer: torch.optim.Optimizer
     scheduler: torch.optim.lr_scheduler.LRScheduler
     early: EarlyStopping
+    scaler: torch.amp.GradScaler | None = None
+    """float16 loss scaling on CUDA (`ugna.devices.grad_scaler`); None elsewhere."""
     epoch: int = 0
     history: list[dict] = field(default_factory=list)
     finished: bool = False
@@ -103,21 +108,29 @@ class LoopState:
     """epochs | early_stop | time_limit, once finished."""
 
 
-def set_determinism(seed: int, threads: int) -> None:
-    """Seed torch / numpy / Python, fix thread counts, ask torch for deterministic kernels."""
+def set_determinism(seed: int, threads: int, device: torch.device | None = None) -> None:
+    """Seed torch / numpy / Python, fix thread counts, ask torch for deterministic kernels
+    (on a CUDA `device` only where torch has them: a warning, not an error, elsewhere)."""
     random.seed(seed)
     np.random.seed(seed % 2 ** 32)
     torch.manual_seed(seed)
     torch.set_num_threads(threads)
-    torch.use_deterministic_algorithms(True)
+    torch.use_deterministic_algorithms(True, warn_only=device is not None and device.type == "cuda")
     faiss.omp_set_num_threads(threads)
+
+
+def run_device(cfg: RunConfig) -> torch.device:
+    """The torch device of a run (its ``train.device``, checked against this machine)."""
+    return resolve_device(cfg.train.device, "--device (train.device)")
 
 
 def make_context(cfg: RunConfig, run_dir: Path, store: FrameStore, progress: bool,
                  load_weights: bool = True) -> TrainContext:
-    """Seeds everything, then builds the model and the run's generators (same order every time)."""
-    set_determinism(cfg.seed, cfg.train.num_threads)
-    model = build_model(cfg.model, load_weights)
+    """Seeds everything, then builds the model (on the run's device) and the run's generators
+    (same order every time)."""
+    device = run_device(cfg)
+    set_determinism(cfg.seed, cfg.train.num_threads, device)
+    model = build_model(cfg.model, load_weights, device)
     shuffle = torch.Generator().manual_seed(cfg.seed)
     return TrainContext(cfg, Path(run_dir), store, model, Thresholds.from_meta(store.meta),
                         ImageCache(store, tuple(cfg.model.image_size)),
@@ -129,7 +142,9 @@ def make_loop_state(ctx: TrainContext) -> LoopState:
     params = [p for p in ctx.model.parameters() if p.requires_grad]
     optimizer = torch.optim.Adam(params, lr=t.lr, weight_decay=t.weight_decay)
     scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=t.lr_gamma)
-    return LoopState(optimizer, scheduler, EarlyStopping(t.patience))
+    scaler = grad_scaler(ctx.model.device)
+    return LoopState(optimizer, scheduler, EarlyStopping(t.patience),
+                     scaler if scaler.is_enabled() else None)
 
 
 # -- metrics files and checkpoints -------------------------------------------------------------
@@ -152,7 +167,8 @@ def save_last(ctx: TrainContext, hooks: EpochHooks, state: LoopState) -> None:
                     scheduler=state.scheduler.state_dict(), early=state.early.state_dict(),
                     history=state.history, hooks=hooks.state_dict(), finished=state.finished,
                     stop_reason=state.stop_reason,
-                    rng=rng_state(ctx.shuffle, ctx.rng))
+                    rng=rng_state(ctx.shuffle, ctx.rng),
+                    **({"scaler": state.scaler.state_dict()} if state.scaler else {}))
 
 
 def load_last(ctx: TrainContext, hooks: EpochHooks, state: LoopState) -> None:
@@ -163,6 +179,8 @@ def load_last(ctx: TrainContext, hooks: EpochHooks, state: LoopState) -> None:
     state.early.load_state_dict(ckpt["early"])
     state.epoch, state.history = int(ckpt["epoch"]), list(ckpt["history"])
     state.finished, state.stop_reason = bool(ckpt["finished"]), str(ckpt["stop_reason"])
+    if state.scaler is not None and ckpt.get("scaler"):
+        state.scaler.load_state_dict(ckpt["scaler"])
     hooks.load_state_dict(ckpt["hooks"])
     restore_rng(ckpt["rng"], ctx.shuffle, ctx.rng)
 
@@ -214,7 +232,7 @@ def train_loop(ctx: TrainContext, hooks: EpochHooks, state: LoopState) -> None:
         t0 = time.perf_counter()
         state.epoch += 1
         record = {"epoch": state.epoch, "lr": state.optimizer.param_groups[0]["lr"]}
-        record.update(train_epoch(ctx, hooks, state.optimizer, state.epoch))
+        record.update(train_epoch(ctx, hooks, state.optimizer, state.epoch, state.scaler))
         end_of_epoch(ctx, hooks, state, record, t0)
         if ctx.progress:
             print(f"epoch {state.epoch}: loss {record['loss']:.4f}, val R@1 "
@@ -278,10 +296,12 @@ def resolve_data(cfg: RunConfig, progress: bool = True) -> RunConfig:
 
 
 def check_run_inputs(cfg: RunConfig) -> None:
-    """What a run reads before it writes anything: the dataset is a frame store and the trunk
-    weights file (if any) loads into the trunk (each failure one error naming the file)."""
+    """What a run reads before it writes anything: its device is here, the dataset is a frame
+    store and the trunk weights file (if any) loads into the trunk (each failure one error
+    naming the option or file)."""
     from ugna.vpr.backbones import build_backbone
 
+    run_device(cfg)
     FrameStore.open(cfg.data).close()
     if cfg.model.trunk.weights:
         build_backbone(cfg.model.trunk, load=True)

@@ -3,7 +3,8 @@
 1. the dataset (`--data`, else the embedded default world, generated and cached once);
 2. the renderer, when the paradigm or the data organisation synthesises views: fitted on the
    real training frames once and cached outside the run (`SynthesisConfig.renderer_dir`), so
-   every later run on the same data and preset reuses it;
+   every later run on the same data and preset reuses it; it fits and renders on the run's
+   device (``train.device``), as the VPR and UE networks train there;
 3. the paradigm (`ugna.synthesis.paradigms`) with the run's own store of synthetic views
    (``RUN_DIR/views``, overlaid on the dataset: `ugna.synthesis.views.RunStore`);
 4. the VPR epoch loop (`ugna.run.loop`): early stopping, checkpoints, exact resume; the UE
@@ -23,7 +24,7 @@ from ugna.synthesis.paradigms import Synthesis, paradigm_class
 from ugna.synthesis.views import RunStore, SyntheticViews
 from ugna.run.config import RunConfig, load_run_config
 from ugna.run.loop import (check_new_run_dir, check_run_inputs, resolve_data, resume_run,
-                           run_dir_lock, start_run)
+                           run_device, run_dir_lock, start_run)
 
 REPORT = "report.md"
 RUN_INFO = "run-info.json"
@@ -59,7 +60,8 @@ def prepare_synthesis(cfg: RunConfig, progress: bool = True) -> tuple[Synthesis,
             print(f"renderer {cfg.synthesis.renderer} ({cfg.synthesis.renderer_preset}): {out}",
                   flush=True)
         renderer, fit_s = fit_or_load(cfg.synthesis.renderer, store, out,
-                                      cfg.synthesis.renderer_preset, refit=False, progress=progress)
+                                      cfg.synthesis.renderer_preset, refit=False, progress=progress,
+                                      device=cfg.train.device)
     return (Synthesis(renderer, cfg.synthesis.renderer, out),
             {"renderer_dir": str(out), "renderer_fit_s": fit_s})
 
@@ -93,6 +95,7 @@ def train(cfg: RunConfig, out: str | Path, progress: bool = True) -> dict:
     returns the test result."""
     out = Path(out)
     check_new_run_dir(out)
+    run_device(cfg)  # a device this machine lacks fails before the default world is made
     t0 = time.perf_counter()
     cfg = resolve_data(cfg, progress)
     check_inputs(cfg)

@@ -367,7 +367,8 @@ def load_or_train_ue(ctx: TrainContext, ue_dir: Path):
     if finished_signature(ue_dir) is not None:
         return load_ue(ue_dir, ctx.model)
     threads = torch.get_num_threads()
-    with torch.random.fork_rng(devices=[]):
+    device = ctx.model.device  # a CUDA run's dropout draws from that device's generator
+    with torch.random.fork_rng(devices=[device] if device.type == "cuda" else []):
         try:
             return train_ue(ctx.model, ctx.store, ctx.store.frames(split="train", synthetic=False),
                             ctx.cfg.ue, Path(ue_dir), ctx.images, progress=ctx.progress)

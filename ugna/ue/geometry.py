@@ -75,11 +75,11 @@ def feature_intrinsics(cameras: list[Camera], hw: tuple[int, int]) -> np.ndarray
     return np.stack([c.scaled(w, h).K for c in cameras]).reshape(-1, 3, 3)
 
 
-def cell_centres(hw: tuple[int, int], dtype=torch.float64) -> Tensor:
+def cell_centres(hw: tuple[int, int], dtype=torch.float64, device=None) -> Tensor:
     """Homogeneous pixel coordinates (u, v, 1) of every feature cell, row-major: [h w, 3]."""
     h, w = hw
-    v, u = torch.meshgrid(torch.arange(h, dtype=dtype), torch.arange(w, dtype=dtype),
-                          indexing="ij")
+    v, u = torch.meshgrid(torch.arange(h, dtype=dtype, device=device),
+                          torch.arange(w, dtype=dtype, device=device), indexing="ij")
     return torch.stack([u, v, torch.ones_like(u)], dim=-1).reshape(-1, 3)
 
 
@@ -91,7 +91,7 @@ def warp_grid(t_rel: Tensor, k_cand: Tensor, k_ref: Tensor, depth: float,
     Returns grid [B, h, w, 2] (x, y normalised for ``align_corners=False``) and valid [B, h, w].
     """
     h, w = hw
-    pix = cell_centres(hw, t_rel.dtype)  # [P, 3]
+    pix = cell_centres(hw, t_rel.dtype, t_rel.device)  # [P, 3]
     rays = pix @ torch.linalg.inv(k_cand).transpose(-1, -2)  # [B, P, 3], z = 1
     x_ref = (depth * rays) @ t_rel[:, :3, :3].transpose(-1, -2) + t_rel[:, None, :3, 3]
     z = x_ref[..., 2]  # [B, P]

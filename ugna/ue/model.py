@@ -15,6 +15,7 @@ import torch
 from torch import Tensor
 
 from ugna.cameras import Camera
+from ugna.devices import autocast
 from ugna.errors import UgnaError
 from ugna.ue.config import UEConfig
 from ugna.ue.geometry import feature_intrinsics, pair_geometry
@@ -56,10 +57,16 @@ class UncertaintyModel:
         return self.bank.select(centres, forwards, [scene] * len(candidates),
                                 self.cfg.references, self.cfg.rotation_weight, self.scene_scale)
 
+    @property
+    def device(self) -> torch.device:
+        """Where the network runs (the device of the VPR network it was trained or loaded for)."""
+        return next(self.network.parameters()).device
+
     @torch.no_grad()
     def predict_tensors(self, candidates: list[Camera], scene: str,
                         anchor: Camera | None = None) -> tuple[Tensor, Tensor]:
-        """Per-dimension logit mean mu [M, D] and variance s2 [M, D] (float32 tensors)."""
+        """Per-dimension logit mean mu [M, D] and variance s2 [M, D] (float32 CPU tensors;
+        the network runs on its device, in mixed precision on CUDA)."""
         idx, mask = self.references(candidates, scene, anchor)
         hw = self.network.feature_hw
         cand_c2w = torch.from_numpy(np.stack([c.c2w for c in candidates]))
@@ -68,21 +75,24 @@ class UncertaintyModel:
         for rows in np.array_split(np.arange(len(candidates)),
                                    -(-len(candidates) // self.cfg.score_batch)):
             mu, logvar = self._forward(cand_c2w[rows], cand_k[rows], idx[rows], mask[rows])
-            mus.append(mu)
-            variances.append(logvar.exp())
+            mus.append(mu.float().cpu())
+            variances.append(logvar.float().exp().cpu())
         return torch.cat(mus), torch.cat(variances)
 
     def _forward(self, cand_c2w: Tensor, cand_k: Tensor, idx: np.ndarray,
                  mask: np.ndarray) -> tuple[Tensor, Tensor]:
-        """One batch: cand_c2w [b, 4, 4], cand_k [b, 3, 3], idx / mask [b, N] -> mu, logvar [b, D]."""
+        """One batch: cand_c2w [b, 4, 4], cand_k [b, 3, 3], idx / mask [b, N] -> mu, logvar
+        [b, D] on the network's device (the geometry is float64 on the CPU)."""
         self.network.eval()
-        pose, grid, valid = pair_geometry(cand_c2w, cand_k, torch.from_numpy(self.bank.c2w[idx]),
-                                          torch.from_numpy(self.bank.k_feat[idx]),
-                                          self.plane_depth, self.network.feature_hw,
-                                          self.scene_scale, self.cfg.pe_frequencies)
-        maps = self.bank.features[torch.from_numpy(idx)]  # [b, N, C, h, w]
-        warped = self.network.warp(maps, grid, valid)
-        return self.network(warped, pose, torch.from_numpy(mask))
+        dev = self.device
+        pose, grid, valid = (t.to(dev) for t in pair_geometry(
+            cand_c2w, cand_k, torch.from_numpy(self.bank.c2w[idx]),
+            torch.from_numpy(self.bank.k_feat[idx]), self.plane_depth, self.network.feature_hw,
+            self.scene_scale, self.cfg.pe_frequencies))
+        maps = self.bank.features[torch.from_numpy(idx).to(self.bank.features.device)]
+        warped = self.network.warp(maps.to(dev), grid, valid)  # maps: [b, N, C, h, w]
+        with autocast(dev):
+            return self.network(warped, pose, torch.from_numpy(mask).to(dev))
 
     def predict(self, candidates: list[Camera], scene: str,
                 anchor: Camera | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -39,6 +39,7 @@ from ugna.data.frame import Frame
 from ugna.data.imageio import atomic_write_bytes
 from ugna.data.locking import hold
 from ugna.data.store import FrameStore
+from ugna.devices import autocast, grad_scaler
 from ugna.errors import UgnaError
 from ugna.presets import build_config, config_to_plain
 from ugna.ue.config import UEConfig
@@ -93,24 +94,27 @@ def luminance(x: Tensor) -> Tensor:  # [B, 3, H, W] -> [B, 1, H, W]
 def normalise(pixels: Tensor, jitter: float = 0.0, generator: torch.Generator | None = None) -> Tensor:
     """uint8 [B, 3, H, W] -> float32, optionally colour-jittered (brightness, contrast,
     saturation, each by a factor uniform in [1 - jitter, 1 + jitter] per image), then
-    standardised with the ImageNet mean / std as `ugna.vpr.data` does."""
+    standardised with the ImageNet mean / std as `ugna.vpr.data` does. On the device of
+    `pixels`; the jitter is drawn on the CPU (`generator`), the same factors on every device."""
     x = pixels.float() / 255.0
     if jitter > 0:
-        f = 1.0 + jitter * (2.0 * torch.rand((len(x), 3, 1, 1, 1), generator=generator) - 1.0)
+        u = torch.rand((len(x), 3, 1, 1, 1), generator=generator).to(x.device)
+        f = 1.0 + jitter * (2.0 * u - 1.0)
         x = x * f[:, 0]
         mean_grey = luminance(x).mean(dim=(2, 3), keepdim=True)  # [B, 1, 1, 1]
         x = (x - mean_grey) * f[:, 1] + mean_grey
         grey = luminance(x)
         x = ((x - grey) * f[:, 2] + grey).clamp(0.0, 1.0)
-    mean = torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1)
-    std = torch.tensor(IMAGENET_STD).view(1, 3, 1, 1)
+    mean = torch.tensor(IMAGENET_MEAN, device=x.device).view(1, 3, 1, 1)
+    std = torch.tensor(IMAGENET_STD, device=x.device).view(1, 3, 1, 1)
     return (x - mean) / std
 
 
 def vpr_labels(vpr: VPRModel, frames: list[Frame], images: ImageCache, batch: int) -> Tensor:
-    """The frozen VPR descriptors of the frames: float32 [T, D] (a deep copy runs, in eval mode)."""
+    """The frozen VPR descriptors of the frames: float32 [T, D] on the VPR network's device
+    (a deep copy runs, in eval mode)."""
     frozen = copy.deepcopy(vpr)
-    return torch.from_numpy(embed(frozen, FrameImages(frames, images), batch))
+    return torch.from_numpy(embed(frozen, FrameImages(frames, images), batch)).to(vpr.device)
 
 
 def signature(cfg: UEConfig, vpr: VPRModel, frames: list[Frame], depth: float, scale: float) -> str:
@@ -130,13 +134,15 @@ def signature(cfg: UEConfig, vpr: VPRModel, frames: list[Frame], depth: float, s
 # -- one epoch -------------------------------------------------------------------------------
 
 class TrainingData:
-    """What every step reads: the bank of training frames, their pixels and their labels."""
+    """What every step reads: the bank of training frames, their pixels and their labels
+    (both on the UE network's device)."""
 
     def __init__(self, bank: ReferenceBank, pixels: Tensor, labels: Tensor, depth: float,
                  scale: float):
         self.bank = bank
         self.pixels = pixels  # uint8 [T, 3, H, W]
         self.labels = labels  # float32 [T, D], in (0, 1)
+        self.device = pixels.device
         self.depth = depth
         self.scale = scale
 
@@ -153,35 +159,48 @@ def sample_references(data: TrainingData, targets: np.ndarray, cfg: UEConfig,
 
 
 def train_step(net: UENetwork, data: TrainingData, targets: np.ndarray, cfg: UEConfig,
-               optimizer: torch.optim.Optimizer, generator: torch.Generator) -> float:
-    """One optimiser step on a batch of targets; returns the loss."""
+               optimizer: torch.optim.Optimizer, generator: torch.Generator,
+               scaler: torch.amp.GradScaler | None = None) -> float:
+    """One optimiser step on a batch of targets; returns the loss. The geometry is float64 on
+    the CPU; the network runs on its device (mixed precision on CUDA, the loss in float32;
+    `scaler`: `ugna.devices.grad_scaler`, None = no loss scaling)."""
     refs, mask = sample_references(data, targets, cfg, generator)
     unique, inverse = np.unique(refs, return_inverse=True)
-    maps = net.encode(normalise(data.pixels[torch.from_numpy(unique)], cfg.colour_jitter,
-                                generator))  # [U, C, h, w]
-    maps = maps[torch.from_numpy(inverse.reshape(-1))].view(*refs.shape, *maps.shape[1:])
+    dev = data.device
     bank = data.bank
-    pose, grid, valid = pair_geometry(
+    pose, grid, valid = (t.to(dev) for t in pair_geometry(
         torch.from_numpy(bank.c2w[targets]), torch.from_numpy(bank.k_feat[targets]),
         torch.from_numpy(bank.c2w[refs]), torch.from_numpy(bank.k_feat[refs]), data.depth,
-        net.feature_hw, data.scale, cfg.pe_frequencies)
-    mu, logvar = net(net.warp(maps, grid, valid), pose, torch.from_numpy(mask))
-    loss = logistic_normal_nll(data.labels[torch.from_numpy(targets)], mu, logvar)
+        net.feature_hw, data.scale, cfg.pe_frequencies))
+    with autocast(dev):
+        maps = net.encode(normalise(data.pixels[torch.from_numpy(unique).to(dev)],
+                                    cfg.colour_jitter, generator)).float()  # [U, C, h, w]
+    maps = maps[torch.from_numpy(inverse.reshape(-1)).to(dev)].view(*refs.shape, *maps.shape[1:])
+    warped = net.warp(maps, grid, valid)  # float32 sampling, outside autocast
+    with autocast(dev):
+        mu, logvar = net(warped, pose, torch.from_numpy(mask).to(dev))
+    loss = logistic_normal_nll(data.labels[torch.from_numpy(targets).to(dev)], mu.float(),
+                               logvar.float())
     optimizer.zero_grad(set_to_none=True)
-    loss.backward()
-    optimizer.step()
+    if scaler is None:
+        loss.backward()
+        optimizer.step()
+    else:
+        scaler.scale(loss).backward()
+        scaler.step(optimizer)
+        scaler.update()
     return float(loss.detach())
 
 
 def train_epoch(net: UENetwork, data: TrainingData, cfg: UEConfig, optimizer, generator,
-                bar: tqdm) -> float:
+                bar: tqdm, scaler: torch.amp.GradScaler | None = None) -> float:
     """One pass over the targets in a seeded random order; returns the mean loss."""
     net.train()
     order = torch.randperm(len(data.pixels), generator=generator).numpy()
     losses = []
     for start in range(0, len(order), cfg.batch_size):
         losses.append(train_step(net, data, order[start:start + cfg.batch_size], cfg, optimizer,
-                                 generator))
+                                 generator, scaler))
         bar.update(1)
         bar.set_postfix(loss=f"{np.mean(losses):.4f}")
     return float(np.mean(losses))
@@ -189,10 +208,12 @@ def train_epoch(net: UENetwork, data: TrainingData, cfg: UEConfig, optimizer, ge
 
 @torch.no_grad()
 def encode_bank(net: UENetwork, pixels: Tensor) -> Tensor:
-    """Feature maps [T, C, h, w] of every bank frame (eval mode, no jitter)."""
+    """Feature maps float32 [T, C, h, w] of every bank frame (eval mode, no jitter), on the
+    device of `pixels`."""
     net.eval()
-    return torch.cat([net.encode(normalise(pixels[i:i + ENCODE_BATCH]))
-                      for i in range(0, len(pixels), ENCODE_BATCH)])
+    with autocast(pixels.device):
+        return torch.cat([net.encode(normalise(pixels[i:i + ENCODE_BATCH])).float()
+                          for i in range(0, len(pixels), ENCODE_BATCH)])
 
 
 # -- checkpoints -----------------------------------------------------------------------------
@@ -266,11 +287,11 @@ def _ue_from_doc(doc: dict, vpr: VPRModel, path: Path, stats: dict) -> Uncertain
         raise UgnaError(f"{path}: trained for feature maps {hw} and {d}-d descriptors, the VPR "
                         f"network has {tuple(vpr.feature_hw)} and {vpr.descriptor_dim}-d")
     cfg = build_config(UEConfig, doc["config"], source=str(path))
-    net = UENetwork(cfg, vpr.backbone, hw, d)
+    net = UENetwork(cfg, vpr.backbone, hw, d).to(vpr.device)
     net.load_state_dict(doc["network"])
     b = doc["bank"]
     bank = ReferenceBank(b["names"], b["scenes"], b["c2w"].numpy(), b["k_feat"].numpy(),
-                         b["features"])
+                         b["features"].to(vpr.device))
     return UncertaintyModel(cfg, net, bank, doc["plane_depth"], doc["scene_scale"],
                             doc["signature"], stats)
 
@@ -299,11 +320,12 @@ def _train_or_load(vpr: VPRModel, store: FrameStore, frames: list[Frame], cfg: U
         return load_ue(out_dir, vpr)
     torch.set_num_threads(cfg.threads)
     torch.manual_seed(cfg.seed)
-    net = UENetwork(cfg, vpr.backbone, vpr.feature_hw, vpr.descriptor_dim)
+    device = vpr.device  # the new layers are initialised on the CPU (same weights everywhere)
+    net = UENetwork(cfg, vpr.backbone, vpr.feature_hw, vpr.descriptor_dim).to(device)
     labels = to_unit_interval(vpr_labels(vpr, frames, images, cfg.label_batch), cfg.eps)
     net.init_output(logit(labels))
     data = TrainingData(ReferenceBank.from_frames(frames, vpr.feature_hw),
-                        frame_pixels(frames, images), labels, depth, scale)
+                        frame_pixels(frames, images).to(device), labels, depth, scale)
     stats = fit(net, data, cfg, out_dir, sig, progress)
     data.bank.features = encode_bank(net, data.pixels)
     stats.update(frames=len(frames), scenes=data.bank.scene_names, plane_depth=depth,
@@ -321,6 +343,8 @@ def fit(net: UENetwork, data: TrainingData, cfg: UEConfig, out_dir: Path, sig: s
     optimizer = torch.optim.Adam(params, lr=cfg.lr)
     scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=cfg.lr_gamma)
     generator = torch.Generator().manual_seed(cfg.seed)
+    scaler = grad_scaler(data.device)
+    scaler = scaler if scaler.is_enabled() else None
     history, seconds, epoch = [], 0.0, 0
     ckpt = load_training_checkpoint(out_dir / CHECKPOINT, sig)
     if ckpt is not None:
@@ -329,19 +353,22 @@ def fit(net: UENetwork, data: TrainingData, cfg: UEConfig, out_dir: Path, sig: s
         scheduler.load_state_dict(ckpt["scheduler"])
         torch.set_rng_state(ckpt["rng"]["torch"])
         generator.set_state(ckpt["rng"]["generator"])
+        if scaler is not None and ckpt.get("scaler"):
+            scaler.load_state_dict(ckpt["scaler"])
         history, seconds, epoch = list(ckpt["history"]), float(ckpt["seconds"]), int(ckpt["epoch"])
     steps = -(-len(data.pixels) // cfg.batch_size)
     with tqdm(total=cfg.epochs * steps, initial=epoch * steps, desc="UE training",
               disable=not progress, leave=False) as bar:
         while epoch < cfg.epochs:
             t0 = time.perf_counter()
-            history.append(train_epoch(net, data, cfg, optimizer, generator, bar))
+            history.append(train_epoch(net, data, cfg, optimizer, generator, bar, scaler))
             scheduler.step()
             epoch, seconds = epoch + 1, seconds + time.perf_counter() - t0
             save_training_checkpoint(out_dir / CHECKPOINT, {
                 "signature": sig, "epoch": epoch, "network": net.state_dict(),
                 "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
                 "rng": {"torch": torch.get_rng_state(), "generator": generator.get_state()},
-                "history": history, "seconds": seconds})
+                "history": history, "seconds": seconds,
+                **({"scaler": scaler.state_dict()} if scaler is not None else {})})
     return {"epochs": epoch, "final_loss": history[-1], "loss_history": history,
             "seconds": round(seconds, 3)}

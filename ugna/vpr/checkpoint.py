@@ -54,14 +54,22 @@ def load_checkpoint(path: Path) -> dict:
 
 
 def rng_state(shuffle: torch.Generator, rng: np.random.Generator) -> dict:
-    """Every random state a run draws from: torch global, the shuffle generator, numpy, Python."""
-    return {"torch": torch.get_rng_state(), "shuffle": shuffle.get_state(),
-            "numpy": rng.bit_generator.state, "python": random.getstate()}
+    """Every random state a run draws from: torch global, the shuffle generator, numpy, Python,
+    and, once CUDA is in use, the CUDA generators (dropout on the GPU draws from them)."""
+    state = {"torch": torch.get_rng_state(), "shuffle": shuffle.get_state(),
+             "numpy": rng.bit_generator.state, "python": random.getstate()}
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
 
 
 def restore_rng(state: dict, shuffle: torch.Generator, rng: np.random.Generator) -> None:
-    """Inverse of `rng_state`."""
+    """Inverse of `rng_state` (CUDA states only where they were saved and CUDA is here with
+    as many devices)."""
     torch.set_rng_state(state["torch"])
+    cuda = state.get("cuda")
+    if cuda and torch.cuda.is_available() and len(cuda) == torch.cuda.device_count():
+        torch.cuda.set_rng_state_all(cuda)
     shuffle.set_state(state["shuffle"])
     rng.bit_generator.state = state["numpy"]
     version, internal, gauss = state["python"]

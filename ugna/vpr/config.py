@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from functools import partial
 from typing import ClassVar, Literal, get_args
 
+from ugna.devices import DEFAULT_DEVICE, check_device_text
 from ugna.presets import Range, require
 
 Network = Literal["mixvpr", "eigenplaces", "cricavpr"]
@@ -156,6 +157,11 @@ class TrainConfig:
     """Images per forward pass when embedding; CricaVPR's descriptors depend on it."""
     num_threads: int = 2
     """torch / faiss CPU threads (fixed: results depend on it)."""
+    device: str = DEFAULT_DEVICE
+    """Torch device of the run: auto | cpu | cuda | cuda:N (auto = CUDA when available). The
+    VPR and UE networks train and embed there and the run's renderer fits and renders there;
+    on CUDA their forward passes run in mixed precision (ugna.devices) and results are not
+    bit-reproducible."""
     time_limit_min: float = 0.0
     """Stop after the epoch that passes this many minutes of training (0 = no limit); when it
     triggers, how many epochs ran depends on the machine's speed."""
@@ -172,3 +178,4 @@ class TrainConfig:
                "train.batch_queries, train.negatives and train.eval_batch must be >= 1")
         _check(self.patience >= 1, "train.patience must be >= 1")
         _check(self.num_threads >= 1, "train.num_threads must be >= 1")
+        check_device_text(self.device, "train.device (--device)")

@@ -22,6 +22,7 @@ from tqdm import tqdm
 from ugna.cameras import viewing_angle_deg
 from ugna.data.frame import Frame
 from ugna.data.positives import training_pairs
+from ugna.devices import autocast
 from ugna.metrics import RECALL_NS
 from ugna.vpr.data import FrameImages
 from ugna.vpr.evaluate import evaluate_split
@@ -42,22 +43,32 @@ def triplet_loss(desc: torch.Tensor, batch: list[Triplet], n_queries: int,
             anchor.append(row)
             pos.append(n_queries + db_slot[t.positive])
             neg.append(n_queries + db_slot[int(n)])
-    a, p, n = (torch.tensor(i, dtype=torch.long) for i in (anchor, pos, neg))
+    a, p, n = (torch.tensor(i, dtype=torch.long, device=desc.device) for i in (anchor, pos, neg))
     return F.triplet_margin_loss(desc[a], desc[p], desc[n], margin=margin), len(anchor)
 
 
 def train_step(ctx: TrainContext, optimizer: torch.optim.Optimizer, batch: list[Triplet],
-               queries: FrameImages, database: FrameImages) -> tuple[float, int]:
-    """One optimiser step on a batch of triplets; each image is embedded once."""
+               queries: FrameImages, database: FrameImages,
+               scaler: torch.amp.GradScaler | None = None) -> tuple[float, int]:
+    """One optimiser step on a batch of triplets; each image is embedded once, on the model's
+    device (forward in mixed precision on CUDA, the loss in float32; `scaler`: the run's
+    `ugna.devices.grad_scaler`, None = no loss scaling)."""
     db_ids = sorted({t.positive for t in batch} | {int(n) for t in batch for n in t.negatives})
     images = torch.cat([queries.batch([t.query for t in batch]), database.batch(db_ids)])
     ctx.model.train()
-    desc = ctx.model(images)
-    loss, n = triplet_loss(desc, batch, len(batch), {d: i for i, d in enumerate(db_ids)},
+    device = ctx.model.device
+    with autocast(device):
+        desc = ctx.model(images.to(device, non_blocking=True))
+    loss, n = triplet_loss(desc.float(), batch, len(batch), {d: i for i, d in enumerate(db_ids)},
                            ctx.cfg.train.margin)
     optimizer.zero_grad(set_to_none=True)
-    loss.backward()
-    optimizer.step()
+    if scaler is None:
+        loss.backward()
+        optimizer.step()
+    else:
+        scaler.scale(loss).backward()
+        scaler.step(optimizer)
+        scaler.update()
     return float(loss.detach()), n
 
 
@@ -110,8 +121,9 @@ def shuffled_batches(n: int, batch_size: int, generator: torch.Generator) -> lis
 
 
 def train_epoch(ctx: TrainContext, hooks: EpochHooks, optimizer: torch.optim.Optimizer,
-                epoch: int) -> dict:
-    """Mine, then train one epoch; returns the epoch's training statistics."""
+                epoch: int, scaler: torch.amp.GradScaler | None = None) -> dict:
+    """Mine, then train one epoch; returns the epoch's training statistics (`scaler`: as
+    `train_step`'s)."""
     sets = hooks.training_sets(ctx)
     queries = FrameImages(sets.queries, ctx.images)
     database = FrameImages(sets.database, ctx.images)
@@ -122,7 +134,7 @@ def train_epoch(ctx: TrainContext, hooks: EpochHooks, optimizer: torch.optim.Opt
     losses, weights = [], []
     for step, idx in enumerate(batches):
         batch = [triplets[int(i)] for i in idx]
-        loss, n = train_step(ctx, optimizer, batch, queries, database)
+        loss, n = train_step(ctx, optimizer, batch, queries, database, scaler)
         losses.append(loss)
         weights.append(n)
         bar.update(1)

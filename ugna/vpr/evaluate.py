@@ -22,6 +22,7 @@ from tqdm import tqdm
 from ugna.data.frame import Frame
 from ugna.data.positives import Thresholds, positives
 from ugna.data.store import FrameStore
+from ugna.devices import autocast
 from ugna.errors import UgnaError
 from ugna.metrics import RECALL_NS, chance_recall_at_n, recall_at_n
 from ugna.vpr.data import FrameImages, ImageCache
@@ -32,13 +33,16 @@ CURVE_MAX_N = 20
 
 def embed(model: VPRModel, images: FrameImages, batch_size: int, progress: bool = False,
           desc: str = "embed") -> np.ndarray:
-    """Descriptors float32 [N, D] of `images` in order, in eval mode, `batch_size` at a time."""
+    """Descriptors float32 [N, D] of `images` in order, in eval mode, `batch_size` at a time,
+    on the model's device (mixed precision on CUDA: `ugna.devices.autocast`)."""
     model.eval()
-    loader = DataLoader(images, batch_size=batch_size, shuffle=False, num_workers=0)
+    device = model.device
+    loader = DataLoader(images, batch_size=batch_size, shuffle=False, num_workers=0,
+                        pin_memory=device.type == "cuda")
     out = [np.zeros((0, model.descriptor_dim), np.float32)]
-    with torch.inference_mode():
+    with torch.inference_mode(), autocast(device):
         for batch in tqdm(loader, desc=desc, disable=not progress, leave=False):
-            out.append(model(batch).numpy().astype(np.float32))
+            out.append(model(batch.to(device, non_blocking=True)).float().cpu().numpy())
     return np.concatenate(out)
 
 

@@ -42,6 +42,11 @@ class VPRModel(nn.Module):
     def descriptor_dim(self) -> int:
         return self.cfg.descriptor_dim
 
+    @property
+    def device(self) -> torch.device:
+        """Where the network's weights are (inputs go there; `ugna.devices` chose it)."""
+        return next(self.parameters()).device
+
     def features(self, images: Tensor) -> Tensor:  # images: [B, 3, H, W] -> [B, C, h, w]
         return self.backbone(images)
 
@@ -62,8 +67,11 @@ def feature_shape(backbone: Backbone, image_size: tuple[int, int]) -> tuple[int,
     return int(out.shape[-2]), int(out.shape[-1])
 
 
-def build_model(cfg: ModelConfig, load_weights: bool = True) -> VPRModel:
-    """The network `cfg` describes; ``cfg.trunk.weights`` is loaded when set and `load_weights`."""
+def build_model(cfg: ModelConfig, load_weights: bool = True,
+                device: torch.device | str = "cpu") -> VPRModel:
+    """The network `cfg` describes, on `device` (initialised on the CPU, so that a seed gives
+    the same weights on every device); ``cfg.trunk.weights`` is loaded when set and
+    `load_weights`."""
     backbone = build_backbone(cfg.trunk, load=load_weights)
     hw = feature_shape(backbone, tuple(cfg.image_size))
-    return VPRModel(cfg, backbone, build_aggregator(cfg, backbone.out_channels, hw), hw)
+    return VPRModel(cfg, backbone, build_aggregator(cfg, backbone.out_channels, hw), hw).to(device)
