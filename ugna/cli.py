@@ -124,7 +124,8 @@ def _cmd_fit(args: argparse.Namespace) -> None:
 
     with FrameStore.open(args.data) as store:
         _, seconds = fit_or_load(args.renderer, store, Path(args.out), args.preset, refit=True,
-                                 progress=not args.quiet, overrides=parse_overrides(args.set))
+                                 progress=not args.quiet, overrides=parse_overrides(args.set),
+                                 device=args.device)
     print(f"fitted {args.renderer} ({args.preset}) on {args.data} in {seconds:.1f} s -> {args.out}")
 
 
@@ -133,7 +134,7 @@ def _cmd_render(args: argparse.Namespace) -> None:
 
     n = render_to_pngs(Path(args.renderer_dir), Path(args.out), cameras=args.cameras,
                        data=args.data, split=args.split, depth=args.depth,
-                       progress=not args.quiet)
+                       progress=not args.quiet, device=args.device)
     print(f"wrote {n} renders to {args.out}")
 
 
@@ -143,13 +144,22 @@ def _cmd_psnr(args: argparse.Namespace) -> None:
 
     names = [n.strip() for n in args.renderers.split(",") if n.strip()]
     opts = EvalOptions(split=args.split, max_frames=args.max_frames, preset=args.preset,
-                       refit=args.refit)
+                       refit=args.refit, device=args.device)
     rows, skipped = evaluate_renderers(names, Path(args.data), Path(args.out), opts,
                                        progress=not args.quiet)
     print(markdown_table(rows))
     for name, why in skipped.items():
         print(f"{name}: not evaluated: {why}", file=sys.stderr)
     print(f"report: {Path(args.out) / 'report.md'}")
+
+
+def _add_device_option(p: argparse.ArgumentParser, what: str) -> None:
+    """``--device`` of a command that runs torch outside a run's config (`ugna.devices`)."""
+    from ugna.devices import DEFAULT_DEVICE, DEVICE_CHOICES
+
+    p.add_argument("--device", default=DEFAULT_DEVICE, metavar="DEVICE",
+                   help=f"torch device {what}: {DEVICE_CHOICES} (auto = CUDA when available; "
+                        "mixed precision on CUDA; default: %(default)s)")
 
 
 def _add_render_commands(sub: argparse._SubParsersAction) -> None:
@@ -165,6 +175,7 @@ def _add_render_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override one field of the renderer's config after the preset, e.g. "
                         "--set inpaint_empty=false (repeatable; fields: backends/<name> config)")
+    _add_device_option(p, "to fit on (OpenGL and numpy backends ignore it)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_fit)
 
@@ -177,6 +188,7 @@ def _add_render_commands(sub: argparse._SubParsersAction) -> None:
     src.add_argument("--data", help="render the real frames of --split of this dataset")
     p.add_argument("--split", default="test", help="split to render with --data (default: %(default)s)")
     p.add_argument("--depth", action="store_true", help="also write depth as 16-bit PNG (mm)")
+    _add_device_option(p, "to render on (OpenGL and numpy backends ignore it)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_render)
 
@@ -196,6 +208,7 @@ def _add_render_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-frames", type=int, default=24,
                    help="at most this many held-out frames, evenly spread; 0 = all (default: %(default)s)")
     p.add_argument("--refit", action="store_true", help="fit again even if OUT/<name> has a fit")
+    _add_device_option(p, "to fit and render on (OpenGL and numpy backends ignore it)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=_cmd_psnr)
 
@@ -207,7 +220,7 @@ _TRAIN_OPTIONS = {  # CLI option -> RunConfig key (dotted); help and default com
     "epochs": "train.epochs", "lr": "train.lr", "batch_queries": "train.batch_queries",
     "image_size": "model.image_size", "trunk": "model.trunk.arch",
     "weights": "model.trunk.weights", "train_from": "model.trunk.train_from",
-    "threads": "train.num_threads",
+    "threads": "train.num_threads", "device": "train.device",
     "renderer": "synthesis.renderer", "renderer_preset": "synthesis.renderer_preset",
     "renderer_dir": "synthesis.renderer_dir", "organisation": "synthesis.organisation",
     "M": "synthesis.M", "K": "synthesis.K", "failures": "synthesis.failures",
@@ -286,7 +299,7 @@ def _cmd_eval(args: argparse.Namespace) -> None:
     from ugna.vpr.evaluate import format_recall
 
     result = evaluate_run(args.run_dir, split=args.split, checkpoint=args.checkpoint,
-                          data=args.data, progress=not args.quiet)
+                          data=args.data, progress=not args.quiet, device=args.device)
     print(format_recall(result))
     print(f"wrote {Path(args.run_dir) / f'eval-{args.split}.json'} and "
           f"{Path(args.run_dir) / f'recall-{args.split}.png'}")
@@ -337,6 +350,7 @@ def _add_vpr_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--train-from", choices=STAGES,
                    help=h("model.trunk.train_from"))
     p.add_argument("--threads", type=int, help=h("train.num_threads"))
+    p.add_argument("--device", help=h("train.device"))
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override any RunConfig field by its dotted name, e.g. "
                         "--set train.patience=5 (repeatable)")
@@ -355,6 +369,7 @@ def _add_vpr_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--checkpoint", default="best", choices=("best", "last"),
                    help="which checkpoint (default: %(default)s)")
     p.add_argument("--data", help="dataset directory instead of the one saved in the run")
+    _add_device_option(p, "to embed on, whatever device trained the run")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=_cmd_eval)
 
@@ -367,12 +382,14 @@ def _cmd_ue_train(args: argparse.Namespace) -> None:
     from ugna.vpr.data import ImageCache
     from ugna.vpr.model import build_model
     from ugna.run.loop import set_determinism
+    from ugna.devices import resolve_device
 
     run = Path(args.run)
     cfg = load_run_config(run)
     ue_cfg = resolve_ue_config(args.size, parse_overrides(args.set))
-    set_determinism(cfg.seed, cfg.train.num_threads)
-    model = build_model(cfg.model, load_weights=False)
+    device = resolve_device(args.device)
+    set_determinism(cfg.seed, cfg.train.num_threads, device)
+    model = build_model(cfg.model, load_weights=False, device=device)
     model.load_state_dict(load_checkpoint(checkpoint_path(run, args.checkpoint))["model"])
     out = Path(args.out or run / "ue")
     with FrameStore.open(args.data or cfg.data) as store:
@@ -401,6 +418,7 @@ def _add_ue_commands(sub: argparse._SubParsersAction) -> None:
                    "quick (default: %(default)s)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a UEConfig field, e.g. --set epochs=5 (repeatable)")
+    _add_device_option(p, "to train on (the UE runs where the frozen VPR network does)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=_cmd_ue_train)
 
@@ -409,7 +427,8 @@ def _cmd_experiment(args: argparse.Namespace) -> None:
     from ugna.run.experiment import run_experiment
 
     run_experiment(args.spec, args.out, seeds=args.seeds, only=args.only, data=args.data,
-                   renderer=args.renderer, progress=not args.quiet, jobs=args.jobs)
+                   renderer=args.renderer, progress=not args.quiet, jobs=args.jobs,
+                   device=args.device)
     print((Path(args.out) / "table.md").read_text())
 
 
@@ -440,6 +459,8 @@ def _add_experiment_command(sub: argparse._SubParsersAction) -> None:
                    "embedded world)")
     p.add_argument("--renderer", help="synthesis renderer of every run (default: the spec's; "
                    "`ugna renderers` lists them)")
+    p.add_argument("--device", help="train.device of every new run: auto | cpu | cuda | cuda:N "
+                   "(default: the spec's, else auto; a killed run resumes on its saved one)")
     p.add_argument("--jobs", type=_positive_int, default=1,
                    help="runs at once, each in its own process (>= 1; default: %(default)s). "
                         "Give each run train.num_threads = cores / jobs. Several machines: run "
