@@ -3,14 +3,17 @@ held-out PSNR after a wall-clock fit budget.
 
     .venv/bin/python tools/bench_gaussians.py [--data DATA] [--preset quick] [--budget 60]
         [--threads 2] [--set KEY=VALUE ...] [--max-test 16] [--out runs/bench-gaussians]
+        [--device auto|cpu|cuda|cuda:N]
 
 Without --data the tiny embedded world is generated once into OUT/world. The fit runs at
 `--preset` with ``max_seconds = --budget`` (0 = the preset's own cap) and `--threads`; PSNR is
 `ugna.metrics.psnr` on the real ``test`` frames at their stored size, each rendered with its
 own appearance (image + session: a held-out image matches no training image, so this is the
 session's mean transform) and without appearance. Render times are the mean over the
-held-out cameras after one warm-up render. The fit is saved in OUT/fit (``ugna render``
-reads it); the numbers are printed as one JSON object and written to OUT/bench.json.
+held-out cameras after one warm-up render. Fit and renders run on ``--device`` (on CUDA with
+gsplat where it is installed and the preset's backend is auto). The fit is saved in OUT/fit
+(``ugna render`` reads it); the numbers are printed as one JSON object and written to
+OUT/bench.json.
 """
 from __future__ import annotations
 
@@ -23,6 +26,7 @@ import numpy as np
 import yaml
 
 from ugna.data.store import FrameStore
+from ugna.devices import DEFAULT_DEVICE, resolve_device
 from ugna.metrics import psnr
 from ugna.render import Appearance, create_renderer, renderer_config, save_fitted
 
@@ -62,7 +66,10 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--max-test", type=int, default=16)
     ap.add_argument("--out", type=Path, default=Path("runs/bench-gaussians"))
+    ap.add_argument("--device", default=DEFAULT_DEVICE,
+                    help="torch device: auto | cpu | cuda | cuda:N (default: %(default)s)")
     args = ap.parse_args()
+    device = resolve_device(args.device)
     args.out.mkdir(parents=True, exist_ok=True)
     data = args.data
     if data is None:
@@ -77,6 +84,7 @@ def main() -> None:
         overrides["max_seconds"] = args.budget
     with FrameStore.open(data) as store:
         r = create_renderer("gaussians", renderer_config("gaussians", args.preset, overrides))
+        r.to(device)
         t0 = time.perf_counter()
         report = r.fit(store.frames(split="train", synthetic=False), store, args.out / "fit",
                        progress=False)
@@ -86,6 +94,7 @@ def main() -> None:
         scenes = report.details["scenes"]
         frames = heldout(store, args.max_test)
         doc = {"data": str(data), "preset": args.preset, "overrides": overrides,
+               "device": str(device),
                "fit_seconds": round(fit_s, 1),
                "iterations": sum(s["iterations"] for s in scenes.values()),
                "iterations_per_second": round(sum(s["iterations"] for s in scenes.values())

@@ -1,6 +1,7 @@
 """Benchmark `nerf-o` and `nerf-h`: training speed, render time and held-out quality per budget.
 
     .venv/bin/python tools/bench_nerf.py [--world DIR] [--fern DIR] [--budget 600] [--steps 30]
+                                         [--device auto|cpu|cuda|cuda:N]
 
 In one run it prints (as a table, and one JSON line per measurement with --json):
 
@@ -16,7 +17,9 @@ In one run it prints (as a table, and one JSON line per measurement with --json)
     the held-out test views (import with ``--split test=every:8``: views 0, 8, 16).
     The world's sessions differ in lighting, so its rows are also the NeRF-H vs NeRF-O comparison.
 
-Timings depend on the machine's load: note it beside the numbers. Fits write into `--out`.
+Everything runs on ``--device`` (default auto: CUDA when available); timings wait for the
+device's work. Timings depend on the machine's load: note it beside the numbers. Fits write
+into `--out`.
 """
 from __future__ import annotations
 
@@ -29,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from ugna.data.store import FrameStore
+from ugna.devices import DEFAULT_DEVICE, resolve_device, synchronize
 from ugna.metrics import psnr, ssim
 from ugna.render import Appearance, create_renderer, renderer_config
 
@@ -41,8 +45,9 @@ def default_world_path() -> Path:
     return Path(default_world())
 
 
-def train_rate(name: str, preset: str, store: FrameStore, steps: int) -> float:
-    """Training rays/s of `name` at `preset` over `steps` steps on the store's first scene."""
+def train_rate(name: str, preset: str, store: FrameStore, steps: int, device) -> float:
+    """Training rays/s of `name` at `preset` over `steps` steps on the store's first scene, on
+    the torch `device`."""
     from backends.nerf.runtime import scene_seed, torch_runtime
     from backends.nerf.scene import frame_bounds, load_points, scene_frame
     import torch
@@ -58,15 +63,18 @@ def train_rate(name: str, preset: str, store: FrameStore, steps: int) -> float:
     cams = [f.camera for f in group]
     frame = scene_frame(cams, cfg, load_points(store.root), frame_bounds(store.meta, group))
     rays = training_rays(cams, [store.image(f) for f in group], frame, cfg.train_scale,
-                         renderer._bins())
+                         renderer._bins()).to(device)
     with torch_runtime(cfg.threads):
-        model = seeded_model(lambda: renderer._new_model(frame), scene_seed(cfg.seed, scene))
-        gen = torch.Generator().manual_seed(0)
+        model = seeded_model(lambda: renderer._new_model(frame),
+                             scene_seed(cfg.seed, scene)).to(device)
+        gen = torch.Generator(device=device).manual_seed(0)
         train_scene(model, rays, cfg, renderer.recipe(), gen, None, "bench", progress=False,
                     stop_after=1)  # warm-up (allocations, oneDNN kernel selection)
+        synchronize(device)
         t0 = time.perf_counter()
         train_scene(model, rays, cfg, renderer.recipe(), gen, None, "bench", progress=False,
                     stop_after=steps)
+        synchronize(device)
         seconds = time.perf_counter() - t0
     return steps * cfg.batch_rays / seconds
 
@@ -80,11 +88,15 @@ def world_views(store: FrameStore, n: int) -> list:
     return [frames[i] for i in idx]
 
 
-def fit_and_score(name: str, store: FrameStore, views: list, budget: float, out: Path) -> dict:
-    """Fit `name` (default preset, capped at `budget` s) and score the held-out `views`."""
+def fit_and_score(name: str, store: FrameStore, views: list, budget: float, out: Path,
+                  device) -> dict:
+    """Fit `name` on `device` (default preset, capped at `budget` s) and score the held-out
+    `views`."""
     renderer = create_renderer(name, renderer_config(name, "default", {"max_seconds": budget}))
+    renderer.to(device)
     t0 = time.perf_counter()
     renderer.fit(store.frames(split="train", synthetic=False), store, out, progress=False)
+    synchronize(device)
     fit_s = time.perf_counter() - t0
     scores = []
     for f in views:
@@ -122,7 +134,10 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("/tmp/bench-nerf"),
                     help="work directory for the fits (default: /tmp/bench-nerf)")
     ap.add_argument("--json", action="store_true", help="also print one JSON line per row")
+    ap.add_argument("--device", default=DEFAULT_DEVICE,
+                    help="torch device: auto | cpu | cuda | cuda:N (default: %(default)s)")
     args = ap.parse_args()
+    device = resolve_device(args.device)
     world = FrameStore.open(args.world or default_world_path())
     rows: list[dict] = []
 
@@ -132,10 +147,10 @@ def main() -> None:
             print(json.dumps(row), flush=True)
 
     print(f"# bench_nerf: budget {args.budget:.0f} s, load average {os.getloadavg()[0]:.2f} "
-          f"at start, {os.cpu_count()} CPUs", flush=True)
+          f"at start, {os.cpu_count()} CPUs, device {device}", flush=True)
     if "a" in args.only:
         for name in NAMES:
-            rates = {p: train_rate(name, p, world, n)
+            rates = {p: train_rate(name, p, world, n, device)
                      for p, n in (("default", args.steps), ("paper", args.paper_steps))}
             emit({"part": "a", "renderer": name, "default_rays_s": round(rates["default"]),
                   "paper_rays_s": round(rates["paper"]),
@@ -151,7 +166,8 @@ def main() -> None:
             print(f"(c) fern: {args.fern} missing, skipped", flush=True)
         for label, store, views in datasets:
             for name in NAMES:
-                res = fit_and_score(name, store, views, args.budget, args.out / f"{label}-{name}")
+                res = fit_and_score(name, store, views, args.budget, args.out / f"{label}-{name}",
+                                    device)
                 emit({"part": "bc", "data": label, "renderer": name, **res})
                 print(f"(b/c) {label} {name}: fit {res['fit_s']} s, PSNR {res['psnr']:.2f} dB, "
                       f"SSIM {res['ssim']:.3f} over {res['views']} held-out views, "

@@ -7,6 +7,7 @@ UE training, epochs, and the test Recall@1. Example (the issue's two targets, 30
 
     .venv/bin/python tools/bench_train.py --out /tmp/bench-train -- --renderer nerf-h
     .venv/bin/python tools/bench_train.py --out /tmp/bench-train --preset quick -- --renderer nerf-h
+    .venv/bin/python tools/bench_train.py --out /tmp/bench-train --device cuda -- --renderer nerf-h
 """
 from __future__ import annotations
 
@@ -27,6 +28,8 @@ def main() -> None:
                     help="run preset(s) to time (repeatable; default: default)")
     ap.add_argument("--fresh-renderer", action="store_true",
                     help="fit the renderer again (into OUT/renderer-PRESET) instead of reusing the cache")
+    ap.add_argument("--device", help="`ugna train --device` of every run: auto | cpu | cuda | "
+                    "cuda:N (default: ugna's, auto)")
     ap.add_argument("args", nargs="*", help="further `ugna train` options, after --")
     a = ap.parse_args()
     out = Path(a.out)
@@ -36,7 +39,7 @@ def main() -> None:
         run = out / f"run-{preset}"
         shutil.rmtree(run, ignore_errors=True)
         cmd = [str(Path(sys.executable).parent / "ugna"), "train", "--preset", preset, "--out", str(run),
-               "--quiet", *a.args]
+               "--quiet", *(["--device", a.device] if a.device else []), *a.args]
         if a.fresh_renderer:
             rdir = out / f"renderer-{preset}"
             shutil.rmtree(rdir, ignore_errors=True)

@@ -16,11 +16,14 @@ depend on them), train a UE network on the real training frames (``--ue-size`` p
   calls after one warm-up.
 
 Printed: milliseconds per view and how many times cheaper scoring is (target: >= 20x cheaper
-than a nerf-h render). Not a test: numbers depend on the machine and what else runs on it.
+than a nerf-h render). ``--device`` places the VPR and UE networks and the torch renderers
+(OpenGL ones ignore it); timings wait for the device's work. Not a test: numbers depend on the
+machine and what else runs on it.
 Example::
 
     .venv/bin/python tools/bench_ue.py --threads 2
     .venv/bin/python tools/bench_ue.py --vpr-size default --ue-size default --renderers nerf-h
+    .venv/bin/python tools/bench_ue.py --device cuda --renderers nerf-h,gaussians
 """
 from __future__ import annotations
 
@@ -39,6 +42,7 @@ import torch  # noqa: E402
 
 from ugna.cameras import rotation_xyz_deg  # noqa: E402
 from ugna.data.store import FrameStore  # noqa: E402
+from ugna.devices import DEFAULT_DEVICE, resolve_device, synchronize  # noqa: E402
 from ugna.ue import resolve_ue_config  # noqa: E402
 from ugna.ue.train import train_ue  # noqa: E402
 from ugna.run.config import resolve_config  # noqa: E402
@@ -46,13 +50,16 @@ from ugna.vpr.data import ImageCache  # noqa: E402
 from ugna.vpr.model import build_model  # noqa: E402
 
 
-def median_seconds(fn, repeats: int) -> float:
-    """Median wall time of `fn()` over `repeats` calls, after one warm-up call."""
+def median_seconds(fn, repeats: int, device: torch.device) -> float:
+    """Median wall time of `fn()` (and its work on `device`) over `repeats` calls, after one
+    warm-up call."""
     fn()
     times = []
     for _ in range(repeats):
+        synchronize(device)
         t0 = time.perf_counter()
         fn()
+        synchronize(device)
         times.append(time.perf_counter() - t0)
     return statistics.median(times)
 
@@ -73,8 +80,8 @@ def candidate_cameras(frames, n: int, seed: int):
     return out, scene
 
 
-def fit_renderer(name: str, preset: str, store, frames, workdir: Path):
-    """(fitted renderer, fit seconds, how it was created)."""
+def fit_renderer(name: str, preset: str, store, frames, workdir: Path, device: torch.device):
+    """(fitted renderer on `device`, fit seconds, how it was created)."""
     from ugna.errors import UgnaError
     from ugna.render import create_renderer
 
@@ -89,8 +96,10 @@ def fit_renderer(name: str, preset: str, store, frames, workdir: Path):
 
         renderer = NerfHRenderer(load_preset(NerfHConfig, "renderers", preset, component=name))
         how = "backends.nerf_h.NerfHRenderer (not registered here)"
+    renderer.to(device)
     t0 = time.perf_counter()
     renderer.fit(frames, store, workdir / name, progress=False)
+    synchronize(device)
     return renderer, time.perf_counter() - t0, how
 
 
@@ -111,6 +120,8 @@ def main() -> None:
     p.add_argument("--renders", type=int, default=5, help="timed single-view renders (default: %(default)s)")
     p.add_argument("--threads", type=int, default=2, help="torch threads (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="seed of the world, nets, candidates")
+    p.add_argument("--device", default=DEFAULT_DEVICE,
+                   help="torch device: auto | cpu | cuda | cuda:N (default: %(default)s)")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     with tempfile.TemporaryDirectory(prefix="bench-ue-") as tmp:
@@ -123,9 +134,10 @@ def run(args, tmp: Path) -> None:
         from ugna.data.synth import generate_world
 
         generate_world(data, preset="tiny", seed=args.seed, progress=False).close()
+    device = resolve_device(args.device)
     torch.manual_seed(args.seed)
     vcfg = resolve_config("mixvpr", args.vpr_size).model
-    vpr = build_model(vcfg)
+    vpr = build_model(vcfg, device=device)
     h, w = vcfg.image_size
     cfg = resolve_ue_config(args.ue_size, {"epochs": args.ue_epochs, "threads": args.threads,
                                            "seed": args.seed})
@@ -135,17 +147,20 @@ def run(args, tmp: Path) -> None:
         ue = train_ue(vpr, store, frames, cfg, tmp / "ue", ImageCache(store, (h, w)), progress=False)
         ue_train_s = time.perf_counter() - t0
         cams, scene = candidate_cameras(frames, args.candidates, args.seed)
-        score_ms = 1000 * median_seconds(lambda: ue.score(cams, scene), args.repeats) / len(cams)
-        print(f"torch {torch.__version__}, {args.threads} threads; world {data.name}: "
+        score_ms = 1000 * median_seconds(lambda: ue.score(cams, scene), args.repeats,
+                                         device) / len(cams)
+        print(f"torch {torch.__version__}, {args.threads} threads, device {device}; "
+              f"world {data.name}: "
               f"{len(frames)} real training frames; VPR mixvpr/{args.vpr_size} at {h}x{w} "
               f"(features {vpr.feature_channels}x{vpr.feature_hw[0]}x{vpr.feature_hw[1]}, "
               f"{vpr.descriptor_dim}-d); UE {args.ue_size} ({args.ue_epochs} epoch(s), "
               f"{ue_train_s:.1f} s incl. labels)")
         rows = [("UE score (batched)", score_ms, f"{len(cams)} candidates per call", "")]
         for name in filter(None, args.renderers.split(",")):
-            renderer, fit_s, how = fit_renderer(name.strip(), args.render_preset, store, frames, tmp)
+            renderer, fit_s, how = fit_renderer(name.strip(), args.render_preset, store, frames, tmp,
+                                                device)
             view = [cams[0].scaled(w, h)]
-            ms = 1000 * median_seconds(lambda: renderer.render(view), args.renders)
+            ms = 1000 * median_seconds(lambda: renderer.render(view), args.renders, device)
             rows.append((f"render {name} ({args.render_preset})", ms,
                          f"1 view {w}x{h}; fit {fit_s:.0f} s; {how}", f"{ms / score_ms:,.0f}x"))
     print(f"{'method':<24}{'ms / view':>12}  {'UE is cheaper':>14}  notes")

@@ -5,12 +5,15 @@ For each network (mixvpr, eigenplaces, cricavpr), network preset (tiny, default,
 square input size (128, 224 px): a training step is forward + triplet margin loss + backward +
 Adam step on a batch of random images (as `ugna.run.loop` does it, one image per row); an
 inference step is a forward pass in eval mode under ``torch.inference_mode``. Reported: the
-median over `--steps` timed steps after one warm-up step, divided by the batch size.
+median over `--steps` timed steps after one warm-up step, divided by the batch size. On a CUDA
+``--device`` the forward passes run under mixed precision as training does (`ugna.devices`),
+the loss in float32, and each step is timed to the end of its device work.
 Not a test: numbers depend on the machine and on what else runs on it (measure ratios in one
 run). Example::
 
     .venv/bin/python tools/bench_vpr.py --threads 2
     .venv/bin/python tools/bench_vpr.py --networks mixvpr --presets default --sizes 128
+    .venv/bin/python tools/bench_vpr.py --device cuda --batch 64
 """
 from __future__ import annotations
 
@@ -26,18 +29,22 @@ from dataclasses import replace  # noqa: E402
 import torch  # noqa: E402
 import torch.nn.functional as F  # noqa: E402
 
-from ugna.vpr.config import NETWORKS
+from ugna.devices import (DEFAULT_DEVICE, autocast, grad_scaler, resolve_device,  # noqa: E402
+                          synchronize)
+from ugna.vpr.config import NETWORKS  # noqa: E402
 from ugna.run.config import resolve_config  # noqa: E402
 from ugna.vpr.model import build_model  # noqa: E402
 
 
-def timed(fn, steps: int) -> float:
-    """Median seconds of `fn()` over `steps` calls, after one warm-up call."""
+def timed(fn, steps: int, device: torch.device) -> float:
+    """Median seconds of `fn()` (and its device work) over `steps` calls, after one warm-up."""
     fn()
     times = []
     for _ in range(steps):
+        synchronize(device)
         t0 = time.perf_counter()
         fn()
+        synchronize(device)
         times.append(time.perf_counter() - t0)
     return statistics.median(times)
 
@@ -45,17 +52,20 @@ def timed(fn, steps: int) -> float:
 def train_ms(model, images: torch.Tensor, steps: int) -> float:
     """Training milliseconds per image (triplets over the batch: i, i+1, i+2 cyclically)."""
     opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=1e-4)
-    n = len(images)
-    a = torch.arange(n)
+    n, device = len(images), images.device
+    a = torch.arange(n, device=device)
+    scaler = grad_scaler(device)
 
     def step():
         model.train()
-        desc = model(images)
+        with autocast(device):
+            desc = model(images).float()
         loss = F.triplet_margin_loss(desc[a], desc[(a + 1) % n], desc[(a + 2) % n], margin=0.1)
         opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-    return 1000 * timed(step, steps) / n
+        scaler.scale(loss).backward()
+        scaler.step(opt)
+        scaler.update()
+    return 1000 * timed(step, steps, device) / n
 
 
 def infer_ms(model, images: torch.Tensor, steps: int) -> float:
@@ -63,17 +73,18 @@ def infer_ms(model, images: torch.Tensor, steps: int) -> float:
     model.eval()
 
     def step():
-        with torch.inference_mode():
+        with torch.inference_mode(), autocast(images.device):
             model(images)
-    return 1000 * timed(step, steps) / len(images)
+    return 1000 * timed(step, steps, images.device) / len(images)
 
 
-def bench_one(network: str, preset: str, px: int, batch: int, steps: int) -> dict:
+def bench_one(network: str, preset: str, px: int, batch: int, steps: int,
+              device: torch.device) -> dict:
     cfg = resolve_config(network, preset).model
     cfg = replace(cfg, image_size=(px, px))
     torch.manual_seed(0)
-    model = build_model(cfg)
-    images = torch.randn(batch, 3, px, px)
+    model = build_model(cfg, device=device)
+    images = torch.randn(batch, 3, px, px).to(device)
     return {"network": network, "preset": preset, "px": px,
             "trunk": f"{cfg.trunk.arch}/{cfg.trunk.stage}",
             "feature": f"{model.feature_channels}x{model.feature_hw[0]}x{model.feature_hw[1]}",
@@ -89,16 +100,19 @@ def main() -> None:
     p.add_argument("--batch", type=int, default=16, help="images per step (default: %(default)s)")
     p.add_argument("--steps", type=int, default=3, help="timed steps (default: %(default)s)")
     p.add_argument("--threads", type=int, default=2, help="torch threads (default: %(default)s)")
+    p.add_argument("--device", default=DEFAULT_DEVICE,
+                   help="torch device: auto | cpu | cuda | cuda:N (default: %(default)s)")
     args = p.parse_args()
     torch.set_num_threads(args.threads)
-    print(f"torch {torch.__version__}, {args.threads} threads, batch {args.batch}, "
-          f"median of {args.steps} steps")
+    device = resolve_device(args.device)
+    print(f"torch {torch.__version__}, {args.threads} threads, device {device}, batch "
+          f"{args.batch}, median of {args.steps} steps")
     print(f"{'network':<12}{'preset':<9}{'px':>5}  {'trunk':<17}{'feature map':<14}"
           f"{'params M':>9}{'train ms/img':>14}{'infer ms/img':>14}")
     for network in args.networks.split(","):
         for preset in args.presets.split(","):
             for px in (int(s) for s in args.sizes.split(",")):
-                r = bench_one(network, preset, px, args.batch, args.steps)
+                r = bench_one(network, preset, px, args.batch, args.steps, device)
                 print(f"{r['network']:<12}{r['preset']:<9}{r['px']:>5}  {r['trunk']:<17}"
                       f"{r['feature']:<14}{r['params_M']:>9.2f}{r['train_ms']:>14.1f}"
                       f"{r['infer_ms']:>14.1f}", flush=True)

@@ -39,6 +39,7 @@ from scipy.stats import spearmanr  # noqa: E402
 from ugna.synthesis.candidates import sample_candidates  # noqa: E402
 from ugna.cli import parse_overrides  # noqa: E402
 from ugna.data.store import FrameStore  # noqa: E402
+from ugna.devices import DEFAULT_DEVICE, resolve_device  # noqa: E402
 from ugna.ue import resolve_ue_config, train_ue  # noqa: E402
 from ugna.ue.loss import logit, to_unit_interval  # noqa: E402
 from ugna.ue.references import camera_arrays  # noqa: E402
@@ -51,7 +52,7 @@ from ugna.vpr.model import build_model  # noqa: E402
 
 def label_logits(model, frames, images, cfg) -> np.ndarray:
     return logit(to_unit_interval(vpr_labels(model, frames, images, cfg.label_batch),
-                                  cfg.eps)).double().numpy()
+                                  cfg.eps)).double().cpu().numpy()
 
 
 def r2(pred: np.ndarray, target: np.ndarray) -> float:
@@ -106,11 +107,14 @@ def main() -> None:
                     help="override a UE config field, e.g. --set epochs=10 (repeatable)")
     ap.add_argument("--checkpoint", default="best", help="the run's checkpoint: best or last")
     ap.add_argument("--queries", type=int, default=28, help="training frames to draw candidates around")
+    ap.add_argument("--device", default=DEFAULT_DEVICE,
+                    help="torch device of the VPR and UE networks: auto | cpu | cuda | cuda:N "
+                         "(default: %(default)s)")
     args = ap.parse_args()
 
     cfg = load_run_config(args.run)
     ue_cfg = resolve_ue_config(args.ue_size, parse_overrides(args.set))
-    model = build_model(cfg.model, load_weights=False)
+    model = build_model(cfg.model, load_weights=False, device=resolve_device(args.device))
     model.load_state_dict(load_checkpoint(checkpoint_path(args.run, args.checkpoint))["model"])
     model.eval()
     with FrameStore.open(cfg.data) as store:
