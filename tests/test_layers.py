@@ -7,7 +7,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 
 LAYERS = [  # bottom first; a module belongs to the first prefix it starts with
-    ("ugna.errors", "ugna.cameras", "ugna.presets", "ugna.metrics", "ugna.gl", "ugna.devices"),
+    ("ugna.errors", "ugna.cameras", "ugna.presets", "ugna.metrics", "ugna.gl", "ugna.devices",
+     "ugna.distributed"),
     ("ugna.data",),
     ("ugna.report", "ugna.render", "ugna.render_eval", "backends"),
     ("ugna.vpr",),

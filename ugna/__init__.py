@@ -26,7 +26,9 @@ Layers, top to bottom; a module imports only from its own layer or the layers be
 ``metrics``,       PSNR / SSIM / Recall@N (`metrics`); config presets and validation
 ``presets``,       (`presets`, presets in ``ugna/configs/``); camera conventions (`cameras`);
 ``cameras``,       torch devices and mixed precision (`devices`: the one reader of a
-``devices``, …     ``--device`` option); off-screen GL (`gl`); `errors`
+``devices``,       ``--device`` option); the processes of a distributed run and their
+``distributed``,   collectives (`distributed`: the one reader of RANK / WORLD_SIZE);
+…                  off-screen GL (`gl`); `errors`
 =================  ===============================================================================
 
 Importing ``ugna`` stays light: no torch-heavy backend, pyrender or OpenGL is imported here.

@@ -272,26 +272,41 @@ def _train_overrides(args: argparse.Namespace) -> dict:
     return _nested(flat)
 
 
+def _train_world(args: argparse.Namespace):
+    """This process's rank when torchrun started it (RANK / WORLD_SIZE / LOCAL_RANK), else a
+    lone process; --nproc and torchrun exclude each other."""
+    from ugna.distributed import World
+
+    world = World.from_env()
+    if world.distributed and args.nproc is not None:
+        raise UgnaError(f"--nproc {args.nproc} under torchrun (WORLD_SIZE={world.size}): "
+                        "torchrun starts the processes; drop --nproc")
+    return world
+
+
 def _cmd_train(args: argparse.Namespace) -> None:
     from ugna.run.pipeline import check_resume_args, resume, train
     from ugna.run.config import RunConfig, resolve_config
     from ugna.vpr.evaluate import format_recall
 
+    world = _train_world(args)
     if args.resume:
         check_resume_args([f"--{o.replace('_', '-')}" for o in (*_TRAIN_OPTIONS, "out", "set")
                            if getattr(args, o) is not None]
                           + (["--size"] if args.size != "default" else [])
                           + (["--preset"] if args.preset != "default" else []))
-        result = resume(args.resume, progress=not args.quiet)
-        print(format_recall(result))
-        print(f"run directory: {args.resume}")
+        result = resume(args.resume, progress=not args.quiet, nproc=args.nproc, world=world)
+        if world.is_main:
+            print(format_recall(result))
+            print(f"run directory: {args.resume}")
         return
     network = args.backbone or RunConfig().model.network
     cfg = resolve_config(network, args.size, args.preset, _train_overrides(args))
     out = Path(args.out or f"runs/{network}-{cfg.paradigm}-{cfg.organisation()}-seed{cfg.seed}")
-    result = train(cfg, out, progress=not args.quiet)
-    print(format_recall(result))
-    print(f"run directory: {out} (report: {out / 'report.md'})")
+    result = train(cfg, out, progress=not args.quiet, nproc=args.nproc or 1, world=world)
+    if world.is_main:
+        print(format_recall(result))
+        print(f"run directory: {out} (report: {out / 'report.md'})")
 
 
 def _cmd_eval(args: argparse.Namespace) -> None:
@@ -351,6 +366,14 @@ def _add_vpr_commands(sub: argparse._SubParsersAction) -> None:
                    help=h("model.trunk.train_from"))
     p.add_argument("--threads", type=int, help=h("train.num_threads"))
     p.add_argument("--device", help=h("train.device"))
+    p.add_argument("--nproc", type=_positive_int, metavar="N",
+                   help="train with N processes on this machine (torch DistributedDataParallel: "
+                        "gloo on the CPU, NCCL with one GPU per process on CUDA); "
+                        "train.batch_queries stays the batch of one step over all of them, and "
+                        "each process runs train.rank_threads threads (0 = cores / N). With "
+                        "--resume: default the number the run last ran with; otherwise 1. "
+                        "Several machines: torchrun --nnodes M --nproc-per-node N -m ugna train "
+                        "... (without --nproc; see the README)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override any RunConfig field by its dotted name, e.g. "
                         "--set train.patience=5 (repeatable)")

@@ -33,6 +33,7 @@ def run_report(name: str, cfg, result: dict, info: dict, history: list[dict],
         f"selection {s.selection}, retain {s.retain}",
         f"- best checkpoint: epoch {result['epoch']} of {result['epochs_run']} "
         f"(stopped: {result.get('stop_reason')}); training {result['train_seconds'] / 60:.1f} min",
+        f"- processes: {_world_text(info)}",
         "",
         f"## Test Recall@N ({thresholds}, "
         f"{result['database']} database frames)", "",
@@ -46,3 +47,13 @@ def run_report(name: str, cfg, result: dict, info: dict, history: list[dict],
         markdown_table(epochs), "",
     ]
     return "\n".join(lines)
+
+
+def _world_text(info: dict) -> str:
+    """How many processes trained the run (run-info.json's ``world_size``; older runs: 1)."""
+    n = int(info.get("world_size") or 1)
+    if n == 1:
+        return "1 (no distributed training)"
+    sizes = info.get("world_sizes") or [n]
+    return (f"{n} (DistributedDataParallel, rank 0 the writer)"
+            + (f"; invocations ran with {', '.join(map(str, sizes))}" if len(set(sizes)) > 1 else ""))

@@ -18,6 +18,16 @@ the network runs in mixed precision and some kernels have no deterministic versi
 numbers may differ from run to run.
 
 Paradigms plug in as `EpochHooks` strategy objects (`ugna.synthesis.paradigms`); this module knows none.
+
+Distributed (a `ugna.distributed.World` of several ranks, ``ugna train --nproc N`` or
+torchrun): every rank runs this loop with the same seeds and the same data; the network is
+wrapped in DistributedDataParallel for the training steps (`ugna.vpr.epoch`: the global-batch
+rule); embedding, mining, validation and the test evaluation are shared out and gathered.
+Rank 0 alone takes the run directory's lock and writes config.yaml, the metrics, the
+checkpoints and (through the paradigm) the run's views; the others wait for it at a barrier
+after every epoch. Each rank runs `ugna.distributed.rank_threads` torch / faiss threads.
+``last.pt`` also keeps every rank's torch RNG state, so a killed run resumed with as many
+processes continues as it would have. With one process none of this runs.
 """
 from __future__ import annotations
 
@@ -28,7 +38,7 @@ import math
 import random
 import time
 import warnings
-from contextlib import contextmanager, suppress
+from contextlib import contextmanager, nullcontext, suppress
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
@@ -42,6 +52,7 @@ from ugna.data.locking import LOCK_FILE, acquire
 from ugna.data.positives import Thresholds
 from ugna.data.store import FrameStore
 from ugna.devices import grad_scaler, resolve_device
+from ugna.distributed import World, rank_threads
 from ugna.errors import UgnaError
 from ugna.metrics import RECALL_NS
 from ugna.vpr.checkpoint import (checkpoint_path, load_checkpoint, restore_rng, rng_state,
@@ -119,22 +130,47 @@ def set_determinism(seed: int, threads: int, device: torch.device | None = None)
     faiss.omp_set_num_threads(threads)
 
 
-def run_device(cfg: RunConfig) -> torch.device:
-    """The torch device of a run (its ``train.device``, checked against this machine)."""
-    return resolve_device(cfg.train.device, "--device (train.device)")
+def run_device(cfg: RunConfig, world: World | None = None) -> torch.device:
+    """The torch device of a run (its ``train.device``, checked against this machine); a
+    CUDA run of several ranks puts each on its own GPU, ``cuda:LOCAL_RANK``."""
+    device = resolve_device(cfg.train.device, "--device (train.device)")
+    if world is not None and world.distributed and device.type == "cuda":
+        return resolve_device(f"cuda:{world.local_rank}", "--device (train.device), LOCAL_RANK")
+    return device
+
+
+def run_threads(cfg: RunConfig, world: World) -> int:
+    """Torch / faiss threads of this process: ``train.num_threads`` for one process, each
+    rank's share of the machine otherwise (`ugna.distributed.rank_threads`)."""
+    if not world.distributed:
+        return cfg.train.num_threads
+    return rank_threads(world, cfg.train.rank_threads)
 
 
 def make_context(cfg: RunConfig, run_dir: Path, store: FrameStore, progress: bool,
-                 load_weights: bool = True) -> TrainContext:
+                 load_weights: bool = True, world: World | None = None) -> TrainContext:
     """Seeds everything, then builds the model (on the run's device) and the run's generators
-    (same order every time)."""
-    device = run_device(cfg)
-    set_determinism(cfg.seed, cfg.train.num_threads, device)
+    (same order every time; the same on every rank)."""
+    world = world or World()
+    device = run_device(cfg, world)
+    set_determinism(cfg.seed, run_threads(cfg, world), device)
     model = build_model(cfg.model, load_weights, device)
     shuffle = torch.Generator().manual_seed(cfg.seed)
     return TrainContext(cfg, Path(run_dir), store, model, Thresholds.from_meta(store.meta),
                         ImageCache(store, tuple(cfg.model.image_size)),
-                        np.random.default_rng(cfg.seed), shuffle, progress)
+                        np.random.default_rng(cfg.seed), shuffle, progress and world.is_main,
+                        world)
+
+
+def wrap_for_training(ctx: TrainContext) -> None:
+    """Several ranks: DistributedDataParallel around the model for the training steps (it
+    starts every rank from rank 0's parameters and buffers); one process: nothing."""
+    if ctx.world.distributed:
+        from torch.nn.parallel import DistributedDataParallel
+
+        device = ctx.model.device
+        ctx.trainer = DistributedDataParallel(
+            ctx.model, device_ids=[device.index] if device.type == "cuda" else None)
 
 
 def make_loop_state(ctx: TrainContext) -> LoopState:
@@ -162,13 +198,18 @@ def write_metrics(run_dir: Path, history: list[dict]) -> None:
 
 
 def save_last(ctx: TrainContext, hooks: EpochHooks, state: LoopState) -> None:
+    """``last.pt``, written by rank 0 (every rank takes part: their torch RNG states go in)."""
+    ranks = ctx.world.all_gather(torch.get_rng_state()) if ctx.world.distributed else None
+    if not ctx.world.is_main:
+        return
     save_checkpoint(checkpoint_path(ctx.run_dir, "last"), epoch=state.epoch,
                     model=ctx.model.state_dict(), optimizer=state.optimizer.state_dict(),
                     scheduler=state.scheduler.state_dict(), early=state.early.state_dict(),
                     history=state.history, hooks=hooks.state_dict(), finished=state.finished,
                     stop_reason=state.stop_reason,
                     rng=rng_state(ctx.shuffle, ctx.rng),
-                    **({"scaler": state.scaler.state_dict()} if state.scaler else {}))
+                    **({"scaler": state.scaler.state_dict()} if state.scaler else {}),
+                    **({"rank_torch_rng": ranks} if ranks else {}))
 
 
 def load_last(ctx: TrainContext, hooks: EpochHooks, state: LoopState) -> None:
@@ -183,6 +224,19 @@ def load_last(ctx: TrainContext, hooks: EpochHooks, state: LoopState) -> None:
         state.scaler.load_state_dict(ckpt["scaler"])
     hooks.load_state_dict(ckpt["hooks"])
     restore_rng(ckpt["rng"], ctx.shuffle, ctx.rng)
+    ranks = ckpt.get("rank_torch_rng")
+    if ctx.world.distributed and ranks and len(ranks) == ctx.world.size:
+        torch.set_rng_state(ranks[ctx.world.rank])
+
+
+def sync_generators(ctx: TrainContext) -> None:
+    """Rank 0's run generators (shuffle, numpy) on every rank, so that hooks that drew from
+    them on data which may differ in the last bit between ranks cannot leave them apart."""
+    if ctx.world.distributed:
+        shuffle, numpy_state = ctx.world.broadcast((ctx.shuffle.get_state(),
+                                                    ctx.rng.bit_generator.state))
+        ctx.shuffle.set_state(shuffle)
+        ctx.rng.bit_generator.state = numpy_state
 
 
 # -- the run -----------------------------------------------------------------------------------
@@ -194,7 +248,7 @@ def end_of_epoch(ctx: TrainContext, hooks: EpochHooks, state: LoopState, record:
     `t0`: ``time.perf_counter()`` at the start of the epoch (for the record's ``time_s``).
     """
     record.update(validate(ctx))
-    if state.early.update(record["val_recall@1"], state.epoch):
+    if state.early.update(record["val_recall@1"], state.epoch) and ctx.world.is_main:
         save_checkpoint(checkpoint_path(ctx.run_dir, "best"), epoch=state.epoch,
                         model=ctx.model.state_dict(), val=record)
     record["best_val_recall@1"] = state.early.best
@@ -203,10 +257,14 @@ def end_of_epoch(ctx: TrainContext, hooks: EpochHooks, state: LoopState, record:
             warnings.filterwarnings("ignore", message=r"Detected call of `lr_scheduler.step\(\)`")
             state.scheduler.step()
         hooks.after_epoch(ctx, state.epoch, record)
+        sync_generators(ctx)
     record["time_s"] = time.perf_counter() - t0
+    record = ctx.world.broadcast(record)  # rank 0's record (its time) is the run's
     state.history.append(record)
-    write_metrics(ctx.run_dir, state.history)
+    if ctx.world.is_main:
+        write_metrics(ctx.run_dir, state.history)
     save_last(ctx, hooks, state)
+    ctx.world.barrier()  # nobody reads the next epoch's store before rank 0 has written it
 
 
 def stop_reason(cfg: RunConfig, state: LoopState) -> str:
@@ -226,6 +284,7 @@ def train_loop(ctx: TrainContext, hooks: EpochHooks, state: LoopState) -> None:
     if not state.history:  # epoch 0: the untrained network
         t0 = time.perf_counter()
         hooks.before_training(ctx)
+        ctx.world.barrier()
         record = {"epoch": 0, "lr": state.optimizer.param_groups[0]["lr"]}
         end_of_epoch(ctx, hooks, state, record, t0)
     while not (reason := stop_reason(ctx.cfg, state)):
@@ -246,10 +305,12 @@ def final_evaluation(ctx: TrainContext, state: LoopState, split: str = "test") -
     """Evaluate the best checkpoint on `split`; writes ``eval-<split>.json`` and its plot."""
     best = load_checkpoint(checkpoint_path(ctx.run_dir, "best"))
     ctx.model.load_state_dict(best["model"])
-    result = evaluate_split(ctx.model, ctx.store, split, ctx.cfg.train.eval_batch, ctx.images)
+    result = evaluate_split(ctx.model, ctx.store, split, ctx.cfg.train.eval_batch, ctx.images,
+                            world=ctx.world)
     result.update(run_summary(ctx.cfg, state.history, int(best["epoch"]), "best"))
     result["stop_reason"] = state.stop_reason
-    write_result(result, ctx.run_dir)
+    if ctx.world.is_main:
+        write_result(result, ctx.run_dir)
     return result
 
 
@@ -263,16 +324,21 @@ def run_summary(cfg: RunConfig, history: list[dict], epoch: int, checkpoint: str
 
 
 def _execute(cfg: RunConfig, run_dir: Path, hooks: EpochHooks, progress: bool,
-             resume: bool, open_store=None) -> dict:
+             resume: bool, open_store=None, world: World | None = None) -> dict:
+    world = world or World()
     opener = open_store or (lambda data, run: FrameStore.open(data))
-    with opener(cfg.data, run_dir) as store:
-        ctx = make_context(cfg, run_dir, store, progress, load_weights=not resume)
+    # rank 0 opens first: it becomes the writer of the stores; the others open them read-only
+    with world.rank0_first(lambda: opener(cfg.data, run_dir)) as store:
+        ctx = make_context(cfg, run_dir, store, progress, load_weights=not resume, world=world)
         state = make_loop_state(ctx)
         if resume:
             load_last(ctx, hooks, state)
+        wrap_for_training(ctx)
         if not state.finished:
             train_loop(ctx, hooks, state)
-        return final_evaluation(ctx, state)
+        result = final_evaluation(ctx, state)
+        world.barrier()  # rank 0 has written the result before anyone closes the stores
+        return result
 
 
 def check_new_run_dir(run_dir: Path) -> None:
@@ -332,26 +398,40 @@ def run_dir_lock(run_dir: Path, new: bool) -> Iterator[None]:
         lock.release()
 
 
+def main_lock(run_dir: Path, new: bool, world: World):
+    """`run_dir_lock` on rank 0 (the run's one writer); nothing on the other ranks."""
+    return run_dir_lock(run_dir, new=new) if world.is_main else nullcontext()
+
+
 def start_run(cfg: RunConfig, run_dir: str | Path, hooks: EpochHooks,
-              progress: bool = True, open_store=None) -> dict:
+              progress: bool = True, open_store=None, world: World | None = None) -> dict:
     """Train a new run into `run_dir` (must be new or empty); returns the test result.
     `open_store(data, run_dir)`: how the loop opens its store (default: the dataset's).
-    The inputs are checked before the directory is made; it stays locked while the run runs."""
-    run_dir = Path(run_dir)
-    check_new_run_dir(run_dir)
-    cfg = resolve_data(cfg, progress)
-    check_run_inputs(cfg)
-    with run_dir_lock(run_dir, new=True):
-        save_run_config(cfg, run_dir)
-        return _execute(cfg, run_dir, hooks, progress, resume=False, open_store=open_store)
+    The inputs are checked before the directory is made; it stays locked while the run runs.
+    `world`: the run's processes (every rank calls this; rank 0 checks, locks and writes)."""
+    run_dir, world = Path(run_dir), world or World()
+
+    def checked() -> RunConfig:
+        check_new_run_dir(run_dir)
+        resolved = resolve_data(cfg, progress)
+        check_run_inputs(resolved)
+        return resolved
+
+    cfg = world.on_main(checked)
+    with main_lock(run_dir, True, world):
+        if world.is_main:
+            save_run_config(cfg, run_dir)
+        return _execute(cfg, run_dir, hooks, progress, resume=False, open_store=open_store,
+                        world=world)
 
 
 def resume_run(run_dir: str | Path, hooks: EpochHooks, progress: bool = True,
-               open_store=None) -> dict:
+               open_store=None, world: World | None = None) -> dict:
     """Continue the run in `run_dir` from its last checkpoint (or start it if it has none),
-    holding the run directory's lock."""
-    run_dir = Path(run_dir)
-    with run_dir_lock(run_dir, new=False):
-        cfg = load_run_config(run_dir)
-        resume = checkpoint_path(run_dir, "last").is_file()
-        return _execute(cfg, run_dir, hooks, progress, resume=resume, open_store=open_store)
+    rank 0 holding the run directory's lock."""
+    run_dir, world = Path(run_dir), world or World()
+    with main_lock(run_dir, False, world):
+        cfg, resume = world.on_main(lambda: (load_run_config(run_dir),
+                                             checkpoint_path(run_dir, "last").is_file()))
+        return _execute(cfg, run_dir, hooks, progress, resume=resume, open_store=open_store,
+                        world=world)

@@ -10,6 +10,15 @@
 4. the VPR epoch loop (`ugna.run.loop`): early stopping, checkpoints, exact resume; the UE
    network is trained inside the loop when the ugna paradigm first needs it (``RUN_DIR/ue``);
 5. the test evaluation and ``report.md`` (config, timings, Recall@N table, plot, views made).
+
+Several processes (issue 18): ``train(..., nproc=N)`` (``ugna train --nproc N``) checks the
+inputs and fits the renderer in this process, then starts N ranks on this machine with
+`ugna.distributed.launch_local` (torch.multiprocessing spawn, gloo on the CPU, NCCL with one
+GPU per rank on CUDA) and reads the result the run directory holds when they finish. Under
+torchrun each process is already a rank: ``train(..., world=World.from_env())``. Either way
+rank 0 holds the run directory's lock and writes everything; the run records its world size
+in ``run-info.json`` (``world_size``, and ``world_sizes`` of every invocation) and report.md.
+`resume` continues with the world size the run last ran with unless told otherwise.
 """
 from __future__ import annotations
 
@@ -19,12 +28,14 @@ import os
 import time
 from pathlib import Path
 
+from ugna.distributed import (World, destroy_process_group, init_process_group,
+                              launch_local)
 from ugna.errors import UgnaError
 from ugna.synthesis.paradigms import Synthesis, paradigm_class
 from ugna.synthesis.views import RunStore, SyntheticViews
 from ugna.run.config import RunConfig, load_run_config
-from ugna.run.loop import (check_new_run_dir, check_run_inputs, resolve_data, resume_run,
-                           run_device, run_dir_lock, start_run)
+from ugna.run.loop import (check_new_run_dir, check_run_inputs, main_lock, resolve_data,
+                           resume_run, run_device, run_dir_lock, start_run)
 
 REPORT = "report.md"
 RUN_INFO = "run-info.json"
@@ -66,16 +77,26 @@ def prepare_synthesis(cfg: RunConfig, progress: bool = True) -> tuple[Synthesis,
             {"renderer_dir": str(out), "renderer_fit_s": fit_s})
 
 
-def _run_store_opener(info: dict):
+def _run_store_opener(info: dict, world: World):
     """How the loop opens its store: the dataset with the run's views overlaid (and the run's
-    renderer facts recorded in RUN_DIR/run-info.json, once the directory exists)."""
+    renderer facts and world size recorded in RUN_DIR/run-info.json, once the directory
+    exists; by rank 0, the views' writer)."""
     def open_store(data: str, run_dir: Path) -> RunStore:
         from ugna.data.store import FrameStore
 
-        _write_info(Path(run_dir), info)
+        if world.is_main:
+            _record_world(Path(run_dir), info, world.size)
         base = FrameStore.open(data)
-        return RunStore(base, SyntheticViews(run_dir, base.meta))
+        return RunStore(base, SyntheticViews(run_dir, base.meta, writer=world.is_main))
     return open_store
+
+
+def _record_world(run_dir: Path, info: dict, size: int) -> None:
+    from ugna.data.files import read_json_object
+
+    path = run_dir / RUN_INFO
+    sizes = (read_json_object(path, RUN_INFO) if path.is_file() else {}).get("world_sizes", [])
+    _write_info(run_dir, {**info, "world_size": size, "world_sizes": [*sizes, size]})
 
 
 def check_inputs(cfg: RunConfig) -> None:
@@ -90,33 +111,102 @@ def check_inputs(cfg: RunConfig) -> None:
         fitted_info(renderer_cache_dir(cfg))
 
 
-def train(cfg: RunConfig, out: str | Path, progress: bool = True) -> dict:
-    """Run `cfg` into the new run directory `out` (locked while it runs: one writer);
-    returns the test result."""
-    out = Path(out)
+def _checked(cfg: RunConfig, out: Path, progress: bool) -> RunConfig:
+    """A new run's inputs, checked before anything is made; `cfg` with its dataset resolved."""
     check_new_run_dir(out)
     run_device(cfg)  # a device this machine lacks fails before the default world is made
-    t0 = time.perf_counter()
     cfg = resolve_data(cfg, progress)
     check_inputs(cfg)
-    with run_dir_lock(out, new=True):
-        synthesis, info = prepare_synthesis(cfg, progress)
-        paradigm = paradigm_class(cfg.paradigm)(synthesis)
-        result = start_run(cfg, out, paradigm, progress, open_store=_run_store_opener(info))
-        return _finish(out, cfg, result, time.perf_counter() - t0)
+    return cfg
 
 
-def resume(run_dir: str | Path, progress: bool = True) -> dict:
-    """Continue a killed run (`ugna train --resume`); nothing finished is redone. A run that
-    another process is running (or resuming) is refused, naming its PID."""
-    run_dir = Path(run_dir)
-    with run_dir_lock(run_dir, new=False):
-        cfg = load_run_config(run_dir)
+def train(cfg: RunConfig, out: str | Path, progress: bool = True, nproc: int = 1,
+          world: World | None = None) -> dict:
+    """Run `cfg` into the new run directory `out` (locked while it runs: one writer);
+    returns the test result. `nproc` > 1: that many ranks on this machine; `world`: this
+    process's rank of a run started by torchrun (see the module docstring)."""
+    out, world = Path(out), world or World()
+    if nproc > 1 and not world.distributed:
+        cfg = _checked(cfg, out, progress)
+        prepare_synthesis(cfg, progress)  # fit the renderer once, here; the ranks load it
+        return _launch(_train_rank, (cfg, str(out), progress), nproc, out)
+    with _process_group(world, cfg):
         t0 = time.perf_counter()
-        synthesis, info = prepare_synthesis(cfg, progress)
+        cfg = world.on_main(lambda: _checked(cfg, out, progress))
+        with main_lock(out, True, world):
+            synthesis, info = world.rank0_first(lambda: prepare_synthesis(cfg, progress
+                                                                          and world.is_main))
+            paradigm = paradigm_class(cfg.paradigm)(synthesis)
+            result = start_run(cfg, out, paradigm, progress,
+                               open_store=_run_store_opener(info, world), world=world)
+            return _finish(out, cfg, result, time.perf_counter() - t0, world)
+
+
+def resume(run_dir: str | Path, progress: bool = True, nproc: int | None = None,
+           world: World | None = None) -> dict:
+    """Continue a killed run (`ugna train --resume`); nothing finished is redone. A run that
+    another process is running (or resuming) is refused, naming its PID. `nproc`: ranks on
+    this machine (None = the world size the run last ran with); `world`: as `train`'s."""
+    run_dir, world = Path(run_dir), world or World()
+    cfg = load_run_config(run_dir)
+    nproc = recorded_world_size(run_dir) if nproc is None else nproc
+    if nproc > 1 and not world.distributed:
+        _check_free(run_dir)
+        prepare_synthesis(cfg, progress)
+        return _launch(_resume_rank, (str(run_dir), progress), nproc, run_dir)
+    with _process_group(world, cfg), main_lock(run_dir, False, world):
+        t0 = time.perf_counter()
+        synthesis, info = world.rank0_first(lambda: prepare_synthesis(cfg, progress
+                                                                      and world.is_main))
         paradigm = paradigm_class(cfg.paradigm)(synthesis)
-        result = resume_run(run_dir, paradigm, progress, open_store=_run_store_opener(info))
-        return _finish(run_dir, cfg, result, time.perf_counter() - t0)
+        result = resume_run(run_dir, paradigm, progress,
+                            open_store=_run_store_opener(info, world), world=world)
+        return _finish(run_dir, cfg, result, time.perf_counter() - t0, world)
+
+
+def recorded_world_size(run_dir: Path) -> int:
+    """The world size a run last ran with (run-info.json; 1 for runs without it)."""
+    from ugna.data.files import read_json_object
+
+    path = Path(run_dir) / RUN_INFO
+    return int((read_json_object(path, RUN_INFO) if path.is_file() else {}).get("world_size", 1))
+
+
+def _check_free(run_dir: Path) -> None:
+    """Refuse at once (naming the holder's PID) a run another process is running."""
+    with run_dir_lock(run_dir, new=False):
+        pass
+
+
+class _process_group:
+    """Join the run's process group for the block (a no-op for one process)."""
+
+    def __init__(self, world: World, cfg: RunConfig):
+        self.world, self.cfg = world, cfg
+
+    def __enter__(self) -> None:
+        if self.world.distributed:
+            init_process_group(self.world, run_device(self.cfg, self.world).type)
+
+    def __exit__(self, *exc) -> None:
+        if self.world.distributed:
+            destroy_process_group()
+
+
+def _launch(fn, args: tuple, nproc: int, run_dir: Path) -> dict:
+    """`fn(*args)` on `nproc` local ranks; the run's test result from its directory."""
+    from ugna.data.files import read_json_object
+
+    launch_local(fn, args, nproc)
+    return read_json_object(run_dir / "eval-test.json", "eval-test.json")
+
+
+def _train_rank(cfg: RunConfig, out: str, progress: bool) -> None:
+    train(cfg, out, progress, world=World.from_env())
+
+
+def _resume_rank(run_dir: str, progress: bool) -> None:
+    resume(run_dir, progress, world=World.from_env())
 
 
 def _write_info(run_dir: Path, info: dict) -> dict:
@@ -130,7 +220,11 @@ def _write_info(run_dir: Path, info: dict) -> dict:
     return merged
 
 
-def _finish(run_dir: Path, cfg: RunConfig, result: dict, seconds: float) -> dict:
+def _finish(run_dir: Path, cfg: RunConfig, result: dict, seconds: float,
+            world: World | None = None) -> dict:
+    """Rank 0: the invocation's wall time into run-info.json, and report.md."""
+    if world is not None and not world.is_main:
+        return result
     from ugna.data.imageio import atomic_write_bytes
     from ugna.report.run import run_report
     from ugna.vpr.evaluate import short_thresholds

@@ -28,6 +28,11 @@ whose appearance views are drawn. The paradigm asks it for each epoch's training
 
 Views live in the run's own store (`ugna.synthesis.views`), with provenance (renderer, epoch, source
 query, uncertainty). Randomness comes only from the run's seeded generator (`ctx.rng`).
+
+Distributed runs (``ctx.world``, `ugna.distributed`): every rank runs every hook on the same
+state; failure detection is shared out and gathered (every rank finds the same failures), an
+epoch's renders are split into one block per rank and gathered, and rank 0 alone writes them
+(and the training-pose render cache, and the UE network, which the others then load).
 """
 from __future__ import annotations
 
@@ -43,7 +48,7 @@ from ugna.errors import UgnaError
 from ugna.render import Renderer
 from ugna.synthesis.organisation import BASE_PREFIX, Organisation, create_organisation
 from ugna.vpr.hooks import EpochHooks, TrainContext, TrainingSets
-from ugna.vpr.mining import top1_failures
+from ugna.vpr.mining import shared_failures
 from ugna.synthesis.views import RunStore, ViewRequest, camera_at, render_views
 
 
@@ -98,7 +103,7 @@ class Paradigm(EpochHooks):
         views = _views(ctx, required=False)
         if views is not None:  # a fresh start: drop a killed attempt's paradigm views
             stale = [f for f in views.frames() if not f.name.startswith(BASE_PREFIX)]
-            views.discard(stale, ctx.images)
+            views.discard(ctx.world.broadcast(stale), ctx.images)  # rank 0's list everywhere
         if self.organisation(ctx).base_renders:
             self._render_base(ctx)
         self.prepare(ctx)
@@ -132,7 +137,7 @@ class Paradigm(EpochHooks):
             old = [f for f in views.frames() if not f.name.startswith(BASE_PREFIX)
                    and ((f.provenance.epoch or 0) >= epoch
                         or (not self._keeps(ctx) and (f.provenance.epoch or 0) < epoch - 1))]
-            views.discard(old, ctx.images)
+            views.discard(ctx.world.broadcast(old), ctx.images)  # ids may be reused: forget
             requests = self.synthesise(ctx, epoch, record)
             record["views_added"] = len(self._add(ctx, requests))
         self.epoch = epoch
@@ -158,11 +163,17 @@ class Paradigm(EpochHooks):
         return self.synthesis.renderer
 
     def _add(self, ctx: TrainContext, requests: list[ViewRequest]) -> list[Frame]:
+        requests = ctx.world.broadcast(requests)  # rank 0's requests are the run's
         if not requests:
             return []
-        size = tuple(ctx.cfg.model.image_size)
-        images = render_views(self.renderer(), ctx.store, requests, size)
+        images = self._render(ctx, requests)
         return _views(ctx).add(list(zip(requests, images)))
+
+    def _render(self, ctx: TrainContext, requests: list[ViewRequest]) -> list[np.ndarray]:
+        """Renders of `requests` at the network size, one block per rank, gathered in order."""
+        size = tuple(ctx.cfg.model.image_size)
+        return ctx.world.map_blocks(
+            requests, lambda part: render_views(self.renderer(), ctx.store, part, size))
 
     def _render_base(self, ctx: TrainContext) -> None:
         """Renders at every real training pose (the ugna organisations' database), each in the
@@ -176,7 +187,8 @@ class Paradigm(EpochHooks):
         size = tuple(ctx.cfg.model.image_size)
         todo = [f for f in ctx.store.frames(split="train", synthetic=False)
                 if BASE_PREFIX + f.name not in have]
-        cache = _base_cache(self.synthesis, ctx.store.meta, org.base_cache_name(size))
+        cache = (_base_cache(self.synthesis, ctx.store.meta, org.base_cache_name(size))
+                 if ctx.world.is_main else None)  # rank 0 alone reads and fills it
         bar = tqdm(total=len(todo), desc="render training poses", unit="view",
                    disable=not ctx.progress or not todo)
         try:
@@ -184,8 +196,9 @@ class Paradigm(EpochHooks):
                 reqs = [self._request(ctx, BASE_PREFIX + f.name, f.camera.c2w, f, 0, None,
                                       "training-pose") for f in chunk]
                 cached = cache.lookup([r.name for r in reqs]) if cache else {}
-                missing = [r for r in reqs if r.name not in cached]
-                images = render_views(self.renderer(), ctx.store, missing, size) if missing else []
+                missing_names = ctx.world.broadcast([r.name for r in reqs if r.name not in cached])
+                missing = [r for r in reqs if r.name in set(missing_names)]
+                images = self._render(ctx, missing) if missing else []
                 if cache and missing:
                     cache.add(list(zip(missing, images)))
                 rendered = dict(zip((r.name for r in missing), images))
@@ -349,8 +362,9 @@ class Ugna(Paradigm):
     def scorer(self, ctx: TrainContext):
         """The UE network: trained once (after epoch `ue_epoch`) against a frozen copy of the
         VPR network, cached in the run directory, loaded again on resume."""
-        if self._ue is None:
-            self._ue = load_or_train_ue(ctx, self.synthesis.ue_dir or (ctx.run_dir / "ue"))
+        if self._ue is None:  # rank 0 trains and saves it; the others then load it
+            ue_dir = self.synthesis.ue_dir or (ctx.run_dir / "ue")
+            self._ue = ctx.world.rank0_first(lambda: load_or_train_ue(ctx, ue_dir))
         return self._ue
 
 
@@ -382,13 +396,13 @@ def find_failures(ctx: TrainContext, sets: TrainingSets) -> list[int]:
     cannot fail and are skipped."""
     from ugna.data.positives import training_pairs
     from ugna.vpr.data import FrameImages
-    from ugna.vpr.evaluate import embed
+    from ugna.vpr.evaluate import embed_shared
 
     batch = ctx.cfg.train.eval_batch
-    q = embed(ctx.model, FrameImages(sets.queries, ctx.images), batch)
-    db = embed(ctx.model, FrameImages(sets.database, ctx.images), batch)
+    q = embed_shared(ctx.model, FrameImages(sets.queries, ctx.images), batch, ctx.world)
+    db = embed_shared(ctx.model, FrameImages(sets.database, ctx.images), batch, ctx.world)
     pos, _, excl = training_pairs(sets.queries, sets.database, ctx.thresholds, sets.rule)
-    return top1_failures(q, db, pos, excl)
+    return shared_failures(q, db, pos, excl, ctx.world)
 
 
 def select_candidates(uncertainty: np.ndarray | None, k: int, rng: np.random.Generator,

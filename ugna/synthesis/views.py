@@ -11,6 +11,10 @@ Epoch bookkeeping: a view made by the paradigm's ``after_epoch(e)`` hook carries
 (views made before training carry 0). A run killed while rendering resumes from the
 checkpoint of epoch ``c``; `SyntheticViews.discard_after(c)` first removes the views of any
 later epoch, so the resumed run renders them again from the same seeded state.
+
+A distributed run has one writer: rank 0 opens the views as their store's writer; every other
+rank opens them with ``writer=False`` and reads what rank 0 adds (its `add` and `discard`
+only keep the rank's image cache in step and store nothing).
 """
 from __future__ import annotations
 
@@ -42,9 +46,10 @@ class ViewRequest:
 class SyntheticViews:
     """The run's store of synthetic frames (``RUN_DIR/views``)."""
 
-    def __init__(self, run_dir: Path, meta: dict, folder: str = VIEWS_DIR):
+    def __init__(self, run_dir: Path, meta: dict, folder: str = VIEWS_DIR, writer: bool = True):
         root = Path(run_dir) / folder
-        self.store = (FrameStore.open(root) if (root / MANIFEST).is_file()
+        self.writer = writer
+        self.store = (FrameStore.open(root) if (root / MANIFEST).is_file() or not writer
                       else FrameStore.create(root, meta=_views_meta(meta)))
 
     def frames(self, split: str | None = None) -> list[Frame]:
@@ -58,19 +63,19 @@ class SyntheticViews:
         frames = [(Frame(name=r.name, camera=r.camera, scene=r.scene,
                          session=r.appearance_of.session, split="train", role=role,
                          synthetic=True, provenance=r.provenance), img) for r, img in items]
-        return self.store.add(frames)
+        return self.store.add(frames) if self.writer else [f for f, _ in frames]
 
     def discard(self, frames: Sequence[Frame], cache=None) -> int:
         """Remove views (and drop them from `cache`, an `ImageCache`, when given)."""
         if cache is not None:
             cache.forget(frames)
-        return self.store.remove(frames)
+        return self.store.remove(frames) if self.writer else len(frames)
 
     def discard_after(self, epoch: int) -> int:
         """Remove views made after `epoch` (a killed run's unfinished work)."""
         late = [f for f in self.store.frames()
                 if f.provenance is not None and (f.provenance.epoch or 0) > epoch]
-        return self.store.remove(late) if late else 0
+        return self.store.remove(late) if late and self.writer else 0
 
     def close(self) -> None:
         self.store.close()

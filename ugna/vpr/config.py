@@ -157,6 +157,9 @@ class TrainConfig:
     """Images per forward pass when embedding; CricaVPR's descriptors depend on it."""
     num_threads: int = 2
     """torch / faiss CPU threads (fixed: results depend on it)."""
+    rank_threads: int = 0
+    """torch / faiss CPU threads of each process of a distributed run (--nproc, torchrun;
+    num_threads is one process's); 0 = this machine's cores / the run's processes on it."""
     device: str = DEFAULT_DEVICE
     """Torch device of the run: auto | cpu | cuda | cuda:N (auto = CUDA when available). The
     VPR and UE networks train and embed there and the run's renderer fits and renders there;
@@ -170,7 +173,7 @@ class TrainConfig:
         "lr": Range(0, low_open=True), "weight_decay": Range(0),
         "lr_gamma": Range(0, 1, low_open=True),
         "patience": Range(1), "queries_per_epoch": Range(0), "eval_batch": Range(1),
-        "num_threads": Range(1, 256), "time_limit_min": Range(0)}
+        "num_threads": Range(1, 256), "rank_threads": Range(0, 256), "time_limit_min": Range(0)}
 
     def validate(self) -> None:
         _check(self.epochs >= 1, "train.epochs must be >= 1")

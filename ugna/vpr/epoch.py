@@ -10,6 +10,19 @@ Every epoch also records what its training signal was made of (so that a degener
 ``triplets``, ``failing_queries`` (queries whose top-1 at mining time is not a positive), and of
 the mined positives the share from the query's own session (``positives_own_session``) and the
 median viewpoint change from the query (``positive_shift_m``, ``positive_turn_deg``).
+
+Distributed (``ctx.world`` with several ranks, `ugna.distributed`): the descriptor cache, the
+mining and the failure count are shared out in query blocks and gathered, so every rank holds
+the same triplets; every rank draws the same seeded shuffle, so all see the same sequence of
+global batches. **The global-batch rule**: ``train.batch_queries`` is the batch of one
+optimiser step over all ranks together (as in a 1-process run); each global batch is cut into
+contiguous per-rank parts (sizes differ by at most one), each rank embeds its part's queries
+and their positives / negatives, and its loss is its part's *sum* of triplet losses x
+world size / the global batch's number of (query, positive, negative) triples, so that
+DistributedDataParallel's gradient average is the gradient of the global batch's mean loss -
+the 1-process step. What differs from one process: BatchNorm (and CricaVPR's cross-image
+attention) see one rank's part, not the whole batch; a rank whose part is empty (a final
+batch smaller than the world) steps with a zero-weighted loss so that its collectives match.
 """
 from __future__ import annotations
 
@@ -27,12 +40,14 @@ from ugna.metrics import RECALL_NS
 from ugna.vpr.data import FrameImages
 from ugna.vpr.evaluate import evaluate_split
 from ugna.vpr.hooks import EpochHooks, TrainContext, TrainingSets
-from ugna.vpr.mining import DescriptorCache, Triplet, mine_triplets, top1_failures
+from ugna.vpr.mining import DescriptorCache, Triplet, shared_failures, shared_triplets
 
 
 def triplet_loss(desc: torch.Tensor, batch: list[Triplet], n_queries: int,
-                 db_slot: dict[int, int], margin: float) -> tuple[torch.Tensor, int]:
-    """Mean triplet margin loss over every (query, positive, negative) of `batch`.
+                 db_slot: dict[int, int], margin: float,
+                 reduction: str = "mean") -> tuple[torch.Tensor, int]:
+    """Mean (or, `reduction` "sum", summed) triplet margin loss over every (query, positive,
+    negative) of `batch`.
 
     `desc`: [n_queries + n_db, D], the batch's queries first (in `batch` order), then its
     database frames at the rows `db_slot` maps database indices to.
@@ -44,7 +59,8 @@ def triplet_loss(desc: torch.Tensor, batch: list[Triplet], n_queries: int,
             pos.append(n_queries + db_slot[t.positive])
             neg.append(n_queries + db_slot[int(n)])
     a, p, n = (torch.tensor(i, dtype=torch.long, device=desc.device) for i in (anchor, pos, neg))
-    return F.triplet_margin_loss(desc[a], desc[p], desc[n], margin=margin), len(anchor)
+    return (F.triplet_margin_loss(desc[a], desc[p], desc[n], margin=margin, reduction=reduction),
+            len(anchor))
 
 
 def train_step(ctx: TrainContext, optimizer: torch.optim.Optimizer, batch: list[Triplet],
@@ -62,6 +78,12 @@ def train_step(ctx: TrainContext, optimizer: torch.optim.Optimizer, batch: list[
     loss, n = triplet_loss(desc.float(), batch, len(batch), {d: i for i, d in enumerate(db_ids)},
                            ctx.cfg.train.margin)
     optimizer.zero_grad(set_to_none=True)
+    _step(loss, optimizer, scaler)
+    return float(loss.detach()), n
+
+
+def _step(loss: torch.Tensor, optimizer: torch.optim.Optimizer,
+          scaler: torch.amp.GradScaler | None) -> None:
     if scaler is None:
         loss.backward()
         optimizer.step()
@@ -69,7 +91,34 @@ def train_step(ctx: TrainContext, optimizer: torch.optim.Optimizer, batch: list[
         scaler.scale(loss).backward()
         scaler.step(optimizer)
         scaler.update()
-    return float(loss.detach()), n
+
+
+def rank_part(batch: list[Triplet], ctx: TrainContext) -> list[Triplet]:
+    """This rank's contiguous part of a global batch (the global-batch rule above)."""
+    lo, hi = ctx.world.block(len(batch))
+    return batch[lo:hi]
+
+
+def shared_train_step(ctx: TrainContext, optimizer: torch.optim.Optimizer, batch: list[Triplet],
+                      queries: FrameImages, database: FrameImages,
+                      scaler: torch.amp.GradScaler | None = None) -> tuple[float, int]:
+    """This rank's half of one distributed optimiser step on the global `batch` (the
+    global-batch rule above); returns this rank's (sum of triplet losses, triples)."""
+    part = rank_part(batch, ctx)
+    used = part or batch[:1]  # an empty part still runs forward / backward: DDP's all-reduce
+    db_ids = sorted({t.positive for t in used} | {int(n) for t in used for n in t.negatives})
+    images = torch.cat([queries.batch([t.query for t in used]), database.batch(db_ids)])
+    ctx.trainer.train()
+    device = ctx.model.device
+    with autocast(device):
+        desc = ctx.trainer(images.to(device, non_blocking=True))
+    total, n = triplet_loss(desc.float(), used, len(used), {d: i for i, d in enumerate(db_ids)},
+                            ctx.cfg.train.margin, reduction="sum")
+    triples = sum(len(t.negatives) for t in batch)
+    weight = ctx.world.size / triples if part else 0.0
+    optimizer.zero_grad(set_to_none=True)
+    _step(total * weight, optimizer, scaler)
+    return (float(total.detach()), n) if part else (0.0, 0)
 
 
 def epoch_queries(ctx: TrainContext, n_queries: int) -> np.ndarray:
@@ -87,11 +136,11 @@ def mine_epoch(ctx: TrainContext, sets: TrainingSets,
     chosen = epoch_queries(ctx, len(sets.queries))
     q_frames = [sets.queries[i] for i in chosen]
     cache = DescriptorCache.refresh(ctx.model, FrameImages(q_frames, ctx.images), database,
-                                    ctx.cfg.train.eval_batch)
+                                    ctx.cfg.train.eval_batch, ctx.world)
     t = ctx.cfg.train
     pos, near, excl = training_pairs(q_frames, sets.database, ctx.thresholds, sets.rule)
-    triplets = mine_triplets(cache, pos, near, t.negatives, t.margin)
-    failing = top1_failures(cache.queries, cache.database, pos, excl)
+    triplets = shared_triplets(cache, pos, near, t.negatives, t.margin, ctx.world)
+    failing = shared_failures(cache.queries, cache.database, pos, excl, ctx.world)
     remap = [Triplet(int(chosen[tr.query]), tr.positive, tr.negatives) for tr in triplets]
     return remap, len(chosen), len(failing)
 
@@ -131,23 +180,37 @@ def train_epoch(ctx: TrainContext, hooks: EpochHooks, optimizer: torch.optim.Opt
     batches = shuffled_batches(len(triplets), ctx.cfg.train.batch_queries, ctx.shuffle)
     bar = tqdm(total=len(batches), desc=f"epoch {epoch}/{ctx.cfg.train.epochs}", unit="batch",
                disable=not ctx.progress)
+    step_fn = shared_train_step if ctx.world.distributed else train_step
     losses, weights = [], []
     for step, idx in enumerate(batches):
         batch = [triplets[int(i)] for i in idx]
-        loss, n = train_step(ctx, optimizer, batch, queries, database, scaler)
+        loss, n = step_fn(ctx, optimizer, batch, queries, database, scaler)
         losses.append(loss)
         weights.append(n)
         bar.update(1)
-        bar.set_postfix(loss=f"{loss:.4f}")
+        bar.set_postfix(loss=f"{loss / max(n, 1) if ctx.world.distributed else loss:.4f}")
         hooks.after_batch(ctx, epoch, step)
     bar.close()
-    mean = float(np.average(losses, weights=weights)) if losses else 0.0
-    return {"loss": mean, "triplets": int(sum(weights)), "active_queries": len(triplets),
+    ctx.world.broadcast_buffers(ctx.model)  # ranks saw different batches: rank 0's BN statistics
+    mean, n_triples = epoch_loss(ctx, losses, weights)
+    return {"loss": mean, "triplets": n_triples, "active_queries": len(triplets),
             "queries": considered, "database": len(sets.database), "failing_queries": failing,
             **positive_diagnostics(triplets, sets.queries, sets.database)}
 
 
+def epoch_loss(ctx: TrainContext, losses: list[float], weights: list[int]) -> tuple[float, int]:
+    """(mean triplet loss over the epoch's triples, number of triples). One process: the
+    triple-weighted mean of its batch means; several: every rank's loss sums and triple
+    counts added up (`shared_train_step` returns sums), which is the same quantity."""
+    if not ctx.world.distributed:
+        mean = float(np.average(losses, weights=weights)) if losses else 0.0
+        return mean, int(sum(weights))
+    total, n = ctx.world.all_sum([sum(losses), sum(weights)])
+    return (total / n if n else 0.0), int(n)
+
+
 def validate(ctx: TrainContext) -> dict:
     """Validation Recall@N (val split) as flat ``val_recall@N`` fields."""
-    result = evaluate_split(ctx.model, ctx.store, "val", ctx.cfg.train.eval_batch, ctx.images)
+    result = evaluate_split(ctx.model, ctx.store, "val", ctx.cfg.train.eval_batch, ctx.images,
+                            world=ctx.world)
     return {f"val_recall@{n}": result["groups"]["all"]["recall"][str(n)] for n in RECALL_NS}

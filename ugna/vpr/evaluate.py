@@ -23,6 +23,7 @@ from ugna.data.frame import Frame
 from ugna.data.positives import Thresholds, positives
 from ugna.data.store import FrameStore
 from ugna.devices import autocast
+from ugna.distributed import World
 from ugna.errors import UgnaError
 from ugna.metrics import RECALL_NS, chance_recall_at_n, recall_at_n
 from ugna.vpr.data import FrameImages, ImageCache
@@ -44,6 +45,19 @@ def embed(model: VPRModel, images: FrameImages, batch_size: int, progress: bool 
         for batch in tqdm(loader, desc=desc, disable=not progress, leave=False):
             out.append(model(batch.to(device, non_blocking=True)).float().cpu().numpy())
     return np.concatenate(out)
+
+
+def embed_shared(model: VPRModel, images: FrameImages, batch_size: int, world: World,
+                 progress: bool = False, desc: str = "embed") -> np.ndarray:
+    """`embed` with the work shared by the ranks of `world`: each embeds a contiguous block of
+    whole batches (the batches one process would make, so batch-dependent descriptors agree)
+    and every rank gets all descriptors, in order. One process: `embed` itself."""
+    if not world.distributed:
+        return embed(model, images, batch_size, progress, desc)
+    lo, hi = world.block(len(images), batch_size)
+    part = embed(model, FrameImages(images.frames[lo:hi], images.cache), batch_size,
+                 progress and world.is_main, desc)
+    return np.concatenate(world.all_gather(part))
 
 
 def knn(database: np.ndarray, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -83,8 +97,11 @@ def recall_report(ranked: np.ndarray, pos: list[np.ndarray], groups: dict[str, n
 
 
 def evaluate_split(model: VPRModel, store: FrameStore, split: str, eval_batch: int,
-                   cache: ImageCache | None = None, progress: bool = False) -> dict:
-    """Recall@N of `model` on the real frames of `split` (see the module docstring)."""
+                   cache: ImageCache | None = None, progress: bool = False,
+                   world: World | None = None) -> dict:
+    """Recall@N of `model` on the real frames of `split` (see the module docstring); the
+    ranks of `world` share the embedding and all get the result."""
+    world = world or World()
     th = Thresholds.from_meta(store.meta)
     database = store.frames(split=split, role="database", synthetic=False)
     queries = store.frames(split=split, role="query", synthetic=False)
@@ -92,8 +109,10 @@ def evaluate_split(model: VPRModel, store: FrameStore, split: str, eval_batch: i
         raise UgnaError(f"{store.root}: split {split!r} has {len(database)} database and "
                         f"{len(queries)} query frames; both are needed to evaluate")
     cache = cache or ImageCache(store, tuple(model.cfg.image_size))
-    db_desc = embed(model, FrameImages(database, cache), eval_batch, progress, f"{split} database")
-    q_desc = embed(model, FrameImages(queries, cache), eval_batch, progress, f"{split} queries")
+    db_desc = embed_shared(model, FrameImages(database, cache), eval_batch, world, progress,
+                           f"{split} database")
+    q_desc = embed_shared(model, FrameImages(queries, cache), eval_batch, world, progress,
+                          f"{split} queries")
     _, ranked = knn(db_desc, q_desc, CURVE_MAX_N)
     pos = positives(queries, database, th)
     report = recall_report(ranked, pos, query_groups(store.meta, queries), len(database))

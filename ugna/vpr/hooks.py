@@ -4,11 +4,13 @@ A paradigm (`ugna.synthesis.paradigms`) is an `EpochHooks` strategy object: the 
 asks it for each epoch's `TrainingSets` and calls it before training, after every optimiser
 step and after every epoch, with the `TrainContext` that holds the store, the network, the
 thresholds, the image cache and the run's seeded generators (draw randomness only from these,
-so that resumed runs stay exact).
+so that resumed runs stay exact). In a distributed run (`TrainContext.world`) every rank calls
+every hook with the same state; a hook writes the run's files only on rank 0
+(``ctx.world.is_main``) and lets the loop's barrier order the others after it.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Protocol
 
@@ -18,6 +20,7 @@ import torch
 from ugna.data.frame import Frame
 from ugna.data.positives import PairRule, Thresholds
 from ugna.data.store import FrameStore
+from ugna.distributed import World
 from ugna.vpr.config import ModelConfig, TrainConfig
 from ugna.vpr.data import ImageCache
 from ugna.vpr.model import VPRModel
@@ -91,3 +94,9 @@ class TrainContext:
     rng: np.random.Generator
     shuffle: torch.Generator
     progress: bool = True
+    world: World = field(default_factory=World)
+    """The run's processes (`ugna.distributed`): one by default; with several, every rank
+    holds the same context, embeds and mines its share, and only rank 0 writes."""
+    trainer: torch.nn.Module | None = None
+    """What training steps call: `model` wrapped in DistributedDataParallel when the world
+    has several ranks; None = `model` itself."""

@@ -24,8 +24,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ugna.distributed import World
 from ugna.vpr.data import FrameImages
-from ugna.vpr.evaluate import embed, knn
+from ugna.vpr.evaluate import embed_shared, knn
 from ugna.vpr.model import VPRModel
 
 
@@ -47,8 +48,11 @@ class DescriptorCache:
 
     @classmethod
     def refresh(cls, model: VPRModel, queries: FrameImages, database: FrameImages,
-                batch_size: int) -> "DescriptorCache":
-        return cls(embed(model, queries, batch_size), embed(model, database, batch_size))
+                batch_size: int, world: World | None = None) -> "DescriptorCache":
+        """Embed both with the current network (shared by the ranks of `world`, whole on each)."""
+        world = world or World()
+        return cls(embed_shared(model, queries, batch_size, world),
+                   embed_shared(model, database, batch_size, world))
 
 
 def nearest_positive(query: np.ndarray, database: np.ndarray,
@@ -96,3 +100,27 @@ def mine_triplets(cache: DescriptorCache, positives: list[np.ndarray],
         if hard.size:
             out.append(Triplet(q, p, hard.astype(np.int64)))
     return out
+
+
+def shared_failures(queries: np.ndarray, database: np.ndarray, positives: list[np.ndarray],
+                    excluded: list[np.ndarray], world: World) -> list[int]:
+    """`top1_failures` with the queries split into one block per rank of `world`; every rank
+    gets every failure, in query order."""
+    def block(idx):
+        lo, hi = (idx[0], idx[-1] + 1) if len(idx) else (0, 0)
+        return [lo + i for i in top1_failures(queries[lo:hi], database, positives[lo:hi],
+                                              excluded[lo:hi])]
+    return world.map_blocks(range(len(queries)), block)
+
+
+def shared_triplets(cache: DescriptorCache, positives: list[np.ndarray],
+                    non_negatives: list[np.ndarray], n_negatives: int, margin: float,
+                    world: World) -> list[Triplet]:
+    """`mine_triplets` with the queries split into one block per rank of `world`; every rank
+    gets every triplet, in query order."""
+    def block(idx):
+        lo, hi = (idx[0], idx[-1] + 1) if len(idx) else (0, 0)
+        sub = DescriptorCache(cache.queries[lo:hi], cache.database)
+        return [Triplet(lo + t.query, t.positive, t.negatives) for t in
+                mine_triplets(sub, positives[lo:hi], non_negatives[lo:hi], n_negatives, margin)]
+    return world.map_blocks(range(len(cache.queries)), block)
