@@ -306,6 +306,8 @@ OPTION_CASES = [  # (option, extra argv (callable of tmp_path for files), what s
     ("--train-from", ["--train-from", "layer2"], "freezes randomly initialised stages"),
     ("--train-from", ["--train-from", "head"], ARGPARSE + "argument --train-from"),
     ("--threads", ["--threads", "0"], "train: num_threads must be in [1, 256], got 0"),
+    ("--device", ["--device", "tpu"], "train.device (--device) 'tpu' is not a device"),
+    ("--nproc", ["--nproc", "0"], ARGPARSE + "argument --nproc: must be an integer >= 1"),
     ("--set", ["--set", "train.lr=-1"], "train: lr must be > 0, got -1"),
     ("--set", ["--set", "train.lr"], "--set expects KEY=VALUE"),
     ("--set", ["--set", "train.weight_decay=[1"], "the value is not valid YAML"),
