@@ -97,6 +97,19 @@ def grad_scaler(device: "torch.device") -> "torch.amp.GradScaler":
     return torch.amp.GradScaler(device.type if fp16 else "cpu", enabled=fp16)
 
 
+def optimiser_step(loss: "torch.Tensor", optimizer: "torch.optim.Optimizer",
+                   scaler: "torch.amp.GradScaler | None" = None) -> None:
+    """Backward pass and optimiser step of `loss`, through `scaler` (from `grad_scaler`) when
+    one is given: float16 training on CUDA scales the loss and unscales the gradients."""
+    if scaler is None:
+        loss.backward()
+        optimizer.step()
+    else:
+        scaler.scale(loss).backward()
+        scaler.step(optimizer)
+        scaler.update()
+
+
 def synchronize(device: "torch.device") -> None:
     """Wait until `device` has finished its queued work (CUDA runs asynchronously: a timing
     must wait for it); a no-op on the CPU."""

@@ -39,7 +39,7 @@ from ugna.data.frame import Frame
 from ugna.data.imageio import atomic_write_bytes
 from ugna.data.locking import hold
 from ugna.data.store import FrameStore
-from ugna.devices import autocast, grad_scaler
+from ugna.devices import autocast, grad_scaler, optimiser_step
 from ugna.errors import UgnaError
 from ugna.presets import build_config, config_to_plain
 from ugna.ue.config import UEConfig
@@ -182,13 +182,7 @@ def train_step(net: UENetwork, data: TrainingData, targets: np.ndarray, cfg: UEC
     loss = logistic_normal_nll(data.labels[torch.from_numpy(targets).to(dev)], mu.float(),
                                logvar.float())
     optimizer.zero_grad(set_to_none=True)
-    if scaler is None:
-        loss.backward()
-        optimizer.step()
-    else:
-        scaler.scale(loss).backward()
-        scaler.step(optimizer)
-        scaler.update()
+    optimiser_step(loss, optimizer, scaler)
     return float(loss.detach())
 
 

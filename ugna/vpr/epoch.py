@@ -35,7 +35,7 @@ from tqdm import tqdm
 from ugna.cameras import viewing_angle_deg
 from ugna.data.frame import Frame
 from ugna.data.positives import training_pairs
-from ugna.devices import autocast
+from ugna.devices import autocast, optimiser_step
 from ugna.metrics import RECALL_NS
 from ugna.vpr.data import FrameImages
 from ugna.vpr.evaluate import evaluate_split
@@ -78,19 +78,8 @@ def train_step(ctx: TrainContext, optimizer: torch.optim.Optimizer, batch: list[
     loss, n = triplet_loss(desc.float(), batch, len(batch), {d: i for i, d in enumerate(db_ids)},
                            ctx.cfg.train.margin)
     optimizer.zero_grad(set_to_none=True)
-    _step(loss, optimizer, scaler)
+    optimiser_step(loss, optimizer, scaler)
     return float(loss.detach()), n
-
-
-def _step(loss: torch.Tensor, optimizer: torch.optim.Optimizer,
-          scaler: torch.amp.GradScaler | None) -> None:
-    if scaler is None:
-        loss.backward()
-        optimizer.step()
-    else:
-        scaler.scale(loss).backward()
-        scaler.step(optimizer)
-        scaler.update()
 
 
 def rank_part(batch: list[Triplet], ctx: TrainContext) -> list[Triplet]:
@@ -117,7 +106,7 @@ def shared_train_step(ctx: TrainContext, optimizer: torch.optim.Optimizer, batch
     triples = sum(len(t.negatives) for t in batch)
     weight = ctx.world.size / triples if part else 0.0
     optimizer.zero_grad(set_to_none=True)
-    _step(total * weight, optimizer, scaler)
+    optimiser_step(total * weight, optimizer, scaler)
     return (float(total.detach()), n) if part else (0.0, 0)
 
 
