@@ -235,21 +235,15 @@ def _parity_scene(dtype, n=400, seed=0):
 
 def _unclamped(g, w2c, k, width=PW, height=PH):
     """[N] bool: the Jacobian's x/z and y/z clamp (1.3x the field of view) is inactive for
-    each Gaussian in both conventions (or it is behind the near plane and culled anyway).
-    Ours bounds x/z by -(cx/fx + 0.3 tan) .. (W - cx)/fx + 0.3 tan with its own cx; gsplat the
-    same with its cx = ours + 0.5, i.e. ours' window is half a pixel to the right of the image
-    (see test_jacobian_clamp_window_is_gsplats)."""
+    each Gaussian (or it is behind the near plane and culled anyway). The scene must hold
+    both kinds so that the parity covers the clamp."""
     p = g.means @ w2c[:3, :3].T + w2c[:3, 3]
     fx, fy, cx, cy = k[0, 0], k[1, 1], k[0, 2], k[1, 2]
     mx, my = 0.15 * width / fx, 0.15 * height / fy
     u, v = p[:, 0] / p[:, 2], p[:, 1] / p[:, 2]
-    inside = ((u > -(cx / fx + mx)) & (u < (width - cx - 0.5) / fx + mx)
-              & (v > -(cy / fy + my)) & (v < (height - cy - 0.5) / fy + my))
+    inside = ((u > -((cx + 0.5) / fx + mx)) & (u < (width - cx - 0.5) / fx + mx)
+              & (v > -((cy + 0.5) / fy + my)) & (v < (height - cy - 0.5) / fy + my))
     return inside | (p[:, 2] <= NEAR)
-
-
-def _subset(g, keep):
-    return Gaussians(**{name: v[keep] for name, v in g.tensors().items()})
 
 
 def _gsplat_project(gt, g, w2c, k, width=PW, height=PH):
@@ -403,11 +397,8 @@ def test_projection_matches_gsplats_pytorch_reference(dtype):
     free = _unclamped(g, w2c, k)[ids]
     assert free.sum() > 100 and (~free).sum() > 10
     scale = conics[ids].abs().amax(-1, keepdim=True)
-    assert ((con - conics[ids]).abs() / scale)[free].max() <= tol["conic"]
-    # where the clamp is active: equal to gsplat's given ours' principal point (the window)
-    con_ours_k = gt._fully_fused_projection(g.means[ids], covs[ids], w2c[None], k[None], PW, PH,
-                                            eps2d=EPS2D, near_plane=NEAR)[3][0]
-    assert ((con - con_ours_k).abs() / scale).max() <= tol["conic"]
+    # with the Jacobian clamp inactive and active alike (the same window as gsplat's)
+    assert ((con - conics[ids]).abs() / scale).max() <= tol["conic"]
 
     # off-screen culling: ours draws what bin_tiles bins, gsplat what _isect_tiles does
     tiles, gids = bin_tiles(m2, ours["radii"], dep, PW, PH, TILE)
@@ -442,8 +433,7 @@ def test_rasterisation_matches_gsplats_pytorch_reference(dtype):
     gsplat's pure-PyTorch pipeline (`_gsplat_render`: its projection, SH, tile intersection and
     `accumulate`, with the per-pixel intersection kernel transcribed) on the same Gaussians,
     SH degree 3, 8-pixel tiles, eps2d 0.3, near plane 0.01 (our `RasterSettings` set to gsplat's).
-    The Gaussians under the Jacobian's field-of-view clamp are left out (its window differs
-    by half a pixel: test_jacobian_clamp_window_is_gsplats). Equal, up to rounding, at every
+    Equal, up to rounding, at every
     pixel except where a difference by design applies:
     - alpha clamp: ours 0.99, gsplat 0.999 (no knob in RasterSettings); opacities here stay
       <= 0.98, so neither clamp is reached;
@@ -460,7 +450,6 @@ def test_rasterisation_matches_gsplats_pytorch_reference(dtype):
     gt = _gsplat_torch_impl()
     tol = RASTER_TOL[dtype]
     g, w2c, k = _parity_scene(dtype)
-    g = _subset(g, _unclamped(g, w2c, k))
     ours = rasterize(g, w2c, k, PW, PH, 3, RasterSettings(tile_size=TILE, eps2d=EPS2D,
                                                           near_plane=NEAR))
     ref = _gsplat_render(gt, g, w2c, k, 3)
@@ -493,14 +482,11 @@ def test_rasterisation_matches_gsplats_pytorch_reference(dtype):
         assert (diff <= (bound + tol) * scale).all(), name
 
 
-@pytest.mark.xfail(strict=True, reason="raster.project's Jacobian clamp window is half a pixel "
-                   "off gsplat's (uses cx of pixel centres (i, j)); see the docstring")
 def test_jacobian_clamp_window_is_gsplats():
-    """Known discrepancy (reported; not fixed here): `raster.project` clamps the Jacobian's
-    x/z to -(cx/fx + 0.3 tan) .. (W - cx)/fx + 0.3 tan with OUR cx, whose pixel centres are
-    (i, j); gsplat uses the same formula with its cx = ours + 0.5, i.e. the window of the
-    image [-0.5, W - 0.5]. Ours is half a pixel to the right (and down) of gsplat's, so a
-    Gaussian beyond the 1.3x field of view gets a different 2-D covariance (a few % here)."""
+    """`raster.project` clamps the Jacobian's x/z to the image's window widened by 0.3 tan on
+    each side, with the image spanning [-0.5, W - 0.5] in our pixel coordinates (centres at
+    (i, j)); gsplat's formula with its cx = ours + 0.5 is the same window. A Gaussian beyond
+    the 1.3x field of view must get gsplat's 2-D covariance (it was half a pixel off)."""
     gt = _gsplat_torch_impl()
     k = torch.tensor(PK, dtype=torch.float64)
     mean = torch.tensor([[-0.5 * 2.0, 0.0, 2.0]], dtype=torch.float64)  # x/z = -0.5 < -0.48

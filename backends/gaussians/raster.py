@@ -57,8 +57,11 @@ def project(means: Tensor, covs: Tensor, w2c: Tensor, K: Tensor, width: int, hei
     z = p[:, 2].clamp_min(1e-6)
     fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
     tan_x, tan_y = 0.5 * width / fx, 0.5 * height / fy
-    tx = z * (p[:, 0] / z).clamp(-(cx / fx + 0.3 * tan_x), (width - cx) / fx + 0.3 * tan_x)
-    ty = z * (p[:, 1] / z).clamp(-(cy / fy + 0.3 * tan_y), (height - cy) / fy + 0.3 * tan_y)
+    # the image spans pixel coordinates [-0.5, width - 0.5] (pixel centres at integers, see
+    # ugna.cameras), so its edges lie at -(cx + 0.5) / fx and (width - cx - 0.5) / fx
+    ex, ey = cx + 0.5, cy + 0.5
+    tx = z * (p[:, 0] / z).clamp(-(ex / fx + 0.3 * tan_x), (width - ex) / fx + 0.3 * tan_x)
+    ty = z * (p[:, 1] / z).clamp(-(ey / fy + 0.3 * tan_y), (height - ey) / fy + 0.3 * tan_y)
     zero = torch.zeros_like(z)
     J = torch.stack([fx / z, zero, -fx * tx / z ** 2,
                      zero, fy / z, -fy * ty / z ** 2], -1).reshape(-1, 2, 3)
