@@ -11,7 +11,7 @@ from ugna.presets import require
 
 DepthMethod = Literal["sweep", "sgbm"]
 Fusion = Literal["tsdf", "poisson"]
-Background = Literal["black", "mean"]
+Background = Literal["black", "mean", "border"]
 SweepPlanes = Literal["fronto", "ground", "street"]
 
 
@@ -66,6 +66,10 @@ class ReconstructionConfig:
     """Fuse depth maps by TSDF (voxel-block grid) or screened Poisson on the merged cloud."""
     voxel_rel: float = 0.005
     """Voxel size as a fraction of the median sparse-point depth (TSDF voxel, cloud grid)."""
+    voxel_max_px: float = 0.0
+    """Cap the voxel at this many pixel footprints (median depth / median focal length at the
+    dense resolution), so that narrow-angle views are not fused coarser than they see (0 = no
+    cap)."""
     sdf_trunc_voxels: float = 4.0
     """TSDF truncation distance in voxels."""
     tsdf_min_weight: float = 1.5
@@ -78,16 +82,22 @@ class ReconstructionConfig:
     """Drop mesh components with fewer than this fraction of the triangles (floaters)."""
     # -- rendering ----------------------------------------------------------------------------
     background: Background = "mean"
-    """Colour where nothing was reconstructed: black or the mean training-image colour."""
+    """Colour where nothing was reconstructed: black, the mean training-image colour, or the
+    median colour of the training images' border bands (the backdrop)."""
     inpaint_empty: bool = True
     """Inpaint pixels where nothing was drawn (OpenCV Telea) instead of showing the background
     (chosen on the default world's val split: RESULTS.md)."""
+    inpaint_max: float = 1.0
+    """Largest hole (connected undrawn region) inpainted, as a fraction of the image; larger
+    holes show the background colour (>= 1: inpaint every hole)."""
 
     def __post_init__(self) -> None:
         checks = [
             (self.depth_method in ("sweep", "sgbm"), "depth_method must be 'sweep' or 'sgbm'"),
             (self.fusion in ("tsdf", "poisson"), "fusion must be 'tsdf' or 'poisson'"),
-            (self.background in ("black", "mean"), "background must be 'black' or 'mean'"),
+            (self.background in ("black", "mean", "border"),
+             "background must be 'black', 'mean' or 'border'"),
+            (self.inpaint_max >= 0, "inpaint_max must be >= 0 (a fraction of the image)"),
             (self.sweep_planes in ("fronto", "ground", "street"),
              "sweep_planes must be 'fronto', 'ground' or 'street'"),
             (self.ncc_window % 2 == 1 and self.sgbm_block % 2 == 1,
@@ -95,6 +105,7 @@ class ReconstructionConfig:
             (self.planes >= 2 and self.neighbours >= 1 and self.ref_stride >= 1,
              "planes >= 2, neighbours >= 1 and ref_stride >= 1 are required"),
             (0 < self.voxel_rel < 1, "voxel_rel must be in (0, 1), e.g. 0.005"),
+            (self.voxel_max_px >= 0, "voxel_max_px must be >= 0 (0 = no cap)"),
             (self.dense_max_size >= 16 and self.sparse_max_size >= 16,
              "dense_max_size and sparse_max_size must be at least 16 pixels"),
         ]

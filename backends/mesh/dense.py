@@ -111,12 +111,22 @@ def estimate_depths(views: list[View], sparse_xyz: np.ndarray, cfg: Reconstructi
     return refs, depths, ranges
 
 
+def fusion_voxel(views: list[View], scale: float, cfg: ReconstructionConfig) -> float:
+    """The fusion voxel: `voxel_rel` x the scene scale, capped at `voxel_max_px` pixel
+    footprints at that depth (median focal length of the views, pixels)."""
+    voxel = cfg.voxel_rel * scale
+    if cfg.voxel_max_px > 0:
+        focal = float(np.median([0.5 * (v.camera.fx + v.camera.fy) for v in views]))
+        voxel = min(voxel, cfg.voxel_max_px * scale / focal)
+    return voxel
+
+
 def reconstruct_dense(views: list[View], sparse_xyz: np.ndarray, cfg: ReconstructionConfig,
                       progress: bool = False) -> tuple[DenseModel, dict]:
     """Depth maps of the views fused into a coloured mesh and cloud; returns (model, stats)."""
     refs, depths, ranges = estimate_depths(views, sparse_xyz, cfg, progress)
     scale = float(np.median(ranges[:, 2]))
-    voxel = cfg.voxel_rel * scale
+    voxel = fusion_voxel(views, scale, cfg)
     triples = [(views[i].camera, views[i].rgb, d) for i, d in zip(refs, depths)]
     if cfg.fusion == "tsdf":
         model = tsdf_fuse(triples, voxel, cfg.sdf_trunc_voxels, cfg.tsdf_min_weight,

@@ -18,13 +18,27 @@ NEAR_FRACTION = 1e-3
 """znear as a fraction of the scene scale (median training depth)."""
 
 
-def fill_empty(rgb: np.ndarray, depth: np.ndarray, radius: int = 3) -> np.ndarray:
-    """Inpaint rgb [H, W, 3] uint8 where depth [H, W] is 0 (nothing drawn); as is if all empty."""
+def fill_empty(rgb: np.ndarray, depth: np.ndarray, max_fraction: float = 1.0,
+               radius: int = 3) -> np.ndarray:
+    """Inpaint (OpenCV Telea) the small holes of rgb [H, W, 3] uint8 where depth [H, W] is 0.
+
+    A hole is a 4-connected region where nothing was drawn; one of at most `max_fraction` of
+    the image is inpainted from its surroundings, a larger one keeps what the renderer drew
+    there (the background colour). `max_fraction` >= 1 inpaints every hole; an image with
+    nothing drawn is returned as is.
+    """
     import cv2
 
     empty = (depth <= 0).astype(np.uint8)
-    if not empty.any() or empty.all():
+    if not empty.any() or empty.all() or max_fraction <= 0:
         return rgb
+    if max_fraction < 1:
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(empty, connectivity=4)
+        small = np.zeros(n, bool)
+        small[1:] = stats[1:, cv2.CC_STAT_AREA] <= max_fraction * empty.size
+        empty = small[labels].astype(np.uint8)
+        if not empty.any():
+            return rgb
     return cv2.inpaint(rgb, empty, radius, cv2.INPAINT_TELEA)
 
 
@@ -91,7 +105,8 @@ class Raster:
 
     def __init__(self, positions: np.ndarray, colors: np.ndarray, faces: np.ndarray | None,
                  background: tuple[int, int, int], scale: float, point_size: float = 1.0,
-                 point_size_ref: int = 0, inpaint_empty: bool = False):
+                 point_size_ref: int = 0, inpaint_empty: bool = False,
+                 inpaint_max: float = 1.0):
         self.positions = positions  # [N, 3] float32
         self.colors = colors  # [N, 3] uint8
         self.faces = faces  # [F, 3] int32, None = points
@@ -100,6 +115,7 @@ class Raster:
         self.point_size = point_size
         self.point_size_ref = point_size_ref  # image side at which point_size applies
         self.inpaint_empty = inpaint_empty
+        self.inpaint_max = inpaint_max  # largest hole inpainted, fraction of the image
         self._corners = _box_corners(positions) if len(positions) else None  # [8, 3]
         self._scene = self._renderer = self._pid = None
         self._size = (0, 0)
@@ -181,7 +197,8 @@ class Raster:
         finally:
             self._scene.remove_node(node)
         rgb = np.ascontiguousarray(rgb[..., :3])
-        return (fill_empty(rgb, depth) if self.inpaint_empty else rgb), depth.astype(np.float32)
+        rgb = fill_empty(rgb, depth, self.inpaint_max) if self.inpaint_empty else rgb
+        return rgb, depth.astype(np.float32)
 
     def render(self, cameras: list[Camera]) -> RenderOutput:
         if not cameras:

@@ -37,6 +37,24 @@ def mean_colour(images: list[np.ndarray]) -> list[float]:
     return [float(c) for c in np.mean([im.reshape(-1, 3).mean(0) for im in images], axis=0)]
 
 
+BORDER_BAND = 0.03
+"""Width of the image border band sampled by `border_colour`, fraction of the shorter side."""
+
+
+def border_colour(images: list[np.ndarray], band: float = BORDER_BAND) -> list[float]:
+    """Per-channel median RGB of the images' border bands (each [H, W, 3] uint8).
+
+    What surrounds the subject (a backdrop, sky, a wall) is what a view shows where nothing
+    was reconstructed; the median ignores the subject where it crosses the border.
+    """
+    rings = []
+    for im in images:
+        b = max(1, int(round(band * min(im.shape[:2]))))
+        rings += [im[:b].reshape(-1, 3), im[-b:].reshape(-1, 3),
+                  im[b:-b, :b].reshape(-1, 3), im[b:-b, -b:].reshape(-1, 3)]
+    return [float(c) for c in np.median(np.concatenate(rings), axis=0)]
+
+
 class _Reconstructed(Renderer):
     """Shared fit / save / load of the two backends; subclasses choose what is drawn."""
 
@@ -103,6 +121,7 @@ class _Reconstructed(Renderer):
         views = [resize_view(f.camera, im, cfg.dense_max_size) for f, im in zip(frames, images)]
         dense, stats = reconstruct_dense(views, sparse.xyz, cfg, progress)
         stats.update(frames=len(frames), model_dir=model_dir.name, mean_rgb=mean_colour(images),
+                     border_rgb=border_colour(images),
                      dense_size=max(views[0].camera.width, views[0].camera.height),
                      sparse_points=int(len(sparse.xyz)),
                      sparse_error_px=round(float(np.median(sparse.error)), 4),
@@ -117,9 +136,11 @@ class _Reconstructed(Renderer):
 
         sparse, dense, stats = zip(*parts.values())
         self.sparse, self.dense = concat_sparse(list(sparse)), concat_models(list(dense))
-        mean = np.average([s["mean_rgb"] for s in stats], axis=0,
-                          weights=[s["frames"] for s in stats])
-        bg = [int(round(c)) for c in mean] if self.config.background == "mean" else [0, 0, 0]
+        bg = [0.0, 0.0, 0.0]
+        if self.config.background in ("mean", "border"):
+            bg = np.average([s[f"{self.config.background}_rgb"] for s in stats], axis=0,
+                            weights=[s["frames"] for s in stats])
+        bg = [int(round(c)) for c in bg]
         self.info = {"background": bg,
                      "scene_scale": float(np.median([s["scene_scale"] for s in stats])),
                      "dense_size": int(np.median([s["dense_size"] for s in stats])),
@@ -141,7 +162,8 @@ class _Reconstructed(Renderer):
         return Raster(pos, col, faces, tuple(self.info["background"]), self.info["scene_scale"],
                       point_size=getattr(self.config, "point_size", 1.0),
                       point_size_ref=self.info["dense_size"],
-                      inpaint_empty=self.config.inpaint_empty)
+                      inpaint_empty=self.config.inpaint_empty,
+                      inpaint_max=self.config.inpaint_max)
 
     def render(self, cameras: Sequence[Camera],
                appearance: Appearance | None = None) -> RenderOutput:
