@@ -11,7 +11,7 @@ from ugna.presets import require
 
 DepthMethod = Literal["sweep", "sgbm"]
 Fusion = Literal["tsdf", "poisson"]
-Background = Literal["black", "mean", "border"]
+Background = Literal["black", "mean", "border", "auto"]
 SweepPlanes = Literal["fronto", "ground", "street"]
 
 
@@ -66,10 +66,10 @@ class ReconstructionConfig:
     """Fuse depth maps by TSDF (voxel-block grid) or screened Poisson on the merged cloud."""
     voxel_rel: float = 0.005
     """Voxel size as a fraction of the median sparse-point depth (TSDF voxel, cloud grid)."""
-    voxel_max_px: float = 0.0
+    voxel_max_px: float = 1.5
     """Cap the voxel at this many pixel footprints (median depth / median focal length at the
     dense resolution), so that narrow-angle views are not fused coarser than they see (0 = no
-    cap)."""
+    cap; binds on dino's 11-degree views, not on fern or fox: RESULTS.md, issue 15)."""
     sdf_trunc_voxels: float = 4.0
     """TSDF truncation distance in voxels."""
     tsdf_min_weight: float = 1.5
@@ -78,25 +78,37 @@ class ReconstructionConfig:
     """Octree depth of Poisson reconstruction."""
     poisson_trim: float = 0.05
     """Remove Poisson vertices below this quantile of point density."""
+    poisson_max_dist: float = 2.0
+    """Remove Poisson vertices farther than this many voxels from the fused cloud (0 = keep;
+    chosen on held-out training views of fern and dino: RESULTS.md, issue 15)."""
     min_component: float = 0.002
     """Drop mesh components with fewer than this fraction of the triangles (floaters)."""
     # -- rendering ----------------------------------------------------------------------------
-    background: Background = "mean"
-    """Colour where nothing was reconstructed: black, the mean training-image colour, or the
-    median colour of the training images' border bands (the backdrop)."""
+    background: Background = "auto"
+    """Colour where nothing was reconstructed: black, the mean training-image colour, the
+    median colour of the training images' border bands (the backdrop), or auto: the border
+    colour when the training frames show a uniform backdrop (`backdrop_min_share`), else the
+    mean colour with every hole inpainted."""
     inpaint_empty: bool = True
     """Inpaint pixels where nothing was drawn (OpenCV Telea) instead of showing the background
     (chosen on the default world's val split: RESULTS.md)."""
-    inpaint_max: float = 1.0
+    inpaint_max: float = 0.1
     """Largest hole (connected undrawn region) inpainted, as a fraction of the image; larger
-    holes show the background colour (>= 1: inpaint every hole)."""
+    holes show the background colour (>= 1: inpaint every hole; with background 'auto' only
+    where a backdrop was found; chosen on held-out training views of dino, fox, fern and the
+    tiny world: RESULTS.md, issue 15)."""
+    backdrop_min_share: float = 0.75
+    """The training frames show a uniform backdrop when at least this share of their border
+    pixels is within `BACKDROP_TOL` grey levels of the border's median colour (dino: 0.98;
+    fox, fern, embedded worlds: 0.17-0.50)."""
 
     def __post_init__(self) -> None:
         checks = [
             (self.depth_method in ("sweep", "sgbm"), "depth_method must be 'sweep' or 'sgbm'"),
             (self.fusion in ("tsdf", "poisson"), "fusion must be 'tsdf' or 'poisson'"),
-            (self.background in ("black", "mean", "border"),
-             "background must be 'black', 'mean' or 'border'"),
+            (self.background in ("black", "mean", "border", "auto"),
+             "background must be 'black', 'mean', 'border' or 'auto'"),
+            (0 <= self.backdrop_min_share <= 1, "backdrop_min_share must be in [0, 1]"),
             (self.inpaint_max >= 0, "inpaint_max must be >= 0 (a fraction of the image)"),
             (self.sweep_planes in ("fronto", "ground", "street"),
              "sweep_planes must be 'fronto', 'ground' or 'street'"),
@@ -106,6 +118,7 @@ class ReconstructionConfig:
              "planes >= 2, neighbours >= 1 and ref_stride >= 1 are required"),
             (0 < self.voxel_rel < 1, "voxel_rel must be in (0, 1), e.g. 0.005"),
             (self.voxel_max_px >= 0, "voxel_max_px must be >= 0 (0 = no cap)"),
+            (self.poisson_max_dist >= 0, "poisson_max_dist must be >= 0 (0 = keep all)"),
             (self.dense_max_size >= 16 and self.sparse_max_size >= 16,
              "dense_max_size and sparse_max_size must be at least 16 pixels"),
         ]

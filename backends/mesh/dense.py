@@ -132,7 +132,8 @@ def reconstruct_dense(views: list[View], sparse_xyz: np.ndarray, cfg: Reconstruc
         model = tsdf_fuse(triples, voxel, cfg.sdf_trunc_voxels, cfg.tsdf_min_weight,
                           cfg.min_component)
     else:
-        model = poisson_fuse(triples, voxel, cfg.poisson_depth, cfg.poisson_trim, cfg.min_component)
+        model = poisson_fuse(triples, voxel, cfg.poisson_depth, cfg.poisson_trim, cfg.min_component,
+                             cfg.poisson_max_dist)
     valid = float(np.mean([np.mean(d > 0) for d in depths])) if depths else 0.0
     stats = {"depth_maps": len(depths), "valid_depth_fraction": round(valid, 4),
              "voxel": voxel, "scene_scale": scale, "vertices": int(len(model.vertices)),

@@ -150,9 +150,25 @@ def merged_cloud(views: list[tuple[Camera, np.ndarray, np.ndarray]], voxel: floa
     return merged.voxel_down_sample(voxel)
 
 
+def trim_far_vertices(mesh, points: np.ndarray, max_dist: float):
+    """Remove the vertices of an open3d mesh farther than `max_dist` from every point [N, 3].
+
+    Poisson closes the surface: around an object seen against an empty backdrop it invents
+    sheets far from any measured point; this keeps only the surface the depth maps support.
+    """
+    from scipy.spatial import cKDTree
+
+    if max_dist <= 0 or len(mesh.vertices) == 0 or len(points) == 0:
+        return mesh
+    dist = cKDTree(points).query(np.asarray(mesh.vertices), workers=1)[0]
+    mesh.remove_vertices_by_mask(dist > max_dist)
+    return mesh
+
+
 def poisson_fuse(views: list[tuple[Camera, np.ndarray, np.ndarray]], voxel: float, depth: int,
-                 trim: float, min_component: float) -> DenseModel:
-    """Screened Poisson surface of the merged cloud, low-density vertices trimmed."""
+                 trim: float, min_component: float, max_dist_voxels: float = 0.0) -> DenseModel:
+    """Screened Poisson surface of the merged cloud: low-density vertices trimmed, and (when
+    `max_dist_voxels` > 0) vertices farther than that many voxels from the cloud."""
     import open3d as o3d
 
     cloud = merged_cloud(views, voxel)
@@ -164,6 +180,7 @@ def poisson_fuse(views: list[tuple[Camera, np.ndarray, np.ndarray]], voxel: floa
     mesh.remove_vertices_by_mask(density < np.quantile(density, trim))
     box = cloud.get_axis_aligned_bounding_box()
     mesh = mesh.crop(box.scale(1.05, box.get_center()))
+    mesh = trim_far_vertices(mesh, np.asarray(cloud.points), max_dist_voxels * voxel)
     mesh = remove_small_components(mesh, min_component)
     return canonical(DenseModel(*_mesh_arrays(mesh), np.asarray(cloud.points, np.float32),
                                 _to_uint8(cloud.colors)))

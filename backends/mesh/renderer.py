@@ -41,18 +41,37 @@ BORDER_BAND = 0.03
 """Width of the image border band sampled by `border_colour`, fraction of the shorter side."""
 
 
+BACKDROP_TOL = 24
+"""Largest per-channel difference (grey levels) from the border colour of a backdrop pixel."""
+
+
+def _border_pixels(images: list[np.ndarray], band: float) -> np.ndarray:
+    """The pixels [M, 3] of the images' border bands (each image [H, W, 3] uint8)."""
+    rings = []
+    for im in images:
+        b = max(1, int(round(band * min(im.shape[:2]))))
+        rings += [im[:b].reshape(-1, 3), im[-b:].reshape(-1, 3),
+                  im[b:-b, :b].reshape(-1, 3), im[b:-b, -b:].reshape(-1, 3)]
+    return np.concatenate(rings)
+
+
 def border_colour(images: list[np.ndarray], band: float = BORDER_BAND) -> list[float]:
     """Per-channel median RGB of the images' border bands (each [H, W, 3] uint8).
 
     What surrounds the subject (a backdrop, sky, a wall) is what a view shows where nothing
     was reconstructed; the median ignores the subject where it crosses the border.
     """
-    rings = []
-    for im in images:
-        b = max(1, int(round(band * min(im.shape[:2]))))
-        rings += [im[:b].reshape(-1, 3), im[-b:].reshape(-1, 3),
-                  im[b:-b, :b].reshape(-1, 3), im[b:-b, -b:].reshape(-1, 3)]
-    return [float(c) for c in np.median(np.concatenate(rings), axis=0)]
+    return [float(c) for c in np.median(_border_pixels(images, band), axis=0)]
+
+
+def backdrop_share(images: list[np.ndarray], band: float = BORDER_BAND,
+                   tol: int = BACKDROP_TOL) -> float:
+    """Share of the border-band pixels within `tol` grey levels (every channel) of their median
+    colour: near 1 for an object on a uniform backdrop, well below for a scene filling the
+    frame (dino 0.98; fox, fern and the embedded worlds 0.17-0.50)."""
+    px = _border_pixels(images, band).astype(np.int16)
+    med = np.median(px, axis=0)
+    return float(np.mean(np.abs(px - med).max(axis=1) <= tol))
 
 
 class _Reconstructed(Renderer):
@@ -122,6 +141,7 @@ class _Reconstructed(Renderer):
         dense, stats = reconstruct_dense(views, sparse.xyz, cfg, progress)
         stats.update(frames=len(frames), model_dir=model_dir.name, mean_rgb=mean_colour(images),
                      border_rgb=border_colour(images),
+                     backdrop_share=round(backdrop_share(images), 4),
                      dense_size=max(views[0].camera.width, views[0].camera.height),
                      sparse_points=int(len(sparse.xyz)),
                      sparse_error_px=round(float(np.median(sparse.error)), 4),
@@ -136,12 +156,20 @@ class _Reconstructed(Renderer):
 
         sparse, dense, stats = zip(*parts.values())
         self.sparse, self.dense = concat_sparse(list(sparse)), concat_models(list(dense))
+        mode, weights = self.config.background, [s["frames"] for s in stats]
+        share = float(np.average([s["backdrop_share"] for s in stats], weights=weights))
+        backdrop = share >= self.config.backdrop_min_share
+        if mode == "auto":
+            mode = "border" if backdrop else "mean"
         bg = [0.0, 0.0, 0.0]
-        if self.config.background in ("mean", "border"):
-            bg = np.average([s[f"{self.config.background}_rgb"] for s in stats], axis=0,
-                            weights=[s["frames"] for s in stats])
+        if mode in ("mean", "border"):
+            bg = np.average([s[f"{mode}_rgb"] for s in stats], axis=0, weights=weights)
         bg = [int(round(c)) for c in bg]
-        self.info = {"background": bg,
+        # without a backdrop (auto), what a large hole shows is unknown: inpaint every hole
+        inpaint_max = (self.config.inpaint_max if backdrop or self.config.background != "auto"
+                       else 1.0)
+        self.info = {"background": bg, "backdrop_share": round(share, 4),
+                     "inpaint_max": inpaint_max,
                      "scene_scale": float(np.median([s["scene_scale"] for s in stats])),
                      "dense_size": int(np.median([s["dense_size"] for s in stats])),
                      "scenes": dict(zip(parts, stats)), "skipped_scenes": skipped,
@@ -163,7 +191,7 @@ class _Reconstructed(Renderer):
                       point_size=getattr(self.config, "point_size", 1.0),
                       point_size_ref=self.info["dense_size"],
                       inpaint_empty=self.config.inpaint_empty,
-                      inpaint_max=self.config.inpaint_max)
+                      inpaint_max=self.info.get("inpaint_max", self.config.inpaint_max))
 
     def render(self, cameras: Sequence[Camera],
                appearance: Appearance | None = None) -> RenderOutput:
