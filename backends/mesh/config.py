@@ -57,6 +57,10 @@ class ReconstructionConfig:
     """A depth must agree with at least this many other depth maps (0 = no check)."""
     consistency_tol: float = 0.02
     """Relative depth difference accepted as agreement."""
+    consistency_px: float = 1.0
+    """And the other map's surface point must reproject within this many pixels of the
+    pixel (forward-backward check; 0 = off; on held-out training views: dino mesh +3.6 dB,
+    fern and the tiny world within 0.05 dB: RESULTS.md, issue 15)."""
     ground_prior: bool = True
     """Complete depth maps with the ground plane found in the sparse + dense points (roads)."""
     depth_fill_max: float = 0.0

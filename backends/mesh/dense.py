@@ -104,7 +104,8 @@ def estimate_depths(views: list[View], sparse_xyz: np.ndarray, cfg: Reconstructi
                             leave=False)]
     partners = consistency_partners(views, refs, sparse_xyz, cfg)
     depths = consistency_filter([views[i].camera for i in refs], depths, partners,
-                                cfg.consistency_views, cfg.consistency_tol)
+                                cfg.consistency_views, cfg.consistency_tol,
+                                cfg.consistency_px)
     if cfg.ground_prior:
         depths = with_ground(views, refs, depths, ranges, sparse_xyz)
     depths = [fill_holes(d, cfg.depth_fill_max) for d in depths]

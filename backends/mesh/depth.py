@@ -55,27 +55,45 @@ def backproject(cam: Camera, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]
     return pc @ cam.c2w[:3, :3].T + cam.c2w[:3, 3], idx
 
 
-def agreement(points: np.ndarray, cam: Camera, depth: np.ndarray, tol: float) -> np.ndarray:
-    """Whether each world point [M, 3] matches `depth` [H, W] of `cam` within relative `tol`."""
+def agreement(points: np.ndarray, cam: Camera, depth: np.ndarray, tol: float,
+              ref: Camera | None = None, ref_uv: np.ndarray | None = None,
+              max_px: float = 0.0) -> np.ndarray:
+    """Whether each world point [M, 3] matches `depth` [H, W] of `cam` within relative `tol`.
+
+    With `max_px` > 0 the partner's surface point (its depth at the pixel the point lands on)
+    must also reproject into `ref` within `max_px` pixels of the point's own pixel `ref_uv`
+    [M, 2] (forward-backward geometric consistency, as in COLMAP's MVS): a relative depth
+    tolerance alone is loose for narrow-angle views, whose depth is weakly constrained.
+    """
     uv, z = cam.project(points)
     u, v = np.round(uv[:, 0]).astype(int), np.round(uv[:, 1]).astype(int)
     inside = (z > 0) & (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
     d = np.zeros(len(points))
     d[inside] = depth[v[inside], u[inside]]
-    return inside & (d > 0) & (np.abs(d - z) <= tol * z)
+    ok = inside & (d > 0) & (np.abs(d - z) <= tol * z)
+    if max_px > 0 and ok.any():
+        k = np.flatnonzero(ok)
+        local = np.stack([(uv[k, 0] - cam.cx) / cam.fx * d[k],
+                          (uv[k, 1] - cam.cy) / cam.fy * d[k], d[k]], -1)
+        back, _ = ref.project(local @ cam.c2w[:3, :3].T + cam.c2w[:3, 3])
+        ok[k] = np.linalg.norm(back - ref_uv[k], axis=1) <= max_px
+    return ok
 
 
 def consistency_filter(cams: list[Camera], depths: list[np.ndarray], partners: list[list[int]],
-                       min_views: int, tol: float) -> list[np.ndarray]:
-    """Zero each depth that fewer than `min_views` of its partners' depth maps agree with."""
+                       min_views: int, tol: float, max_px: float = 0.0) -> list[np.ndarray]:
+    """Zero each depth that fewer than `min_views` of its partners' depth maps agree with
+    (relative depth within `tol` and, when `max_px` > 0, reprojection within `max_px`)."""
     if min_views <= 0:
         return depths
     out = []
     for i, depth in enumerate(depths):
         pts, idx = backproject(cams[i], depth)
+        ys, xs = np.divmod(idx, depth.shape[1])
+        ref_uv = np.stack([xs, ys], -1).astype(np.float64)
         votes = np.zeros(len(idx), np.int32)
         for j in partners[i]:
-            votes += agreement(pts, cams[j], depths[j], tol)
+            votes += agreement(pts, cams[j], depths[j], tol, cams[i], ref_uv, max_px)
         kept = np.zeros(depth.size, np.float32)
         kept[idx[votes >= min_views]] = depth.reshape(-1)[idx[votes >= min_views]]
         out.append(kept.reshape(depth.shape))
