@@ -2,7 +2,7 @@
 make object captures work: points triangulated from the known poses when the COLMAP model has
 none, and the background shown where nothing was reconstructed (only small holes inpainted).
 
-The fits use the `tiny` presets on the captures imported at half resolution (seconds each).
+The fits use the `small` presets on the captures imported at half resolution (seconds each).
 """
 import numpy as np
 import pytest
@@ -49,7 +49,7 @@ def _flat(store, shape):
 @pytest.mark.parametrize("renderer", ["mesh", "points"])
 def test_real_capture_beats_a_constant_image(capture, renderer, tmp_path):
     name, store = capture
-    r = create_renderer(renderer, preset="tiny")
+    r = create_renderer(renderer, preset="small")
     r.fit(None, store, tmp_path, progress=False)
     test = store.frames(split="test", synthetic=False)
     ours, flat = [], []
@@ -57,6 +57,7 @@ def test_real_capture_beats_a_constant_image(capture, renderer, tmp_path):
         gt = store.image(f)
         ours.append(psnr(r.render([f.camera]).rgb[0], gt))
         flat.append(psnr(_flat(store, gt.shape), gt))
+    print(f"{name} {renderer}: {np.mean(ours):.2f} dB, flat {np.mean(flat):.2f} dB")
     assert np.mean(ours) > np.mean(flat) + 2.0, (name, renderer, np.mean(ours), np.mean(flat))
 
 

@@ -13,3 +13,12 @@ tiny: &tiny
   fusion: tsdf
 # `quick` (`ugna train --preset quick`): the tiny reconstruction settings, for a fast run.
 quick: *tiny
+# `small`: real captures of a few dozen frames in well under a minute on 2 cores (the tests'
+# dino and fox fits at half resolution); default fusion and splat size.
+small:
+  sparse_max_size: 320
+  max_features: 2000
+  dense_max_size: 240
+  neighbours: 3
+  planes: 32
+  ncc_window: 5
