@@ -104,11 +104,22 @@ def estimate_depths(views: list[View], sparse_xyz: np.ndarray, cfg: Reconstructi
                             leave=False)]
     partners = consistency_partners(views, refs, sparse_xyz, cfg)
     depths = consistency_filter([views[i].camera for i in refs], depths, partners,
-                                cfg.consistency_views, cfg.consistency_tol)
+                                cfg.consistency_views, cfg.consistency_tol,
+                                cfg.consistency_px)
     if cfg.ground_prior:
         depths = with_ground(views, refs, depths, ranges, sparse_xyz)
     depths = [fill_holes(d, cfg.depth_fill_max) for d in depths]
     return refs, depths, ranges
+
+
+def fusion_voxel(views: list[View], scale: float, cfg: ReconstructionConfig) -> float:
+    """The fusion voxel: `voxel_rel` x the scene scale, capped at `voxel_max_px` pixel
+    footprints at that depth (median focal length of the views, pixels)."""
+    voxel = cfg.voxel_rel * scale
+    if cfg.voxel_max_px > 0:
+        focal = float(np.median([0.5 * (v.camera.fx + v.camera.fy) for v in views]))
+        voxel = min(voxel, cfg.voxel_max_px * scale / focal)
+    return voxel
 
 
 def reconstruct_dense(views: list[View], sparse_xyz: np.ndarray, cfg: ReconstructionConfig,
@@ -116,13 +127,14 @@ def reconstruct_dense(views: list[View], sparse_xyz: np.ndarray, cfg: Reconstruc
     """Depth maps of the views fused into a coloured mesh and cloud; returns (model, stats)."""
     refs, depths, ranges = estimate_depths(views, sparse_xyz, cfg, progress)
     scale = float(np.median(ranges[:, 2]))
-    voxel = cfg.voxel_rel * scale
+    voxel = fusion_voxel(views, scale, cfg)
     triples = [(views[i].camera, views[i].rgb, d) for i, d in zip(refs, depths)]
     if cfg.fusion == "tsdf":
         model = tsdf_fuse(triples, voxel, cfg.sdf_trunc_voxels, cfg.tsdf_min_weight,
                           cfg.min_component)
     else:
-        model = poisson_fuse(triples, voxel, cfg.poisson_depth, cfg.poisson_trim, cfg.min_component)
+        model = poisson_fuse(triples, voxel, cfg.poisson_depth, cfg.poisson_trim, cfg.min_component,
+                             cfg.poisson_max_dist)
     valid = float(np.mean([np.mean(d > 0) for d in depths])) if depths else 0.0
     stats = {"depth_maps": len(depths), "valid_depth_fraction": round(valid, 4),
              "voxel": voxel, "scene_scale": scale, "vertices": int(len(model.vertices)),
