@@ -154,6 +154,130 @@ def test_camera_convention_against_ground_truth(fitted, heldout, store):
         assert both.mean() > 0.2 and np.median(rel) < 0.25
 
 
+NOVEL_SHIFT_M = 1.0
+NOVEL_YAW_DEG = 15.0
+NOVEL_MARGIN_DB = 0.5
+"""A render at a novel pose must beat the flat baseline by this much (mean over the views)."""
+APPEARANCE_MARGIN_DB = 0.5
+"""The target session's appearance must bring a render this much closer to that session's truth
+than another session's appearance does (mean over the views)."""
+DEPTH_BOUND = 0.25
+"""Median relative depth error every backend must stay under at novel poses..."""
+NERF_DEPTH_BOUND = 0.7
+"""...except the NeRFs' 400-step tiny fits, which get this looser real bound (measured 0.44
+nerf-o) plus a strict xfail at DEPTH_BOUND, so that a fix or a regression shows."""
+
+
+def _novel_camera(frame, shift=NOVEL_SHIFT_M, yaw_deg=NOVEL_YAW_DEG):
+    """`frame`'s camera moved `shift` metres to its right and turned `yaw_deg` about the world
+    up axis (z), at 64x48: a pose no training camera had, as the paradigm's candidates are."""
+    c2w = frame.camera.c2w.copy()
+    a = np.deg2rad(yaw_deg)
+    rz = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    c2w[:3, :3] = rz @ c2w[:3, :3]
+    c2w[:3, 3] = c2w[:3, 3] + shift * frame.camera.c2w[:3, 0]
+    return frame.camera.with_pose(c2w).scaled(64, 48)
+
+
+@pytest.fixture(scope="module")
+def novel(store):
+    """Six novel poses (offset and yawed from training cameras spread over the world) with the
+    world's true image and depth there under every session's lighting, and the flat baseline
+    (the training frames' mean colour)."""
+    from ugna.data.synth import load_world
+
+    train = store.frames(split="train", synthetic=False)
+    picks = [train[i] for i in np.linspace(0, len(train) - 1, 6).round().astype(int)]
+    sessions = sorted({f.session for f in train})
+    mean = np.round(np.mean([store.image(f).reshape(-1, 3).mean(0) for f in train], 0))
+    views = []
+    with load_world(store.root) as world:
+        for f in picks:
+            cam = _novel_camera(f)
+            truth = {s: world.render([cam], session=s) for s in sessions}
+            views.append({"frame": f, "camera": cam,
+                          "rgb": {s: t[0][0] for s, t in truth.items()},
+                          "depth": truth[f.session][1][0]})
+    return {"views": views, "sessions": sessions,
+            "flat": np.broadcast_to(mean.astype(np.uint8), (48, 64, 3))}
+
+
+def _render_novel(r, store, view, session=None):
+    """Render a novel view with the appearance of its source training frame (or, given
+    `session`, with the first training frame of that session)."""
+    f = view["frame"]
+    if session is not None and session != f.session:
+        f = store.frames(session=session, split="train", synthetic=False)[0]
+    return r.render([view["camera"]], Appearance(image=store.image(f), session=f.session))
+
+
+def test_novel_poses_beat_the_flat_baseline_and_the_flipped_image(fitted, novel, store):
+    """At poses no training camera had (what the paradigm renders), each backend's render in the
+    source frame's appearance matches the world's truth better than a flat image of the training
+    mean colour and better than its own y-flipped render, by a margin (means over six views)."""
+    name, r, _ = fitted
+    good, flat, flipped = [], [], []
+    for v in novel["views"]:
+        pred = _render_novel(r, store, v).rgb[0]
+        gt = v["rgb"][v["frame"].session]
+        good.append(psnr(pred, gt))
+        flat.append(psnr(novel["flat"], gt))
+        flipped.append(psnr(pred[::-1], gt))
+    good, flat, flipped = (float(np.mean(x)) for x in (good, flat, flipped))
+    assert good > flat + NOVEL_MARGIN_DB, (name, good, flat)
+    assert good > flipped + NOVEL_MARGIN_DB, (name, good, flipped)
+
+
+def test_appearance_moves_the_render_toward_the_target_session(fitted, novel, store):
+    """For a backend that declares appearance: rendering a novel pose with a session's
+    appearance brings it closer to the truth under that session's lighting than rendering it
+    with another session's appearance."""
+    name, r, _ = fitted
+    if not r.spec.appearance:
+        pytest.skip(f"{name} declares no appearance")
+    own, other = [], []
+    for v in novel["views"]:
+        s = v["frame"].session
+        o = next(x for x in novel["sessions"] if x != s)
+        gt = v["rgb"][s]
+        own.append(psnr(_render_novel(r, store, v).rgb[0], gt))
+        other.append(psnr(_render_novel(r, store, v, session=o).rgb[0], gt))
+    assert np.mean(own) > np.mean(other) + APPEARANCE_MARGIN_DB, (name, own, other)
+
+
+def _novel_depth_error(r, store, novel) -> float:
+    """Median over the novel views of the median relative depth error where both see a surface."""
+    errs = []
+    for v in novel["views"]:
+        d = _render_novel(r, store, v).depth[0]
+        both = (d > 0) & (v["depth"] > 0)
+        assert both.mean() > 0.2, "almost no geometry where the world has some"
+        errs.append(np.median(np.abs(d[both] - v["depth"][both]) / v["depth"][both]))
+    return float(np.median(errs))
+
+
+def test_depth_at_novel_poses_is_bounded(fitted, novel, store):
+    name, r, _ = fitted
+    if not r.spec.depth:
+        pytest.skip(f"{name} declares no depth")
+    bound = NERF_DEPTH_BOUND if name in ("nerf-o", "nerf-h") else DEPTH_BOUND
+    err = _novel_depth_error(r, store, novel)
+    assert err < bound, (name, err)
+
+
+def test_nerf_depth_at_novel_poses_meets_the_common_bound(fitted, novel, store, request):
+    """The NeRFs against the tighter bound the other backends meet: a strict xfail (known
+    defect), so that a fix shows as XPASS (a failure to act on) and a regression past the
+    looser bound fails `test_depth_at_novel_poses_is_bounded`."""
+    name, r, _ = fitted
+    if name not in ("nerf-o", "nerf-h"):
+        pytest.skip("the common bound is asserted by test_depth_at_novel_poses_is_bounded")
+    request.node.add_marker(pytest.mark.xfail(
+        strict=True, reason="known defect: the NeRFs' 400-step tiny fits put the surfaces too "
+        "near (median relative depth error at novel poses measured 0.44 nerf-o)"))
+    assert _novel_depth_error(r, store, novel) < DEPTH_BOUND
+
+
 @pytest.mark.skipif(GL_ONLY, reason="this is the OSMesa re-run itself")
 def test_gl_backends_under_osmesa():
     """Re-run this suite for the GL backends with PYOPENGL_PLATFORM=osmesa in a fresh process."""

@@ -338,6 +338,9 @@ def _execute(cfg: RunConfig, run_dir: Path, hooks: EpochHooks, progress: bool,
             train_loop(ctx, hooks, state)
         result = final_evaluation(ctx, state)
         world.barrier()  # rank 0 has written the result before anyone closes the stores
+        if world.distributed and not world.is_main:
+            store.close()  # the readers first: the writer, closing last, folds the WAL away
+        world.barrier()
         return result
 
 
