@@ -21,6 +21,17 @@ def relative_pose(ref: Camera, src: Camera) -> tuple[np.ndarray, np.ndarray]:
     return m[:3, :3], m[:3, 3]
 
 
+def small_holes(empty: np.ndarray, max_fraction: float) -> np.ndarray:
+    """uint8 mask [H, W] of the 4-connected regions of `empty` (uint8 [H, W], 1 = hole) that
+    cover at most `max_fraction` of the image."""
+    import cv2
+
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(empty, connectivity=4)
+    small = np.zeros(n, bool)
+    small[1:] = stats[1:, cv2.CC_STAT_AREA] <= max_fraction * empty.size
+    return small[labels].astype(np.uint8)
+
+
 def fill_holes(depth: np.ndarray, max_fraction: float, radius: int = 5) -> np.ndarray:
     """Inpaint (Telea, in inverse depth) holes of depth [H, W] up to `max_fraction` of the image.
 
@@ -31,10 +42,7 @@ def fill_holes(depth: np.ndarray, max_fraction: float, radius: int = 5) -> np.nd
     empty = (depth <= 0).astype(np.uint8)
     if max_fraction <= 0 or not empty.any() or empty.all():
         return depth
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(empty, connectivity=4)
-    small = np.zeros(n, bool)
-    small[1:] = stats[1:, cv2.CC_STAT_AREA] <= max_fraction * depth.size
-    mask = small[labels].astype(np.uint8)
+    mask = small_holes(empty, max_fraction)
     if not mask.any():
         return depth
     inv = np.where(depth > 0, 1.0 / np.maximum(depth, 1e-12), 0).astype(np.float32)

@@ -33,10 +33,9 @@ def fill_empty(rgb: np.ndarray, depth: np.ndarray, max_fraction: float = 1.0,
     if not empty.any() or empty.all() or max_fraction <= 0:
         return rgb
     if max_fraction < 1:
-        n, labels, stats, _ = cv2.connectedComponentsWithStats(empty, connectivity=4)
-        small = np.zeros(n, bool)
-        small[1:] = stats[1:, cv2.CC_STAT_AREA] <= max_fraction * empty.size
-        empty = small[labels].astype(np.uint8)
+        from backends.mesh.depth import small_holes
+
+        empty = small_holes(empty, max_fraction)
         if not empty.any():
             return rgb
     return cv2.inpaint(rgb, empty, radius, cv2.INPAINT_TELEA)
