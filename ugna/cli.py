@@ -468,13 +468,14 @@ def _positive_int(text: str) -> int:
 def _add_experiment_command(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("experiment", help="run a grid of training runs (rows x seeds) and "
                        "write its table",
-                       description="Run every row x seed of an experiment spec (YAML, see "
-                                   "configs/experiments/) into OUT/ROW/seedK (finished runs are "
+                       description="Run every row x seed of an experiment spec (a shipped "
+                                   "one by name, or a YAML file) into OUT/ROW/seedK (finished runs are "
                                    "reused, killed ones resumed) and write OUT/table.md/.json/"
                                    ".csv and recall.png: test Recall@1/5, mean +- std over seeds, "
-                                   "and the spec's paired comparisons with 95%% bootstrap "
+                                   "and the spec's paired comparisons with 95% bootstrap "
                                    "intervals over test queries (comparisons.json).")
-    p.add_argument("spec", help="experiment spec, e.g. configs/experiments/paradigms.yaml")
+    p.add_argument("spec", help="experiment spec: a shipped name (claims, paradigms; "
+                   "ugna/configs/experiments/) or the path of a YAML file")
     p.add_argument("--out", required=True, help="experiment directory (created or continued)")
     p.add_argument("--seeds", type=int, nargs="+", help="seeds to run (default: the spec's)")
     p.add_argument("--only", nargs="+", metavar="LABEL", help="run only these rows")
