@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from bench_backends import render_ms  # tools/ is on sys.path when this script runs
 from ugna.data.store import FrameStore
 from ugna.devices import DEFAULT_DEVICE, resolve_device
 from ugna.metrics import psnr
@@ -36,15 +37,6 @@ def heldout(store: FrameStore, max_test: int) -> list:
     if max_test and len(frames) > max_test:
         frames = [frames[i] for i in np.linspace(0, len(frames) - 1, max_test).round().astype(int)]
     return frames
-
-
-def render_ms(r, frames: list, width: int, height: int) -> float:
-    cams = [f.camera.scaled(width, height) for f in frames]
-    r.render(cams[:1])
-    t0 = time.perf_counter()
-    for c in cams:
-        r.render([c])
-    return (time.perf_counter() - t0) / len(cams) * 1000
 
 
 def held_out_psnr(r, store: FrameStore, frames: list) -> dict:
@@ -100,8 +92,8 @@ def main() -> None:
                "iterations_per_second": round(sum(s["iterations"] for s in scenes.values())
                                               / sum(s["seconds"] for s in scenes.values()), 2),
                "gaussians": {k: s["gaussians"] for k, s in scenes.items()},
-               "render_ms_96x128": round(render_ms(r, frames, 128, 96), 1),
-               "render_ms_224x224": round(render_ms(r, frames, 224, 224), 1),
+               "render_ms_96x128": round(render_ms(r, [f.camera for f in frames], 96, 128), 1),
+               "render_ms_224x224": round(render_ms(r, [f.camera for f in frames], 224, 224), 1),
                **held_out_psnr(r, store, frames)}
     print(json.dumps(doc))
     (args.out / "bench.json").write_text(json.dumps(doc, indent=2))
