@@ -220,3 +220,52 @@ def test_importing_the_backend_is_light():
                          timeout=60)
     assert res.returncode == 0, res.stderr
     assert res.stdout.strip() == "[]"
+
+
+def test_a_view_that_sees_nothing_shows_the_environment_not_one_colour(fitted, store):
+    """A camera far outside the reconstruction, looking away from it, draws nothing: it shows
+    the training frames' colour by elevation (sky above the horizon, road below), not the flat
+    mean colour of an image with nothing to inpaint from."""
+    from backends.mesh.environment import environment_image
+    from ugna.cameras import Camera, look_at
+
+    r, _, _ = fitted
+    ref = store.frames(split="train", synthetic=False)[0].camera
+    pos = r.dense.points if len(r.dense.points) else r.dense.vertices
+    centre = pos.mean(0)
+    away = centre + np.array([5000.0, 0.0, 0.0])  # far beyond the scene, looking further away
+    eye = away.copy()
+    eye[2] = ref.center[2]
+    cam = Camera(look_at(eye, eye + np.array([1.0, 0.0, 0.0])), ref.K, ref.width, ref.height)
+    out = r.render([cam])
+    assert not (out.depth[0] > 0).any()
+    env = np.asarray(r.info["environment"], np.uint8)
+    np.testing.assert_array_equal(out.rgb[0], environment_image(env, cam, np.asarray(r.info["up"])))
+    top, bottom = out.rgb[0, 0].astype(float).mean(0), out.rgb[0, -1].astype(float).mean(0)
+    assert np.abs(top - bottom).max() > 20, (top, bottom)  # not one colour
+
+
+def test_environment_is_the_training_colour_at_each_elevation():
+    """Planted images: everything above the horizon blue, below grey. A camera turned the other
+    way and pitched down sees blue exactly where its rays point above the horizon."""
+    from backends.mesh.environment import (elevation_sums, environment, environment_image,
+                                           ray_elevation)
+    from ugna.cameras import Camera, intrinsics_matrix, look_at
+
+    up = np.array([0.0, 0.0, 1.0])
+    K = intrinsics_matrix(60.0, 60.0, 39.5, 29.5)
+    cams, imgs = [], []
+    for yaw in np.radians([0, 40, 80]):
+        c = Camera(look_at([0, 0, 1.6], [np.cos(yaw), np.sin(yaw), 1.6]), K, 80, 60)
+        sky = ray_elevation(c, up) > 0
+        img = np.where(sky[..., None], np.array([40, 90, 220], np.uint8), np.uint8(100))
+        cams.append(c)
+        imgs.append(img.astype(np.uint8))
+    env = environment(*elevation_sums(cams, imgs, up, stride=1))
+    other = Camera(look_at([0, 0, 1.6], [-1.0, -0.2, 1.3]), K, 80, 60)  # backwards, pitched down
+    seen = environment_image(env, other, up)
+    elev = ray_elevation(other, up)
+    clear = np.abs(elev) > 2.0  # away from the horizon's bin
+    np.testing.assert_array_equal(seen[clear & (elev > 0)], [[40, 90, 220]] * int((clear & (elev > 0)).sum()))
+    assert np.all(seen[clear & (elev < 0)] == 100)
+    assert (elev > 2).any() and (elev < -2).any()

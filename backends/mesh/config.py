@@ -92,7 +92,8 @@ class ReconstructionConfig:
     """Colour where nothing was reconstructed: black, the mean training-image colour, the
     median colour of the training images' border bands (the backdrop), or auto: the border
     colour when the training frames show a uniform backdrop (`backdrop_min_share`), else the
-    mean colour with every hole inpainted."""
+    mean colour with every hole inpainted, and a view that drew nothing at all (nothing to
+    inpaint from) shows the training frames' colour by elevation (`backends.mesh.environment`)."""
     inpaint_empty: bool = True
     """Inpaint pixels where nothing was drawn (OpenCV Telea) instead of showing the background
     (chosen on the default world's val split: RESULTS.md)."""

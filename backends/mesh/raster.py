@@ -105,7 +105,7 @@ class Raster:
     def __init__(self, positions: np.ndarray, colors: np.ndarray, faces: np.ndarray | None,
                  background: tuple[int, int, int], scale: float, point_size: float = 1.0,
                  point_size_ref: int = 0, inpaint_empty: bool = False,
-                 inpaint_max: float = 1.0):
+                 inpaint_max: float = 1.0, environment=None, up=None):
         self.positions = positions  # [N, 3] float32
         self.colors = colors  # [N, 3] uint8
         self.faces = faces  # [F, 3] int32, None = points
@@ -115,6 +115,10 @@ class Raster:
         self.point_size_ref = point_size_ref  # image side at which point_size applies
         self.inpaint_empty = inpaint_empty
         self.inpaint_max = inpaint_max  # largest hole inpainted, fraction of the image
+        # [bins, 3] uint8 colour by elevation, shown by a view that drew nothing (None: the
+        # background colour); `up` [3] defines the elevation (`backends.mesh.environment`)
+        self.environment = None if environment is None else np.asarray(environment, np.uint8)
+        self.up = None if up is None else np.asarray(up, np.float64)
         self._corners = _box_corners(positions) if len(positions) else None  # [8, 3]
         self._scene = self._renderer = self._pid = None
         self._size = (0, 0)
@@ -196,7 +200,12 @@ class Raster:
         finally:
             self._scene.remove_node(node)
         rgb = np.ascontiguousarray(rgb[..., :3])
-        rgb = fill_empty(rgb, depth, self.inpaint_max) if self.inpaint_empty else rgb
+        if self.environment is not None and not (depth > 0).any():
+            from backends.mesh.environment import environment_image
+
+            rgb = environment_image(self.environment, cam, self.up)  # nothing to inpaint from
+        elif self.inpaint_empty:
+            rgb = fill_empty(rgb, depth, self.inpaint_max)
         return rgb, depth.astype(np.float32)
 
     def render(self, cameras: list[Camera]) -> RenderOutput:

@@ -121,7 +121,8 @@ class _Reconstructed(Renderer):
     def _fit_scene(self, frames: list, store, model_dir: Path,
                    progress: bool) -> tuple[SparseModel, DenseModel, dict]:
         """Sparse + dense reconstruction of one scene's frames (model written to `model_dir`)."""
-        from backends.mesh.dense import reconstruct_dense
+        from backends.mesh.dense import reconstruct_dense, world_up
+        from backends.mesh.environment import elevation_sums
         from backends.mesh.sparse import reconstruct_sparse
         from backends.mesh.views import resize_view
 
@@ -139,6 +140,10 @@ class _Reconstructed(Renderer):
         t_sparse = time.perf_counter() - t0
         views = [resize_view(f.camera, im, cfg.dense_max_size) for f, im in zip(frames, images)]
         dense, stats = reconstruct_dense(views, sparse.xyz, cfg, progress)
+        up = world_up(views)
+        env_sums, env_counts = elevation_sums([f.camera for f in frames], images, up)
+        stats.update(up=up.tolist(), elevation_sums=env_sums.tolist(),
+                     elevation_counts=env_counts.tolist())
         stats.update(frames=len(frames), model_dir=model_dir.name, mean_rgb=mean_colour(images),
                      border_rgb=border_colour(images),
                      backdrop_share=round(backdrop_share(images), 4),
@@ -154,8 +159,13 @@ class _Reconstructed(Renderer):
         from backends.mesh.fusion import concat_models
         from backends.mesh.sparse import concat_sparse
 
+        from backends.mesh.environment import environment
+
         sparse, dense, stats = zip(*parts.values())
         self.sparse, self.dense = concat_sparse(list(sparse)), concat_models(list(dense))
+        env_sums = sum(np.asarray(s.pop("elevation_sums")) for s in stats)
+        env_counts = sum(np.asarray(s.pop("elevation_counts")) for s in stats)
+        up = np.average([s.pop("up") for s in stats], axis=0, weights=[s["frames"] for s in stats])
         mode, weights = self.config.background, [s["frames"] for s in stats]
         share = float(np.average([s["backdrop_share"] for s in stats], weights=weights))
         backdrop = share >= self.config.backdrop_min_share
@@ -168,8 +178,12 @@ class _Reconstructed(Renderer):
         # without a backdrop (auto), what a large hole shows is unknown: inpaint every hole
         inpaint_max = (self.config.inpaint_max if backdrop or self.config.background != "auto"
                        else 1.0)
+        # a view that drew nothing shows the environment (a scene), or the backdrop
+        env = (environment(env_sums, env_counts).tolist()
+               if self.config.background == "auto" and not backdrop else None)
         self.info = {"background": bg, "backdrop_share": round(share, 4),
-                     "inpaint_max": inpaint_max,
+                     "inpaint_max": inpaint_max, "environment": env,
+                     "up": (up / np.linalg.norm(up)).tolist(),
                      "scene_scale": float(np.median([s["scene_scale"] for s in stats])),
                      "dense_size": int(np.median([s["dense_size"] for s in stats])),
                      "scenes": dict(zip(parts, stats)), "skipped_scenes": skipped,
@@ -191,7 +205,8 @@ class _Reconstructed(Renderer):
                       point_size=getattr(self.config, "point_size", 1.0),
                       point_size_ref=self.info["dense_size"],
                       inpaint_empty=self.config.inpaint_empty,
-                      inpaint_max=self.info.get("inpaint_max", self.config.inpaint_max))
+                      inpaint_max=self.info.get("inpaint_max", self.config.inpaint_max),
+                      environment=self.info.get("environment"), up=self.info.get("up"))
 
     def render(self, cameras: Sequence[Camera],
                appearance: Appearance | None = None) -> RenderOutput:
