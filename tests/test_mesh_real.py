@@ -4,6 +4,8 @@ none, and the background shown where nothing was reconstructed (only small holes
 
 The fits use the `small` presets on the captures imported at half resolution (seconds each).
 """
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -133,3 +135,62 @@ def test_backdrop_share_tells_an_object_capture_from_a_scene():
     for im in obj:
         im[10:40, 15:50] = 230
     assert backdrop_share(obj) > 0.95 and backdrop_share(scene) < 0.3
+
+
+# -- a capture of mixed image sizes and exposures ---------------------------------------------------
+@pytest.fixture(scope="module")
+def mixed_fox(tmp_path_factory):
+    """fox with every other frame at 3/4 size (its own intrinsics) and every third one
+    under-exposed to 60 %: what a capture from several cameras and auto-exposure looks like."""
+    import json
+
+    import cv2
+
+    from ugna.data.importers import import_dataset
+    from ugna.data.importers.common import ImportOptions
+    from ugna.data.store import FrameStore
+
+    src = SHARED_DATA / "fox" / "transforms.json"
+    if not src.exists():
+        pytest.skip("shared/data/fox not present")
+    root = tmp_path_factory.mktemp("mixed-fox") / "capture"
+    (root / "images").mkdir(parents=True)
+    doc = json.loads(src.read_text())
+    for i, fr in enumerate(doc["frames"]):
+        img = cv2.imread(str(src.parent / fr["file_path"]))
+        if i % 3 == 0:
+            img = np.clip(img.astype(np.float32) * 0.6, 0, 255).astype(np.uint8)
+        if i % 2 == 1:
+            s = 0.75
+            h, w = img.shape[:2]
+            img = cv2.resize(img, (round(w * s), round(h * s)), interpolation=cv2.INTER_AREA)
+            sx, sy = img.shape[1] / w, img.shape[0] / h
+            fr.update(w=img.shape[1], h=img.shape[0], fl_x=doc["fl_x"] * sx, fl_y=doc["fl_y"] * sy,
+                      cx=doc["cx"] * sx, cy=doc["cy"] * sy)
+        name = f"images/{Path(fr['file_path']).stem}.png"
+        cv2.imwrite(str(root / name), img)
+        fr["file_path"] = name
+    (root / "transforms.json").write_text(json.dumps(doc))
+    dst = root.parent / "store"
+    import_dataset("nerfstudio", root / "transforms.json", dst,
+                   ImportOptions(split=("test=every:8",), downscale=2))
+    with FrameStore.open(dst) as store:
+        yield store
+
+
+@pytest.mark.parametrize("renderer", ["mesh", "points"])
+def test_mixed_sizes_and_exposures_still_beat_a_constant_image(mixed_fox, renderer, tmp_path):
+    store = mixed_fox
+    sizes = {(f.camera.width, f.camera.height) for f in store.frames(synthetic=False)}
+    assert len(sizes) == 2, sizes
+    r = create_renderer(renderer, preset="small")
+    r.fit(None, store, tmp_path, progress=False)
+    ours, flat = [], []
+    for f in store.frames(split="test", synthetic=False):
+        gt = store.image(f)
+        out = r.render([f.camera]).rgb[0]
+        assert out.shape == gt.shape
+        ours.append(psnr(out, gt))
+        flat.append(psnr(_flat(store, gt.shape), gt))
+    print(f"mixed fox {renderer}: {np.mean(ours):.2f} dB, flat {np.mean(flat):.2f} dB")
+    assert np.mean(ours) > np.mean(flat) + 2.0, (renderer, np.mean(ours), np.mean(flat))
