@@ -325,3 +325,113 @@ def test_fused_inference_layers_equal_the_plain_ones():
                 fields._FUSED = None
     for a, b in zip(outs[True], outs[False]):
         assert torch.allclose(a, b, atol=0.05, rtol=0.02) and (a >= 0).all()
+
+
+# -- tri-plane encoding and the seeded occupancy grid (issue 17) ------------------------------
+def test_triplane_encoding_interpolates_its_planes_bilinearly():
+    """Planes holding linear functions of their two coordinates are reproduced exactly at any
+    point (bilinear interpolation is exact on them), at every level, in the documented order."""
+    from backends.nerf.encoding import TriPlaneEncoding
+
+    lo, hi = np.array([0.0, -1.0, 1.0]), np.array([2.0, 1.0, 5.0])
+    enc = TriPlaneEncoding(lo, hi, resolution=8, levels=2, features=1)
+    assert enc.dim == 6 and [p.shape[-1] for p in enc.planes] == [4, 8]
+    with torch.no_grad():
+        for p in enc.planes:
+            g = torch.linspace(-1, 1, p.shape[-1])
+            p[0, 0] = g[None, :] + 2.0 * g[:, None]  # xy plane: width = x, height = y
+            p[1, 0] = 3.0 * g[None, :] - g[:, None]  # xz plane
+            p[2, 0] = 0.5 * g[:, None]  # yz plane: height = z
+    x = torch.rand(200, 3, generator=torch.Generator().manual_seed(0)) * torch.tensor(hi - lo) \
+        + torch.tensor(lo)
+    u = (x - torch.tensor(lo)) / torch.tensor(hi - lo) * 2 - 1  # box -> [-1, 1]
+    want = torch.stack([u[:, 0] + 2 * u[:, 1], 3 * u[:, 0] - u[:, 2], 0.5 * u[:, 2]], 1)
+    out = enc(x.float())
+    for level in range(2):
+        torch.testing.assert_close(out[:, level::2], want.float(), atol=1e-5, rtol=0)
+
+
+def test_triplane_planes_learn_at_their_own_rate():
+    from backends.nerf.train import param_groups, _set_lr
+
+    cfg = NerfConfig(encoding="triplane", depth=2, width=32, plane_resolution=16,
+                     plane_levels=2, plane_features=4, plane_lr_scale=10.0, iterations=5,
+                     batch_rays=64, coarse_samples=8, fine_samples=8, max_seconds=0,
+                     checkpoint_every=0)
+    model = SceneModel(cfg, _unit_frame())
+    assert model.encoders["coarse"].dim == 24
+    opt = torch.optim.Adam(param_groups(model, cfg), lr=1e-3)
+    _set_lr(opt, 2e-3)
+    lrs = sorted(g["lr"] for g in opt.param_groups)
+    assert lrs == pytest.approx([2e-3, 2e-2])
+    n_enc = sum(p.numel() for p in model.encoders.parameters())
+    assert sum(p.numel() for p in opt.param_groups[1]["params"]) == n_enc > 0
+    from backends.nerf.train import seeded_model
+
+    init = seeded_model(lambda: SceneModel(cfg, _unit_frame()), 7).state_dict()  # as `_train`
+    trained, stats = _train(cfg)  # trains end to end: gradients reach the planes
+    assert stats.steps == cfg.iterations
+    moved = [k for k, v in trained.state_dict().items()
+             if k.startswith("encoders") and not torch.equal(v, init[k])]
+    assert moved, "no plane was updated"
+
+
+def _sphere_points(n=4000, radius=0.4):
+    d = torch.randn(n, 3, generator=torch.Generator().manual_seed(1))
+    return radius * d / d.norm(dim=1, keepdim=True)
+
+
+def test_seeded_grid_samples_only_near_the_surface():
+    cfg = NerfConfig(grid_resolution=64, grid_seed="points")
+    model = SceneModel(cfg, _unit_frame(0.2, 3.0))  # rays end inside the box
+    model.coarse, model.fine = _Ball(), _Ball()
+    model.grid.seed(_sphere_points(), dilate=1)
+    assert 0.0 < model.grid.seed_share() < 0.02
+    cam = Camera(look_at((0.0, -1.1, 0.2), (0.0, 0.0, 0.0)), intrinsics_matrix(20, 20, 15.5, 11.5), 32, 24)
+    o, d = camera_rays(cam, model.frame)
+    hit = (torch.cross(d / d.norm(dim=1, keepdim=True), -o, dim=1).norm(dim=1) < 0.35)
+    fast = render_rays(model, o[hit], d[hit], PassSettings(48, 32, False, fast=True, bf16=False))
+    ref = render_rays(model, o[hit], d[hit], PassSettings(48, 32, False, fast=False))
+    assert hit.sum() > 50 and fast.samples < 0.6 * ref.samples
+    torch.testing.assert_close(fast.fine.rgb, ref.fine.rgb, atol=1e-2, rtol=0)
+
+
+def test_a_ray_that_meets_no_seeded_cell_samples_its_whole_range():
+    cfg = NerfConfig(grid_resolution=32, grid_seed="points")
+    model = SceneModel(cfg, _unit_frame(0.2, 3.0))  # rays end inside the box
+    model.coarse, model.fine = _Ball(), _Ball()
+    model.grid.seed(_sphere_points(), dilate=1)
+    o = torch.tensor([[0.0, -1.1, 0.2]]).expand(16, 3).contiguous()
+    d = torch.cat([torch.linspace(-0.2, 0.2, 16)[:, None], -torch.ones(16, 1),
+                   torch.zeros(16, 1)], 1)  # looking away from the ball
+    out = render_rays(model, o, d, PassSettings(48, 32, False, fast=True, bf16=False))
+    assert out.samples == 16 * (48 + 48 + 32)  # every coarse and fine sample: the full range
+    unseeded = SceneModel(NerfConfig(grid_resolution=32), _unit_frame(0.2, 3.0))  # rays end inside the box
+    unseeded.coarse, unseeded.fine = _Ball(), _Ball()
+    ref = render_rays(unseeded, o, d, PassSettings(48, 32, False, fast=False))
+    torch.testing.assert_close(out.fine.rgb, ref.fine.rgb)
+
+
+def test_seeded_nerf_h_fits_the_tiny_world_with_fewer_samples(tiny_store, tmp_path):
+    from ugna.render import availability, create_renderer, get_renderer, renderer_config
+    from ugna.metrics import psnr
+
+    ok, why = availability(get_renderer("points"))
+    if not ok:
+        pytest.skip(f"the seed needs the points backend's reconstruction: {why}")
+    cfg = renderer_config("nerf-h", "tiny", {"grid_seed": "points", "grid_seed_preset": "tiny",
+                                             "iterations": 200})
+    r = create_renderer("nerf-h", cfg)
+    report = r.fit(tiny_store.frames(split="train", synthetic=False), tiny_store, tmp_path,
+                   progress=False)
+    for scene in report.details["scenes"].values():
+        assert 0.0 < scene["seed_share"] < 0.3
+        assert scene["samples_per_ray"] < 0.8 * (2 * cfg.coarse_samples + cfg.fine_samples)
+    assert not list(tmp_path.glob("checkpoints/*"))  # the seed cache went with the checkpoints
+    frames = tiny_store.frames(split="test", session="test-aligned", synthetic=False)[:4]
+    train = [tiny_store.image(f) for f in tiny_store.frames(split="train", synthetic=False)]
+    mean = np.mean([t.reshape(-1, 3).mean(0) for t in train], axis=0).round().astype(np.uint8)
+    ours = np.mean([psnr(r.render([f.camera]).rgb[0], tiny_store.image(f)) for f in frames])
+    flat = np.mean([psnr(np.broadcast_to(mean, tiny_store.image(f).shape), tiny_store.image(f))
+                    for f in frames])
+    assert ours > flat, (ours, flat)

@@ -89,10 +89,11 @@ def world_views(store: FrameStore, n: int) -> list:
 
 
 def fit_and_score(name: str, store: FrameStore, views: list, budget: float, out: Path,
-                  device) -> dict:
-    """Fit `name` on `device` (default preset, capped at `budget` s) and score the held-out
-    `views`."""
-    renderer = create_renderer(name, renderer_config(name, "default", {"max_seconds": budget}))
+                  device, overrides: dict | None = None) -> dict:
+    """Fit `name` on `device` (default preset + `overrides`, capped at `budget` s) and score
+    the held-out `views`."""
+    renderer = create_renderer(name, renderer_config(name, "default",
+                                                     {**(overrides or {}), "max_seconds": budget}))
     renderer.to(device)
     t0 = time.perf_counter()
     renderer.fit(store.frames(split="train", synthetic=False), store, out, progress=False)
@@ -107,9 +108,34 @@ def fit_and_score(name: str, store: FrameStore, views: list, budget: float, out:
     t0 = time.perf_counter()
     renderer.render([cam], Appearance(image=store.image(views[0]), session=views[0].session))
     render_s = time.perf_counter() - t0
-    return {"fit_s": round(fit_s, 1), "psnr": round(float(np.mean([p for p, _ in scores])), 2),
+    cam = views[0].camera.scaled(128, 96)
+    t0 = time.perf_counter()
+    renderer.render([cam], Appearance(image=store.image(views[0]), session=views[0].session))
+    render_s_small = time.perf_counter() - t0
+    stats = [s.stats for s in renderer._scenes.values()]
+    return {"fit_s": round(fit_s, 1), "steps": int(sum(s["steps"] for s in stats)),
+            "rays_s": round(float(np.mean([s["rays_per_s"] for s in stats]))),
+            "samples_ray": round(float(np.mean([s["samples_per_ray"] for s in stats])), 1),
+            "grid": round(float(np.mean([s["grid_occupancy"] for s in stats])), 3),
+            "render_s_96x128": round(render_s_small, 2), "psnr": round(float(np.mean([p for p, _ in scores])), 2),
             "ssim": round(float(np.mean([s for _, s in scores])), 3), "views": len(views),
             "render_s_224": round(render_s, 2)}
+
+
+def parse_variant(text: str) -> tuple[str, dict]:
+    """'LABEL:KEY=VALUE,KEY=VALUE' -> (label, overrides); values parsed as YAML scalars."""
+    import yaml
+
+    label, sep, body = text.partition(":")
+    if not sep or not label:
+        raise SystemExit(f"--variant {text!r}: expected LABEL:KEY=VALUE[,KEY=VALUE...]")
+    overrides = {}
+    for kv in filter(None, body.split(",")):
+        key, eq, value = kv.partition("=")
+        if not eq:
+            raise SystemExit(f"--variant {text!r}: {kv!r} is not KEY=VALUE")
+        overrides[key.strip()] = yaml.safe_load(value)
+    return label, overrides
 
 
 def main() -> None:
@@ -133,6 +159,18 @@ def main() -> None:
                     help="which parts to run, a subset of 'abc' (default: abc)")
     ap.add_argument("--out", type=Path, default=Path("/tmp/bench-nerf"),
                     help="work directory for the fits (default: /tmp/bench-nerf)")
+    ap.add_argument("--data", action="append", default=[], metavar="LABEL=DIR",
+                    help="another frame store whose `test` split is scored in (c), e.g. "
+                         "fox=runs/fox (repeatable)")
+    ap.add_argument("--variant", action="append", default=[], metavar="LABEL:KEY=VALUE,...",
+                    help="in (b/c), also fit the default preset with these config overrides "
+                         "(repeatable; 'default' is always fitted first unless --no-default), "
+                         "e.g. 'triplane:encoding=triplane,depth=2,width=64'")
+    ap.add_argument("--no-default", action="store_true",
+                    help="in (b/c), fit only the --variant configurations")
+    ap.add_argument("--renderers", default=",".join(NAMES),
+                    help="comma-separated renderers of (a) and (b/c) (default: %(default)s)")
+    ap.add_argument("--skip-world", action="store_true", help="(b/c) without the embedded world")
     ap.add_argument("--json", action="store_true", help="also print one JSON line per row")
     ap.add_argument("--device", default=DEFAULT_DEVICE,
                     help="torch device: auto | cpu | cuda | cuda:N (default: %(default)s)")
@@ -148,8 +186,11 @@ def main() -> None:
 
     print(f"# bench_nerf: budget {args.budget:.0f} s, load average {os.getloadavg()[0]:.2f} "
           f"at start, {os.cpu_count()} CPUs, device {device}", flush=True)
+    names = [n for n in args.renderers.split(",") if n]
+    variants = [] if args.no_default else [("default", {})]
+    variants += [parse_variant(v) for v in args.variant]
     if "a" in args.only:
-        for name in NAMES:
+        for name in names:
             rates = {p: train_rate(name, p, world, n, device)
                      for p, n in (("default", args.steps), ("paper", args.paper_steps))}
             emit({"part": "a", "renderer": name, "default_rays_s": round(rates["default"]),
@@ -158,20 +199,29 @@ def main() -> None:
             print(f"(a) {name}: train rays/s default {rates['default']:.0f}, paper "
                   f"{rates['paper']:.0f}, ratio {rates['default'] / rates['paper']:.1f}x", flush=True)
     if "b" in args.only or "c" in args.only:
-        datasets = [("world", world, world_views(world, args.views))]
+        datasets = [] if args.skip_world else [("world", world, world_views(world, args.views))]
         if args.fern.is_dir():
             fern = FrameStore.open(args.fern)
             datasets.append(("fern", fern, fern.frames(split="test", synthetic=False)))
         else:
             print(f"(c) fern: {args.fern} missing, skipped", flush=True)
+        for item in args.data:
+            label, _, path = item.partition("=")
+            extra = FrameStore.open(Path(path))
+            datasets.append((label, extra, extra.frames(split="test", synthetic=False)))
         for label, store, views in datasets:
-            for name in NAMES:
-                res = fit_and_score(name, store, views, args.budget, args.out / f"{label}-{name}",
-                                    device)
-                emit({"part": "bc", "data": label, "renderer": name, **res})
-                print(f"(b/c) {label} {name}: fit {res['fit_s']} s, PSNR {res['psnr']:.2f} dB, "
-                      f"SSIM {res['ssim']:.3f} over {res['views']} held-out views, "
-                      f"render {res['render_s_224']:.2f} s per 224x224 frame", flush=True)
+            for name in names:
+                for vlabel, overrides in variants:
+                    res = fit_and_score(name, store, views, args.budget,
+                                        args.out / f"{label}-{name}-{vlabel}", device, overrides)
+                    tag = name if vlabel == "default" else f"{name} [{vlabel}]"
+                    emit({"part": "bc", "data": label, "renderer": tag, **res})
+                    print(f"(b/c) {label} {tag}: fit {res['fit_s']} s ({res['steps']} steps, "
+                          f"{res['rays_s']} rays/s, {res['samples_ray']} samples/ray, grid "
+                          f"{res['grid']}), PSNR {res['psnr']:.2f} dB, SSIM {res['ssim']:.3f} "
+                          f"over {res['views']} held-out views, render "
+                          f"{res['render_s_96x128']:.2f} s per 96x128 / {res['render_s_224']:.2f} s "
+                          "per 224x224 frame", flush=True)
     print(f"# load average {os.getloadavg()[0]:.2f} at the end", flush=True)
     print("| part | data | renderer | numbers |\n|---|---|---|---|")
     for r in rows:

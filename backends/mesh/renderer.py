@@ -118,6 +118,13 @@ class _Reconstructed(Renderer):
         return FitReport(seconds=seconds, frames=sum(p[2]["frames"] for p in parts.values()),
                          details=dict(self.info))
 
+    def reconstruct_scene(self, frames: list, store, model_dir: Path,
+                          progress: bool = True) -> tuple[SparseModel, DenseModel, dict]:
+        """Sparse + dense reconstruction of one scene's `frames` (COLMAP model written to
+        `model_dir`), without fitting the renderer: (sparse model, fused model, statistics).
+        Other backends use it for geometry (NeRF's seeded occupancy grid)."""
+        return self._fit_scene(frames, store, Path(model_dir), progress)
+
     def _fit_scene(self, frames: list, store, model_dir: Path,
                    progress: bool) -> tuple[SparseModel, DenseModel, dict]:
         """Sparse + dense reconstruction of one scene's frames (model written to `model_dir`)."""

@@ -16,6 +16,8 @@ from ugna.presets import require
 
 Spacing = Literal["auto", "linear", "disparity"]
 DensityActivation = Literal["softplus", "relu"]
+Encoding = Literal["frequency", "triplane"]
+GridSeed = Literal["off", "points"]
 
 
 @dataclass(frozen=True)
@@ -31,6 +33,19 @@ class NerfConfig:
     """Positional-encoding frequencies of the 3-D position (paper: 10 -> 63-d). With the
     scene's unit of length = its typical viewing depth, 8 already resolves about a pixel of a
     256-pixel-wide training image at that depth; higher ones mostly fit noise on a short fit."""
+    encoding: Encoding = "frequency"
+    """Position encoding: NeRF's positional encoding (`pos_freqs`), or learned tri-plane
+    features over the scene's content box (`plane_*`; a small MLP suffices on top)."""
+    plane_resolution: int = 256
+    """Tri-plane encoding: cells per side of the finest plane (coarser levels halve it)."""
+    plane_levels: int = 3
+    """Tri-plane encoding: resolution levels."""
+    plane_features: int = 8
+    """Tri-plane encoding: feature channels per plane and level."""
+    plane_lr_scale: float = 10.0
+    """Tri-plane encoding: the planes' learning rate is this times `lr` (and decays with it)."""
+    plane_tv: float = 0.0
+    """Tri-plane encoding: weight of the planes' total-variation loss (0 = none)."""
     dir_freqs: int = 4
     """Positional-encoding frequencies of the viewing direction (paper: 4 -> 27-d)."""
     density_activation: DensityActivation = "softplus"
@@ -100,6 +115,17 @@ class NerfConfig:
     """Steps between grid updates."""
     grid_threshold: float = 0.01
     """A cell is empty when its opacity over one cell length is below this."""
+    grid_seed: GridSeed = "off"
+    """Seed the occupancy grid from a reconstruction of the training frames before the first
+    step (``points``: the `points` backend's fused cloud at its `grid_seed_preset`; needs
+    pycolmap, open3d and OpenCV): only cells within `grid_seed_dilate` cells of the
+    reconstructed surface are sampled, and a ray that meets none of them (sky, a surface the
+    stereo missed) samples its whole range. The reconstruction's time counts against
+    `max_seconds`."""
+    grid_seed_preset: str = "small"
+    """Preset of the `points` reconstruction that seeds the grid."""
+    grid_seed_dilate: int = 2
+    """Cells of dilation around the reconstructed points."""
     bf16: bool = True
     """Run the MLP matmuls in bfloat16 (CPU autocast); encodings and compositing stay fp32."""
     chunk_rays: int = 4096
@@ -109,6 +135,11 @@ class NerfConfig:
         """Cross-field checks, with what to change."""
         check(self.depth >= 2 and self.width >= 8, "depth must be >= 2 and width >= 8")
         check(self.pos_freqs >= 0 and self.dir_freqs >= 0, "encoding frequencies must be >= 0")
+        check(self.encoding in ("frequency", "triplane"), "encoding must be frequency or triplane")
+        check(self.plane_resolution >= 4 and self.plane_levels >= 1 and self.plane_features >= 1,
+              "need plane_resolution >= 4, plane_levels >= 1 and plane_features >= 1")
+        check(self.plane_lr_scale > 0 and self.plane_tv >= 0,
+              "plane_lr_scale must be > 0 and plane_tv >= 0")
         check(self.coarse_samples >= 2 and self.fine_samples >= 0,
                "need coarse_samples >= 2 and fine_samples >= 0")
         check(self.near >= 0 and self.far >= 0, "near and far must be >= 0 (0 = from the data)")
@@ -123,6 +154,10 @@ class NerfConfig:
         check(self.grid_resolution >= 8, "grid_resolution must be >= 8")
         check(self.grid_every >= 1 and self.grid_warmup >= 0, "grid_every >= 1, grid_warmup >= 0")
         check(0 < self.grid_threshold < 1, "grid_threshold must be in (0, 1)")
+        check(self.grid_seed in ("off", "points"), "grid_seed must be 'off' or 'points'")
+        check(self.grid_seed == "off" or self.occupancy_grid,
+              "grid_seed needs occupancy_grid: true")
+        check(self.grid_seed_dilate >= 0, "grid_seed_dilate must be >= 0")
         check(self.chunk_rays >= 1, "chunk_rays must be >= 1")
 
 

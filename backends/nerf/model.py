@@ -8,7 +8,7 @@ import torch
 from torch import nn
 
 from backends.nerf.appearance import HistogramCodes
-from backends.nerf.encoding import encoding_dim, positional_encoding
+from backends.nerf.encoding import TriPlaneEncoding, encoding_dim, positional_encoding
 from backends.nerf.fields import FieldShape, NerfMLP, mlp_dtype
 from backends.nerf.occupancy import OccupancyGrid
 from backends.nerf.scene import SceneFrame
@@ -39,8 +39,12 @@ class FrequencyEncoding(nn.Module):
 
 
 def point_encoding(cfg, frame: SceneFrame) -> nn.Module:
-    """The position encoding of one network (NeRF's positional encoding; one module per
-    network, so that an encoding with parameters could be swapped in)."""
+    """The position encoding of one network (`NerfConfig.encoding`): NeRF's positional
+    encoding, or learned tri-plane features over the scene's content box; one module per
+    network."""
+    if cfg.encoding == "triplane":
+        return TriPlaneEncoding(frame.box_min, frame.box_max, cfg.plane_resolution,
+                                cfg.plane_levels, cfg.plane_features)
     return FrequencyEncoding(cfg.pos_freqs)
 
 
@@ -68,7 +72,8 @@ class SceneModel(nn.Module):
                               transient_depth=h.transient_depth, transient_width=h.transient_width)
         self.fine = NerfMLP(fine)
         self.grid = (OccupancyGrid(frame.box_min, frame.box_max, cfg.grid_resolution,
-                                   cfg.grid_threshold) if cfg.occupancy_grid else None)
+                                   cfg.grid_threshold, seeded=cfg.grid_seed != "off")
+                     if cfg.occupancy_grid else None)
         self.register_buffer("mean_app", torch.zeros(self.codes.app_dim if self.codes else 0))
 
     def encode_points(self, x: torch.Tensor, which: str = "coarse") -> torch.Tensor:

@@ -29,7 +29,8 @@ UPDATE_FRACTION = 0.25
 class OccupancyGrid(nn.Module):
     """A dense grid of occupancy bits over [box_min, box_max] (unit coordinates)."""
 
-    def __init__(self, box_min, box_max, resolution: int, threshold: float):
+    def __init__(self, box_min, box_max, resolution: int, threshold: float,
+                 seeded: bool = False):
         super().__init__()
         lo = torch.as_tensor(box_min, dtype=torch.float32)
         hi = torch.as_tensor(box_max, dtype=torch.float32)
@@ -43,24 +44,63 @@ class OccupancyGrid(nn.Module):
         self.register_buffer("active", torch.tensor(False))
         cell_len = float((extent / cells).min())
         self.sigma_threshold = -math.log(1.0 - threshold) / cell_len
+        self.seeded = seeded
+        if seeded:  # cells near the reconstructed surface (`seed`); only these are ever sampled
+            self.register_buffer("seed_bits", torch.ones(tuple(cells.tolist()), dtype=torch.bool))
+
+    @torch.no_grad()
+    def seed(self, points: torch.Tensor, dilate: int) -> None:
+        """Restrict sampling, from the first step, to the cells within `dilate` cells of the
+        reconstructed surface `points` [N, 3] (unit coordinates; outside the box ignored)."""
+        rel = (points.float() - self.box_min) / (self.box_max - self.box_min)
+        idx = (rel * self.cells).floor().long()
+        idx = idx[((idx >= 0) & (idx < self.cells)).all(dim=-1)]
+        bits = torch.zeros(tuple(self.cells.tolist()), dtype=torch.float32)
+        bits[idx[:, 0], idx[:, 1], idx[:, 2]] = 1.0
+        if dilate > 0:
+            k = 2 * dilate + 1
+            bits = F.max_pool3d(bits[None, None], k, stride=1, padding=dilate)[0, 0]
+        self.seed_bits.copy_(bits > 0)
+
+    def seed_share(self) -> float:
+        """Share of cells the seed lets be sampled (1 without a seed)."""
+        return float(self.seed_bits.float().mean()) if self.seeded else 1.0
 
     def activate(self) -> None:
         self.active.fill_(True)
 
     def occupied(self, points: torch.Tensor) -> torch.Tensor:
-        """points [..., 3] -> bool [...]: False only inside the box, in an empty cell."""
-        if not bool(self.active):
+        """points [..., 3] -> bool [...]: False only inside the box, in an empty cell (one the
+        learned density left empty once active, or one outside the seed)."""
+        active = bool(self.active)
+        if not active and not self.seeded:
             return torch.ones(points.shape[:-1], dtype=torch.bool, device=points.device)
+        flat, inside = self._cells_of(points)
+        if self.seeded:
+            bits = self.seed_bits & self.bits if active else self.seed_bits
+        else:
+            bits = self.bits
+        return bits.flatten()[flat] | ~inside
+
+    def seed_hits(self, points: torch.Tensor) -> torch.Tensor:
+        """points [..., 3] -> bool [...]: inside the box, in a seeded cell (all False unseeded)."""
+        if not self.seeded:
+            return torch.zeros(points.shape[:-1], dtype=torch.bool, device=points.device)
+        flat, inside = self._cells_of(points)
+        return self.seed_bits.flatten()[flat] & inside
+
+    def _cells_of(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(flat cell index [...] clamped into the grid, whether inside the box [...])."""
         rel = (points - self.box_min) / (self.box_max - self.box_min)  # [..., 3]
         idx = (rel * self.cells).floor().long()
         inside = ((idx >= 0) & (idx < self.cells)).all(dim=-1)
         idx = torch.minimum(idx.clamp_min(0), self.cells - 1)
-        flat = (idx[..., 0] * self.cells[1] + idx[..., 1]) * self.cells[2] + idx[..., 2]
-        return self.bits.flatten()[flat] | ~inside
+        return (idx[..., 0] * self.cells[1] + idx[..., 1]) * self.cells[2] + idx[..., 2], inside
 
     def occupancy(self) -> float:
-        """Share of cells currently occupied (after dilation)."""
-        return float(self.bits.float().mean())
+        """Share of cells currently occupied (after dilation; within the seed, if any)."""
+        bits = self.bits & self.seed_bits if self.seeded else self.bits
+        return float(bits.float().mean())
 
     @torch.no_grad()
     def update(self, density_fn: Callable[[torch.Tensor], torch.Tensor],

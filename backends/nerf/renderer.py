@@ -16,6 +16,7 @@ renderers stays fast; subclasses provide the spec and the recipe hooks.
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import re
 import shutil
@@ -111,14 +112,55 @@ class NerfRendererBase(Renderer):
         rays = training_rays(cams, [store.image(f) for f in group], frame, cfg.train_scale,
                              self._bins()).to(self._device)
         ckpt = ckpt_dir / f"{_slug(name)}.pt"
-        stats = train_scene(model, rays, cfg, self.recipe(), generator, ckpt,
-                            self._signature(name, group), budget, progress,
-                            desc=f"{self.spec.name} {name}")
+        signature = self._signature(name, group)
+        t_seed = time.perf_counter()
+        if cfg.grid_seed != "off" and model.grid is not None:
+            pts = self._seed_points(name, group, store, ckpt_dir, signature, progress)
+            model.grid.seed(torch.from_numpy(frame.to_unit(pts)).float().to(self._device),
+                            cfg.grid_seed_dilate)
+        seed_s = time.perf_counter() - t_seed
+        if budget > 0 and seed_s > 0:  # the reconstruction counts against the cap
+            budget = max(budget - seed_s, 0.1 * budget)
+        stats = train_scene(model, rays, cfg, self.recipe(), generator, ckpt, signature,
+                            budget, progress, desc=f"{self.spec.name} {name}")
         self.finish_scene(model, rays)
         info = {**asdict(stats), "frames": len(group), "rays": rays.count,
+                "seed_seconds": round(seed_s, 2),
+                "seed_share": model.grid.seed_share() if model.grid is not None else 1.0,
                 "normalisation": frame.source, "near": frame.near / frame.scale,
                 "far": frame.far / frame.scale}
         return FittedScene(name, model, np.stack([c.center for c in cams]), info)
+
+    def _seed_points(self, name: str, group: list, store, scratch: Path, signature: str,
+                     progress: bool) -> np.ndarray:
+        """World points [N, 3] of the `points` reconstruction of one scene's frames (cached
+        beside the checkpoints, so that a resumed fit does not reconstruct again)."""
+        import importlib.util
+
+        from ugna.data.imageio import atomic_write_bytes
+        from ugna.render import renderer_config
+
+        cache = Path(scratch) / f"{_slug(name)}-{signature[:12]}.seed.npy"
+        if cache.is_file():
+            return np.load(cache, allow_pickle=False)
+        missing = [m for m in ("pycolmap", "open3d", "cv2") if importlib.util.find_spec(m) is None]
+        if missing:
+            raise UgnaError(f"{self.spec.name}: grid_seed=points needs {', '.join(missing)} "
+                            "(the points backend's reconstruction); install them or set "
+                            "grid_seed: off")
+        from backends.mesh.renderer import PointsRenderer
+
+        rec = PointsRenderer(renderer_config("points", self.config.grid_seed_preset))
+        model_dir = Path(scratch) / f"{_slug(name)}-seed-model"
+        try:
+            _, dense, _ = rec.reconstruct_scene(group, store, model_dir, progress)
+        finally:
+            shutil.rmtree(model_dir, ignore_errors=True)
+        pts = np.asarray(dense.points, np.float64)
+        buf = io.BytesIO()
+        np.save(buf, pts)
+        atomic_write_bytes(cache, buf.getvalue())
+        return pts
 
     def finish_scene(self, model, rays) -> None:
         """Hook after a scene's training (NeRF-H: embedding infill and mean appearance)."""

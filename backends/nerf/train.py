@@ -121,7 +121,7 @@ def train_scene(model: SceneModel, rays: TrainRays, cfg, recipe: Recipe,
     """Optimise `model` on `rays` for cfg.iterations steps (or the time budget), resuming
     from `checkpoint` if it holds this `signature`'s state; returns statistics.
     `stop_after`: leave off after this many steps (the checkpoint lets a later call finish)."""
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    opt = torch.optim.Adam(param_groups(model, cfg), lr=cfg.lr)
     state = _resume(checkpoint, signature, model, opt, generator)
     stats = TrainStats(steps=state["step"], resumed_from=state["step"])
     settings = pass_settings(cfg, model, recipe, training=True)
@@ -164,6 +164,18 @@ def train_scene(model: SceneModel, rays: TrainRays, cfg, recipe: Recipe,
     return stats
 
 
+def param_groups(model: SceneModel, cfg) -> list[dict]:
+    """Adam's parameter groups: learned position encodings (tri-planes) at `plane_lr_scale`
+    times the learning rate, everything else at it (`_set_lr` keeps the ratio)."""
+    enc = [p for p in model.encoders.parameters()]
+    ids = {id(p) for p in enc}
+    rest = [p for p in model.parameters() if id(p) not in ids]
+    groups = [{"params": rest, "lr_scale": 1.0}]
+    if enc:
+        groups.append({"params": enc, "lr_scale": cfg.plane_lr_scale})
+    return groups
+
+
 def _step(model, rays: TrainRays, cfg, recipe: Recipe, settings: PassSettings, opt,
           generator, hist_idx) -> tuple[float, int]:
     """One optimiser step on a random batch, in sub-batches of cfg.train_chunk_rays whose
@@ -188,6 +200,9 @@ def _step(model, rays: TrainRays, cfg, recipe: Recipe, settings: PassSettings, o
             (loss * (part.numel() / idx.numel())).backward()
         sq_err += float(((out.fine.rgb.detach() - target) ** 2).sum())
         samples += out.samples
+    if cfg.plane_tv > 0 and cfg.encoding == "triplane":
+        tv = sum(enc.total_variation() for enc in model.encoders.values())
+        (cfg.plane_tv * tv).backward()
     opt.step()
     return sq_err / (3 * idx.numel()), samples
 
@@ -212,7 +227,7 @@ def _history_entry(model, step: int, seconds: float, ema: float, samples: float)
 
 def _set_lr(opt, lr: float) -> None:
     for group in opt.param_groups:
-        group["lr"] = lr
+        group["lr"] = lr * group.get("lr_scale", 1.0)
 
 
 def _psnr(mse: float) -> float:
