@@ -88,21 +88,56 @@ def world_views(store: FrameStore, n: int) -> list:
     return [frames[i] for i in idx]
 
 
+VALIDATION_EVERY, VALIDATION_FROM = 6, 3
+"""--validation: every 6th training frame from the 4th is held out of the fit and scored."""
+
+
+def validation_split(store: FrameStore, world: bool, n: int) -> tuple[list, list]:
+    """(fit frames, scored views) for choosing settings without the test views: the world's
+    `val` queries (the fit keeps every training frame); other stores: every
+    `VALIDATION_EVERY`-th training frame from the `VALIDATION_FROM`-th, up to `n` of them."""
+    train = store.frames(split="train", synthetic=False)
+    if world:
+        views = store.frames(split="val", role="query", synthetic=False)
+        idx = np.linspace(0, len(views) - 1, n).round().astype(int)
+        return train, [views[i] for i in idx]
+    held = set(range(VALIDATION_FROM, len(train), VALIDATION_EVERY))
+    views = [train[i] for i in sorted(held)]
+    idx = np.linspace(0, len(views) - 1, min(n, len(views))).round().astype(int)
+    return [f for i, f in enumerate(train) if i not in held], [views[i] for i in idx]
+
+
+def _scored_size(cam, max_side: int):
+    """`cam` scaled so that its longest side is at most `max_side` (0 = as it is)."""
+    if not max_side or max(cam.width, cam.height) <= max_side:
+        return cam
+    s = max_side / max(cam.width, cam.height)
+    return cam.scaled(max(1, round(cam.width * s)), max(1, round(cam.height * s)))
+
+
 def fit_and_score(name: str, store: FrameStore, views: list, budget: float, out: Path,
-                  device, overrides: dict | None = None) -> dict:
-    """Fit `name` on `device` (default preset + `overrides`, capped at `budget` s) and score
-    the held-out `views`."""
+                  device, overrides: dict | None = None, fit_frames: list | None = None,
+                  max_side: int = 0) -> dict:
+    """Fit `name` on `device` (default preset + `overrides`, capped at `budget` s) on
+    `fit_frames` (default: the real train frames) and score the held-out `views` (at most
+    `max_side` pixels on the longest side; 0 = their stored size)."""
+    import cv2
+
     renderer = create_renderer(name, renderer_config(name, "default",
                                                      {**(overrides or {}), "max_seconds": budget}))
     renderer.to(device)
     t0 = time.perf_counter()
-    renderer.fit(store.frames(split="train", synthetic=False), store, out, progress=False)
+    renderer.fit(fit_frames or store.frames(split="train", synthetic=False), store, out,
+                 progress=False)
     synchronize(device)
     fit_s = time.perf_counter() - t0
     scores = []
     for f in views:
         gt = store.image(f)
-        pred = renderer.render([f.camera], Appearance(image=gt, session=f.session)).rgb[0]
+        cam = _scored_size(f.camera, max_side)
+        if (cam.width, cam.height) != (f.camera.width, f.camera.height):
+            gt = cv2.resize(gt, (cam.width, cam.height), interpolation=cv2.INTER_AREA)
+        pred = renderer.render([cam], Appearance(image=store.image(f), session=f.session)).rgb[0]
         scores.append((psnr(pred, gt), ssim(pred, gt)))
     cam = views[0].camera.scaled(224, 224)
     t0 = time.perf_counter()
@@ -171,6 +206,12 @@ def main() -> None:
     ap.add_argument("--renderers", default=",".join(NAMES),
                     help="comma-separated renderers of (a) and (b/c) (default: %(default)s)")
     ap.add_argument("--skip-world", action="store_true", help="(b/c) without the embedded world")
+    ap.add_argument("--validation", action="store_true",
+                    help="(c) on validation views, for choosing settings: the world's val "
+                         "queries; other stores' every 6th training frame from the 4th, held "
+                         "out of the fit (the test views are never looked at)")
+    ap.add_argument("--max-side", type=int, default=0,
+                    help="(c) score views downscaled to this longest side (0 = stored size)")
     ap.add_argument("--json", action="store_true", help="also print one JSON line per row")
     ap.add_argument("--device", default=DEFAULT_DEVICE,
                     help="torch device: auto | cpu | cuda | cuda:N (default: %(default)s)")
@@ -199,21 +240,28 @@ def main() -> None:
             print(f"(a) {name}: train rays/s default {rates['default']:.0f}, paper "
                   f"{rates['paper']:.0f}, ratio {rates['default'] / rates['paper']:.1f}x", flush=True)
     if "b" in args.only or "c" in args.only:
-        datasets = [] if args.skip_world else [("world", world, world_views(world, args.views))]
+        stores = [] if args.skip_world else [("world", world)]
         if args.fern.is_dir():
-            fern = FrameStore.open(args.fern)
-            datasets.append(("fern", fern, fern.frames(split="test", synthetic=False)))
+            stores.append(("fern", FrameStore.open(args.fern)))
         else:
             print(f"(c) fern: {args.fern} missing, skipped", flush=True)
         for item in args.data:
             label, _, path = item.partition("=")
-            extra = FrameStore.open(Path(path))
-            datasets.append((label, extra, extra.frames(split="test", synthetic=False)))
-        for label, store, views in datasets:
+            stores.append((label, FrameStore.open(Path(path))))
+        datasets = []
+        for label, store in stores:
+            if args.validation:
+                datasets.append((label, store, *validation_split(store, store is world, args.views)))
+            elif store is world:
+                datasets.append((label, store, None, world_views(world, args.views)))
+            else:
+                datasets.append((label, store, None, store.frames(split="test", synthetic=False)))
+        for label, store, fit_frames, views in datasets:
             for name in names:
                 for vlabel, overrides in variants:
                     res = fit_and_score(name, store, views, args.budget,
-                                        args.out / f"{label}-{name}-{vlabel}", device, overrides)
+                                        args.out / f"{label}-{name}-{vlabel}", device, overrides,
+                                        fit_frames, args.max_side)
                     tag = name if vlabel == "default" else f"{name} [{vlabel}]"
                     emit({"part": "bc", "data": label, "renderer": tag, **res})
                     print(f"(b/c) {label} {tag}: fit {res['fit_s']} s ({res['steps']} steps, "
