@@ -59,3 +59,15 @@ quick:
   coarse_samples: 32
   fine_samples: 16
   grid_warmup: 30
+
+# `seeded` (issue 17, not yet the default): the occupancy grid seeded from the `points`
+# reconstruction (only cells near the reconstructed surface are sampled; the reconstruction
+# counts against the 600 s) and tri-plane features with a 2 x 64 MLP. On validation views at a
+# 240 s budget: +4.2 / +10.0 / +4.7 dB on fern / fox / dino, renders 3.6-6.6x faster, but
+# -2.1 dB on the embedded world, whose five streets' reconstructions took 60 % of that budget
+# (RESULTS.md). Needs pycolmap, open3d and OpenCV.
+seeded:
+  grid_seed: points
+  encoding: triplane
+  depth: 2
+  width: 64
