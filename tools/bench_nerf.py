@@ -17,6 +17,14 @@ In one run it prints (as a table, and one JSON line per measurement with --json)
     the held-out test views (import with ``--split test=every:8``: views 0, 8, 16).
     The world's sessions differ in lighting, so its rows are also the NeRF-H vs NeRF-O comparison.
 
+A/B of settings: ``--variant LABEL:KEY=VALUE,...`` also fits the default preset with those
+overrides (each variant one after the other, same process), ``--data LABEL=DIR`` adds stores
+(their ``test`` split), ``--renderers`` picks the NeRFs, and ``--validation`` scores views that
+are not test views, for choosing settings: the world's ``val`` queries; every 6th training frame
+from the 4th of the other stores, held out of the fit. ``--max-side`` scores at a reduced size.
+Each (b/c) row also reports the fit's steps, rays/s, samples per ray, final grid occupancy and
+render seconds per 96 x 128 frame.
+
 Everything runs on ``--device`` (default auto: CUDA when available); timings wait for the
 device's work. Timings depend on the machine's load: note it beside the numbers. Fits write
 into `--out`.
