@@ -113,12 +113,13 @@ class NerfRendererBase(Renderer):
                              self._bins()).to(self._device)
         ckpt = ckpt_dir / f"{_slug(name)}.pt"
         signature = self._signature(name, group)
-        t_seed = time.perf_counter()
+        seed_s, seed_note = 0.0, ""
         if cfg.grid_seed != "off" and model.grid is not None:
-            pts = self._seed_points(name, group, store, ckpt_dir, signature, progress)
-            model.grid.seed(torch.from_numpy(frame.to_unit(pts)).float().to(self._device),
-                            cfg.grid_seed_dilate)
-        seed_s = time.perf_counter() - t_seed
+            pts, seed_s, seed_note = self._seed_points(name, group, store, ckpt_dir, signature,
+                                                       progress)
+            if pts is not None:
+                model.grid.seed(torch.from_numpy(frame.to_unit(pts)).float().to(self._device),
+                                cfg.grid_seed_dilate)
         if budget > 0 and seed_s > 0:  # the reconstruction counts against the cap
             budget = max(budget - seed_s, 0.1 * budget)
         stats = train_scene(model, rays, cfg, self.recipe(), generator, ckpt, signature,
@@ -127,22 +128,26 @@ class NerfRendererBase(Renderer):
         info = {**asdict(stats), "frames": len(group), "rays": rays.count,
                 "seed_seconds": round(seed_s, 2),
                 "seed_share": model.grid.seed_share() if model.grid is not None else 1.0,
+                **({"seed_skipped": seed_note} if seed_note else {}),
                 "normalisation": frame.source, "near": frame.near / frame.scale,
                 "far": frame.far / frame.scale}
         return FittedScene(name, model, np.stack([c.center for c in cams]), info)
 
     def _seed_points(self, name: str, group: list, store, scratch: Path, signature: str,
-                     progress: bool) -> np.ndarray:
-        """World points [N, 3] of the `points` reconstruction of one scene's frames (cached
-        beside the checkpoints, so that a resumed fit does not reconstruct again)."""
+                     progress: bool) -> tuple[np.ndarray | None, float, str]:
+        """(world points [N, 3] of the `points` reconstruction of one scene's frames or None,
+        the seconds it took, why it is None). Cached beside the checkpoints with its time, so
+        that a resumed fit neither reconstructs again nor gets a larger training budget. A
+        scene the reconstruction cannot handle (too little texture) is fitted unseeded."""
         import importlib.util
 
         from ugna.data.imageio import atomic_write_bytes
         from ugna.render import renderer_config
 
-        cache = Path(scratch) / f"{_slug(name)}-{signature[:12]}.seed.npy"
+        cache = Path(scratch) / f"{_slug(name)}-{signature[:12]}.seed.npz"
         if cache.is_file():
-            return np.load(cache, allow_pickle=False)
+            with np.load(cache, allow_pickle=False) as data:
+                return np.asarray(data["points"]), float(data["seconds"]), ""
         missing = [m for m in ("pycolmap", "open3d", "cv2") if importlib.util.find_spec(m) is None]
         if missing:
             raise UgnaError(f"{self.spec.name}: grid_seed=points needs {', '.join(missing)} "
@@ -150,17 +155,23 @@ class NerfRendererBase(Renderer):
                             "grid_seed: off")
         from backends.mesh.renderer import PointsRenderer
 
+        t0 = time.perf_counter()
         rec = PointsRenderer(renderer_config("points", self.config.grid_seed_preset))
         model_dir = Path(scratch) / f"{_slug(name)}-seed-model"
         try:
             _, dense, _ = rec.reconstruct_scene(group, store, model_dir, progress)
+        except UgnaError as e:
+            return None, time.perf_counter() - t0, f"not reconstructed: {e}"
         finally:
             shutil.rmtree(model_dir, ignore_errors=True)
         pts = np.asarray(dense.points, np.float64)
+        seconds = time.perf_counter() - t0
+        if not len(pts):
+            return None, seconds, "the reconstruction has no points"
         buf = io.BytesIO()
-        np.save(buf, pts)
+        np.savez(buf, points=pts, seconds=np.float64(seconds))
         atomic_write_bytes(cache, buf.getvalue())
-        return pts
+        return pts, seconds, ""
 
     def finish_scene(self, model, rays) -> None:
         """Hook after a scene's training (NeRF-H: embedding infill and mean appearance)."""
