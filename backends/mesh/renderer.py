@@ -104,8 +104,8 @@ class _Reconstructed(Renderer):
         parts, skipped = {}, {}
         for k, (scene, group) in enumerate(group_by_scene(list(frames)).items()):
             try:
-                parts[scene] = self._fit_scene(group, store, workdir / MODEL_DIR / f"{k:02d}",
-                                               progress)
+                parts[scene] = self.reconstruct_scene(group, store,
+                                                      workdir / MODEL_DIR / f"{k:02d}", progress)
             except UgnaError as e:
                 skipped[scene] = str(e)
         if not parts:
@@ -121,13 +121,8 @@ class _Reconstructed(Renderer):
     def reconstruct_scene(self, frames: list, store, model_dir: Path,
                           progress: bool = True) -> tuple[SparseModel, DenseModel, dict]:
         """Sparse + dense reconstruction of one scene's `frames` (COLMAP model written to
-        `model_dir`), without fitting the renderer: (sparse model, fused model, statistics).
-        Other backends use it for geometry (NeRF's seeded occupancy grid)."""
-        return self._fit_scene(frames, store, Path(model_dir), progress)
-
-    def _fit_scene(self, frames: list, store, model_dir: Path,
-                   progress: bool) -> tuple[SparseModel, DenseModel, dict]:
-        """Sparse + dense reconstruction of one scene's frames (model written to `model_dir`)."""
+        `model_dir`): (sparse model, fused model, statistics). `fit` merges the scenes'; other
+        backends use it for geometry (NeRF's seeded occupancy grid)."""
         from backends.mesh.dense import reconstruct_dense, world_up
         from backends.mesh.environment import elevation_sums
         from backends.mesh.sparse import reconstruct_sparse
@@ -163,10 +158,9 @@ class _Reconstructed(Renderer):
 
     def _merge(self, parts: dict[str, tuple], skipped: dict[str, str]) -> None:
         """Concatenate the scenes' models; record the background colour and statistics."""
+        from backends.mesh.environment import environment
         from backends.mesh.fusion import concat_models
         from backends.mesh.sparse import concat_sparse
-
-        from backends.mesh.environment import environment
 
         sparse, dense, stats = zip(*parts.values())
         self.sparse, self.dense = concat_sparse(list(sparse)), concat_models(list(dense))

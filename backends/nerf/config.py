@@ -44,8 +44,6 @@ class NerfConfig:
     """Tri-plane encoding: feature channels per plane and level."""
     plane_lr_scale: float = 10.0
     """Tri-plane encoding: the planes' learning rate is this times `lr` (and decays with it)."""
-    plane_tv: float = 0.0
-    """Tri-plane encoding: weight of the planes' total-variation loss (0 = none)."""
     dir_freqs: int = 4
     """Positional-encoding frequencies of the viewing direction (paper: 4 -> 27-d)."""
     density_activation: DensityActivation = "softplus"
@@ -138,8 +136,7 @@ class NerfConfig:
         check(self.encoding in ("frequency", "triplane"), "encoding must be frequency or triplane")
         check(self.plane_resolution >= 4 and self.plane_levels >= 1 and self.plane_features >= 1,
               "need plane_resolution >= 4, plane_levels >= 1 and plane_features >= 1")
-        check(self.plane_lr_scale > 0 and self.plane_tv >= 0,
-              "plane_lr_scale must be > 0 and plane_tv >= 0")
+        check(self.plane_lr_scale > 0, "plane_lr_scale must be > 0")
         check(self.coarse_samples >= 2 and self.fine_samples >= 0,
                "need coarse_samples >= 2 and fine_samples >= 0")
         check(self.near >= 0 and self.far >= 0, "near and far must be >= 0 (0 = from the data)")

@@ -61,11 +61,3 @@ class TriPlaneEncoding(torch.nn.Module):
         feats = [F.grid_sample(p, grid, mode="bilinear", padding_mode="border",
                                align_corners=True)[..., 0] for p in self.planes]  # [3, C, P]
         return torch.cat(feats, dim=1).permute(2, 0, 1).reshape(x.shape[0], -1)
-
-    def total_variation(self) -> torch.Tensor:
-        """Mean squared difference of neighbouring plane cells, summed over levels."""
-        tv = 0.0
-        for p in self.planes:
-            tv = tv + (p[..., 1:, :] - p[..., :-1, :]).pow(2).mean() \
-                + (p[..., :, 1:] - p[..., :, :-1]).pow(2).mean()
-        return tv

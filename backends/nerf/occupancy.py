@@ -82,12 +82,16 @@ class OccupancyGrid(nn.Module):
             bits = self.bits
         return bits.flatten()[flat] | ~inside
 
-    def seed_hits(self, points: torch.Tensor) -> torch.Tensor:
-        """points [..., 3] -> bool [...]: inside the box, in a seeded cell (all False unseeded)."""
+    def sample_mask(self, rays: torch.Tensor) -> torch.Tensor:
+        """Samples of rays [R, N, 3] to evaluate, bool [R, N]: `occupied`, and with a seed,
+        every sample of a ray that meets no seeded cell inside the box (sky, a surface the
+        reconstruction missed: that ray samples its whole range)."""
         if not self.seeded:
-            return torch.zeros(points.shape[:-1], dtype=torch.bool, device=points.device)
-        flat, inside = self._cells_of(points)
-        return self.seed_bits.flatten()[flat] & inside
+            return self.occupied(rays)
+        flat, inside = self._cells_of(rays)
+        hits = self.seed_bits.flatten()[flat] & inside
+        bits = hits & self.bits.flatten()[flat] if bool(self.active) else hits
+        return bits | ~inside | ~hits.any(dim=1, keepdim=True)
 
     def _cells_of(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(flat cell index [...] clamped into the grid, whether inside the box [...])."""

@@ -114,12 +114,9 @@ def _evaluate(model: SceneModel, which: str, origins, dirs, t, d_enc, settings: 
     Returns (outputs, samples evaluated)."""
     net = getattr(model, which)
     pts = points_at_depth(origins, dirs, t)  # [R, N, 3]
-    use_grid = settings.fast and model.grid is not None and bool(model.grid.active)
-    seeded = settings.fast and model.grid is not None and model.grid.seeded
-    if use_grid or seeded:
-        occupied = model.grid.occupied(pts)  # [R, N] bool
-        if seeded:  # a ray that meets no reconstructed surface (sky, missed walls): full range
-            occupied = occupied | ~model.grid.seed_hits(pts).any(dim=1, keepdim=True)
+    grid = model.grid if settings.fast else None
+    if grid is not None and (bool(grid.active) or grid.seeded):
+        occupied = grid.sample_mask(pts)  # [R, N] bool
         keep = occupied if keep is None else keep & occupied
     channels = _channels(net, settings)
     r, n = pts.shape[:2]

@@ -167,7 +167,7 @@ def train_scene(model: SceneModel, rays: TrainRays, cfg, recipe: Recipe,
 def param_groups(model: SceneModel, cfg) -> list[dict]:
     """Adam's parameter groups: learned position encodings (tri-planes) at `plane_lr_scale`
     times the learning rate, everything else at it (`_set_lr` keeps the ratio)."""
-    enc = [p for p in model.encoders.parameters()]
+    enc = list(model.encoders.parameters())
     ids = {id(p) for p in enc}
     rest = [p for p in model.parameters() if id(p) not in ids]
     groups = [{"params": rest, "lr_scale": 1.0}]
@@ -200,9 +200,6 @@ def _step(model, rays: TrainRays, cfg, recipe: Recipe, settings: PassSettings, o
             (loss * (part.numel() / idx.numel())).backward()
         sq_err += float(((out.fine.rgb.detach() - target) ** 2).sum())
         samples += out.samples
-    if cfg.plane_tv > 0 and cfg.encoding == "triplane":
-        tv = sum(enc.total_variation() for enc in model.encoders.values())
-        (cfg.plane_tv * tv).backward()
     opt.step()
     return sq_err / (3 * idx.numel()), samples
 
