@@ -17,7 +17,9 @@ they are used as augmentation; DFNet's released renderer returns the static + tr
 composite at test time. Depth is the static field's z-depth.
 
 Presets (``configs/renderers/nerf-h.yaml``): ``paper`` = DFNet's sizes (8 x 128, 64 + 64
-samples, 1536 rays, Adam 5e-4); ``default`` = the CPU size; ``tiny`` for the tests.
+samples, 1536 rays, Adam 5e-4); ``default`` = the CPU size (seeded occupancy grid, tri-plane
+encoding, 2 x 64 MLPs); ``frequency`` = the previous CPU default (positional encoding, 4 x 96,
+unseeded grid); ``tiny`` for the tests.
 Addition to DFNet, stated in `backends.nerf.appearance`: unused embedding rows are filled by
 interpolation after training, so that unseen histogram values map to known appearances.
 """
@@ -25,14 +27,29 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from backends.nerf.config import NerfConfig, check
+from backends.nerf.config import Encoding, GridSeed, NerfConfig, check
 from backends.nerf.renderer import NerfRendererBase
 from ugna.render import Appearance, RendererSpec
 
 
 @dataclass(frozen=True)
 class NerfHConfig(NerfConfig):
-    """`NerfConfig` plus DFNet's histogram codes and NeRF-W's transient head and loss."""
+    """`NerfConfig` plus DFNet's histogram codes and NeRF-W's transient head and loss.
+
+    NeRF-H's CPU default differs from NeRF-O's in how it samples and encodes, not in the model
+    (issue 17, chosen on validation views of the world, fern, fox and dino; RESULTS.md): the
+    occupancy grid is seeded from the `points` reconstruction and positions are encoded by
+    tri-plane features into a 2 x 64 MLP. The ``frequency`` preset is the previous default."""
+
+    depth: int = 2
+    """Layers of the density trunk (a small MLP suffices on tri-plane features)."""
+    width: int = 64
+    """Width of the trunk layers."""
+    encoding: Encoding = "triplane"
+    """Position encoding (see `NerfConfig.encoding`)."""
+    grid_seed: GridSeed = "points"
+    """Seed the occupancy grid from the `points` reconstruction (see `NerfConfig.grid_seed`);
+    a scene the reconstruction cannot handle is fitted unseeded."""
 
     histogram_bins: int = 10
     """Luminance histogram bins (DFNet: 10)."""

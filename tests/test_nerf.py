@@ -412,6 +412,29 @@ def test_a_ray_that_meets_no_seeded_cell_samples_its_whole_range():
     torch.testing.assert_close(out.fine.rgb, ref.fine.rgb)
 
 
+def test_early_termination_keeps_the_whole_rays_seed_fallback():
+    """Rendering evaluates a ray's coarse samples in two halves (early termination); whether a
+    seeded ray falls back to its full range is decided over the whole ray, as in training,
+    not per half: a ray whose seeded cells all lie in its first half, still transmitting
+    after it (a faint field), samples the second half only where the seed allows."""
+    class _Faint(_Ball):  # a faint ball in a fog: what the seed skips would change the render
+        def density(self, x_enc):
+            return 0.01 * super().density(x_enc) + 0.2
+
+    cfg = NerfConfig(grid_resolution=32, grid_seed="points")
+    model = SceneModel(cfg, _unit_frame(0.2, 5.0))  # the halves meet at y = 1.5
+    model.coarse, model.fine = _Faint(), _Faint()
+    model.grid.seed(_sphere_points(), dilate=1)
+    o = torch.tensor([[0.0, -1.1, 0.0]]).expand(8, 3).contiguous()
+    d = torch.cat([torch.linspace(-0.05, 0.05, 8)[:, None], torch.ones(8, 1),
+                   torch.zeros(8, 1)], 1)  # through the ball, which lies in the first half
+    pruned = render_rays(model, o, d, PassSettings(48, 32, False, fast=True, bf16=False, prune=True))
+    whole = render_rays(model, o, d, PassSettings(48, 32, False, fast=True, bf16=False))
+    assert (whole.coarse.weights[:, 24:].sum(dim=1) > 0.05).all()  # alive after the first half
+    torch.testing.assert_close(pruned.coarse.weights, whole.coarse.weights)
+    torch.testing.assert_close(pruned.coarse.rgb, whole.coarse.rgb)
+
+
 def test_seeded_nerf_h_fits_the_tiny_world_with_fewer_samples(tiny_store, tmp_path):
     from ugna.render import availability, create_renderer, get_renderer, renderer_config
     from ugna.metrics import psnr

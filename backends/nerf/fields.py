@@ -117,7 +117,8 @@ class SplitLinear(nn.Module):
     `y` is either per point (``rows`` None) or per ray, gathered to the points by ``rows``
     after its product (the cheap order when many points share a ray). CPU speed notes
     (measured, bf16, 100k x 96): ``index_select`` gathers 3x faster than ``y[rows]``, and an
-    in-place ReLU is 2x slower than an out-of-place one, so the MLPs use neither. One weight
+    in-place ReLU is 2x slower than an out-of-place one in bf16 (10x faster in float32, so
+    float32 uses it: `_act`). One weight
     [out, a + b] and one bias, exactly as the concatenated Linear has.
     """
 
@@ -141,13 +142,19 @@ class SplitLinear(nn.Module):
         if fused:
             out = torch.ops.mkldnn._linear_pointwise.binary(x, y_part.to(x.dtype),
                                                              w[:, : self.a].to(x.dtype), None, "add")
+        elif y_part.dtype == x.dtype:  # the add inside the GEMM (C = y_part + x W^T)
+            out = torch.addmm(y_part, x, w[:, : self.a].t())
         else:
             out = F.linear(x, w[:, : self.a]) + y_part
         return _act(out, act)
 
 
 def _act(x: torch.Tensor, act: str) -> torch.Tensor:
-    return F.relu(x) if act == "relu" else x
+    """ReLU in place on float32 (a fresh product, 10x faster than a new tensor: measured on
+    400k x 64), out of place otherwise (in-place bf16 ReLU was 2x slower)."""
+    if act != "relu":
+        return x
+    return F.relu_(x) if x.dtype == torch.float32 else F.relu(x)
 
 
 def _fused_inference(x: torch.Tensor) -> bool:

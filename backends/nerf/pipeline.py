@@ -95,26 +95,41 @@ def render_rays(model: SceneModel, origins: torch.Tensor, dirs: torch.Tensor,
 def _coarse_terminating(model: SceneModel, origins, dirs, t, d_enc, dir_norm,
                         settings: PassSettings) -> tuple[torch.Tensor, int]:
     """The coarse network on the first half of the samples, then on the second half only for
-    rays still transmitting more than TERMINATE_T -> ([R, N, C] outputs, samples evaluated)."""
+    rays still transmitting more than TERMINATE_T -> ([R, N, C] outputs, samples evaluated).
+    The grid's sample mask is taken over whole rays: a seeded ray's fallback to its full range
+    is decided by all its samples, not by each half."""
     half = t.shape[1] // 2
-    first, n1 = _evaluate(model, "coarse", origins, dirs, t[:, :half], d_enc, settings, None)
+    mask = _grid_mask(model, origins, dirs, t, settings)
+    first, n1 = _evaluate(model, "coarse", origins, dirs, t[:, :half], d_enc, settings, None,
+                          keep=None if mask is None else mask[:, :half], masked=True)
     optical = first[..., 0] * deltas(t, dir_norm)[:, :half]
     alive = torch.exp(-optical.sum(dim=-1)) > TERMINATE_T  # [R]
     keep = alive[:, None].expand(-1, t.shape[1] - half)
+    if mask is not None:
+        keep = keep & mask[:, half:]
     second, n2 = _evaluate(model, "coarse", origins, dirs, t[:, half:], d_enc, settings, None,
-                           keep=keep)
+                           keep=keep, masked=True)
     return torch.cat([first, second], dim=1), n1 + n2
 
 
+def _grid_mask(model: SceneModel, origins, dirs, t, settings: PassSettings) -> torch.Tensor | None:
+    """The occupancy grid's sample mask [R, N] for depths t [R, N] on the fast path, or None
+    (every sample)."""
+    grid = model.grid if settings.fast else None
+    if grid is None or not (bool(grid.active) or grid.seeded):
+        return None
+    return grid.sample_mask(points_at_depth(origins, dirs, t))
+
+
 def _evaluate(model: SceneModel, which: str, origins, dirs, t, d_enc, settings: PassSettings,
-              generator, app=None, transient=None,
-              keep: torch.Tensor | None = None) -> tuple[torch.Tensor, int]:
+              generator, app=None, transient=None, keep: torch.Tensor | None = None,
+              masked: bool = False) -> tuple[torch.Tensor, int]:
     """Packed outputs [R, N, C] of the `which` network ("coarse" | "fine") at depths t [R, N];
     skipped samples (empty grid cells, or False in `keep` [R, N]) are all zeros (density 0).
-    Returns (outputs, samples evaluated)."""
+    `masked`: `keep` already includes the grid's mask. Returns (outputs, samples evaluated)."""
     net = getattr(model, which)
     pts = points_at_depth(origins, dirs, t)  # [R, N, 3]
-    grid = model.grid if settings.fast else None
+    grid = model.grid if settings.fast and not masked else None
     if grid is not None and (bool(grid.active) or grid.seeded):
         occupied = grid.sample_mask(pts)  # [R, N] bool
         keep = occupied if keep is None else keep & occupied

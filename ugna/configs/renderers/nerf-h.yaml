@@ -1,8 +1,10 @@
 # Presets of the `nerf-h` renderer: overrides of NerfHConfig (backends/nerf_h.py).
-# `default` is the dataclass defaults: the CPU default (4 x 96 MLPs, 48 + 32 samples, 1024 rays,
-# half-resolution training, occupancy grid, bf16 matmuls), capped at 600 s of fitting; the
-# histogram codes (10 bins, Embedding(1000, 5) / (1000, 2)) and the 4 x 64 transient head are
-# DFNet's at every preset.
+# `default` is the dataclass defaults: the CPU default (issue 17): the occupancy grid seeded
+# from the `points` reconstruction of each scene's training frames (it counts against the
+# 600 s; needs pycolmap, open3d and OpenCV, else the scene is fitted unseeded), tri-plane
+# features into 2 x 64 MLPs, 48 + 32 samples, 1024 rays, half-resolution training, capped at
+# 600 s of fitting; the histogram codes (10 bins, Embedding(1000, 5) / (1000, 2)) and the
+# 4 x 64 transient head are DFNet's at every preset.
 #
 # `paper`: DFNet's NeRF-Hist (Chen et al., ECCV 2022): 8 x 128 MLPs with the skip at layer 4,
 # PE 10 / 4, softplus density, 64 stratified + 64 importance samples, 1536 rays per step, Adam
@@ -13,6 +15,8 @@
 paper:
   depth: 8
   width: 128
+  encoding: frequency
+  grid_seed: "off"
   pos_freqs: 10
   dir_freqs: 4
   density_bias_init: 0.0
@@ -35,6 +39,8 @@ tiny:
   threads: 1
   depth: 4
   width: 64
+  encoding: frequency
+  grid_seed: "off"
   pos_freqs: 6
   dir_freqs: 0
   density_bias_init: -2.0
@@ -52,22 +58,26 @@ tiny:
   checkpoint_every: 0
   max_seconds: 0
 
-# `quick` (`ugna train --preset quick`): the CPU default with a 90 s fit (shared by the scenes),
-# fewer samples per ray and an early occupancy grid, so that the whole quick pipeline stays short.
+# `quick` (`ugna train --preset quick`): the previous CPU default (`frequency`) with a 90 s fit
+# (shared by the scenes), fewer samples per ray and an early occupancy grid, so that the whole
+# quick pipeline stays short. Unseeded: the world's five reconstructions alone take ~150 s.
 quick:
+  encoding: frequency
+  depth: 4
+  width: 96
+  grid_seed: "off"
   max_seconds: 90
   coarse_samples: 32
   fine_samples: 16
   grid_warmup: 30
 
-# `seeded` (issue 17, not yet the default): the occupancy grid seeded from the `points`
-# reconstruction (only cells near the reconstructed surface are sampled; the reconstruction
-# counts against the 600 s) and tri-plane features with a 2 x 64 MLP. On validation views at a
-# 240 s budget: +4.2 / +10.0 / +4.7 dB on fern / fox / dino, renders 3.6-6.6x faster, but
-# -2.1 dB on the embedded world, whose five streets' reconstructions took 60 % of that budget
-# (RESULTS.md). Needs pycolmap, open3d and OpenCV.
-seeded:
-  grid_seed: points
-  encoding: triplane
-  depth: 2
-  width: 64
+# `frequency`: the CPU default before issue 17, for comparison: NeRF's positional encoding
+# (8 / 4 frequencies) into 4 x 96 MLPs, an occupancy grid learned from the coarse density only.
+# On validation views at a 240 s budget it scored 2.2 dB above the new default on the world and
+# 4.2 / 10.0 / 4.7 dB below on fern / fox / dino; at 600 s on the world, 0.2 dB below
+# (RESULTS.md).
+frequency:
+  encoding: frequency
+  depth: 4
+  width: 96
+  grid_seed: "off"
