@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import pytest
 
@@ -97,3 +98,17 @@ def test_a_non_editable_install_finds_its_presets(tmp_path):
     assert lines[0] == str(target / "ugna" / "configs")
     assert lines[1] == str(target / "ugna" / "configs" / "runs" / "quick.yaml")
     assert "claims" in lines[2]
+
+
+def test_an_unquoted_off_means_the_choice_off():
+    """YAML 1.1 reads `grid_seed: off` (or `--set grid_seed=off`) as False; a choice field
+    takes it as the choice spelled "off"."""
+    import yaml
+
+    @dataclass(frozen=True)
+    class Choice:
+        seed: Literal["off", "points"] = "points"
+        flag: bool = True
+
+    cfg = build_config(Choice, yaml.safe_load("seed: off\nflag: off\n"))
+    assert cfg.seed == "off" and cfg.flag is False

@@ -226,6 +226,13 @@ def _coerce(hint: Any, value: Any, where: str, current: Any) -> Any:
         if len(items) != len(value):
             raise UgnaError(f"{where}: expected {len(items)} values, got {len(value)}")
         return tuple(_coerce(h, v, f"{where}[{i}]", None) for i, (h, v) in enumerate(zip(items, value)))
+    if origin is typing.Literal and isinstance(value, bool):
+        # YAML 1.1 reads an unquoted off / on / no / yes as a bool: give back the spelling
+        # the choices use (`grid_seed: off` means "off")
+        words = ("on", "yes", "true") if value else ("off", "no", "false")
+        match = [a for a in args if isinstance(a, str) and a.lower() in words]
+        if len(match) == 1:
+            return match[0]
     if hint is float and isinstance(value, (int, float)) and not isinstance(value, bool):
         return float(value)
     if hint in (int, str, bool) and not (type(value) is hint):

@@ -99,7 +99,7 @@ def _coarse_terminating(model: SceneModel, origins, dirs, t, d_enc, dir_norm,
     The grid's sample mask is taken over whole rays: a seeded ray's fallback to its full range
     is decided by all its samples, not by each half."""
     half = t.shape[1] // 2
-    mask = _grid_mask(model, origins, dirs, t, settings)
+    mask = _grid_mask(model, points_at_depth(origins, dirs, t), settings)
     first, n1 = _evaluate(model, "coarse", origins, dirs, t[:, :half], d_enc, settings, None,
                           keep=None if mask is None else mask[:, :half], masked=True)
     optical = first[..., 0] * deltas(t, dir_norm)[:, :half]
@@ -112,13 +112,13 @@ def _coarse_terminating(model: SceneModel, origins, dirs, t, d_enc, dir_norm,
     return torch.cat([first, second], dim=1), n1 + n2
 
 
-def _grid_mask(model: SceneModel, origins, dirs, t, settings: PassSettings) -> torch.Tensor | None:
-    """The occupancy grid's sample mask [R, N] for depths t [R, N] on the fast path, or None
-    (every sample)."""
+def _grid_mask(model: SceneModel, pts: torch.Tensor, settings: PassSettings) -> torch.Tensor | None:
+    """The occupancy grid's sample mask [R, N] for the samples pts [R, N, 3] on the fast path,
+    or None (every sample)."""
     grid = model.grid if settings.fast else None
     if grid is None or not (bool(grid.active) or grid.seeded):
         return None
-    return grid.sample_mask(points_at_depth(origins, dirs, t))
+    return grid.sample_mask(pts)
 
 
 def _evaluate(model: SceneModel, which: str, origins, dirs, t, d_enc, settings: PassSettings,
@@ -129,9 +129,8 @@ def _evaluate(model: SceneModel, which: str, origins, dirs, t, d_enc, settings: 
     `masked`: `keep` already includes the grid's mask. Returns (outputs, samples evaluated)."""
     net = getattr(model, which)
     pts = points_at_depth(origins, dirs, t)  # [R, N, 3]
-    grid = model.grid if settings.fast and not masked else None
-    if grid is not None and (bool(grid.active) or grid.seeded):
-        occupied = grid.sample_mask(pts)  # [R, N] bool
+    occupied = None if masked else _grid_mask(model, pts, settings)  # [R, N] bool
+    if occupied is not None:
         keep = occupied if keep is None else keep & occupied
     channels = _channels(net, settings)
     r, n = pts.shape[:2]
