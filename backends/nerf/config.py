@@ -127,8 +127,9 @@ class NerfConfig:
     bf16: bool = True
     """Run the MLP matmuls in bfloat16 (CPU autocast); encodings and compositing stay fp32."""
     chunk_rays: int = 1024
-    """Rays per batch when rendering whole images (1024: a batch's activations stay in a
-    desktop CPU's L3 cache; 96x128 NeRF-H renders took 0.85 s at 4096, 0.62 s at 1024)."""
+    """Rays per batch when rendering whole images (1024: a batch's activations stay in a 32 MB
+    L3 cache; on the project's 2-core machine a 96x128 NeRF-H render took 0.85 s at 4096 and
+    0.62 s at 1024)."""
 
     def validate(self) -> None:
         """Cross-field checks, with what to change."""
