@@ -127,9 +127,8 @@ class NerfConfig:
     bf16: bool = True
     """Run the MLP matmuls in bfloat16 (CPU autocast); encodings and compositing stay fp32."""
     chunk_rays: int = 1024
-    """Rays per batch when rendering whole images (1024: a batch's activations stay in a 32 MB
-    L3 cache; on the project's 2-core machine a 96x128 NeRF-H render took 0.85 s at 4096 and
-    0.62 s at 1024)."""
+    """Rays per batch when rendering whole images (small enough that a batch's activations
+    stay in a CPU's L3 cache; RESULTS.md has the A/B)."""
 
     def validate(self) -> None:
         """Cross-field checks, with what to change."""

@@ -115,10 +115,9 @@ class SplitLinear(nn.Module):
     """``Linear(a + b, out)`` applied to ``cat([x, y])`` without building the concatenation.
 
     `y` is either per point (``rows`` None) or per ray, gathered to the points by ``rows``
-    after its product (the cheap order when many points share a ray). CPU speed notes
-    (measured, bf16, 100k x 96): ``index_select`` gathers 3x faster than ``y[rows]``, and an
-    in-place ReLU is 2x slower than an out-of-place one in bf16 (10x faster in float32, so
-    float32 uses it: `_act`). One weight
+    after its product (the cheap order when many points share a ray). It gathers with
+    ``index_select`` (faster on CPU than ``y[rows]``) and, in float32, adds the per-ray part
+    inside the matrix product (``addmm``). One weight
     [out, a + b] and one bias, exactly as the concatenated Linear has.
     """
 
@@ -150,8 +149,8 @@ class SplitLinear(nn.Module):
 
 
 def _act(x: torch.Tensor, act: str) -> torch.Tensor:
-    """ReLU in place on float32 (a fresh product, 10x faster than a new tensor: measured on
-    400k x 64), out of place otherwise (in-place bf16 ReLU was 2x slower)."""
+    """`act` applied to a fresh product: ReLU in place on float32 (no new tensor), out of
+    place on reduced precision (where the in-place kernel is the slower one)."""
     if act != "relu":
         return x
     return F.relu_(x) if x.dtype == torch.float32 else F.relu(x)

@@ -69,28 +69,19 @@ class OccupancyGrid(nn.Module):
     def activate(self) -> None:
         self.active.fill_(True)
 
-    def occupied(self, points: torch.Tensor) -> torch.Tensor:
-        """points [..., 3] -> bool [...]: False only inside the box, in an empty cell (one the
-        learned density left empty once active, or one outside the seed)."""
+    def sample_mask(self, rays: torch.Tensor) -> torch.Tensor:
+        """Samples of rays [R, N, 3] to evaluate, bool [R, N]: False only inside the box, in an
+        empty cell (one the learned density left empty once active, or one outside the seed);
+        with a seed, every sample of a ray that meets no seeded cell inside the box is kept
+        (sky, a surface the reconstruction missed: that ray samples its whole range)."""
         active = bool(self.active)
         if not active and not self.seeded:
-            return torch.ones(points.shape[:-1], dtype=torch.bool, device=points.device)
-        flat, inside = self._cells_of(points)
-        if self.seeded:
-            bits = self.seed_bits & self.bits if active else self.seed_bits
-        else:
-            bits = self.bits
-        return bits.flatten()[flat] | ~inside
-
-    def sample_mask(self, rays: torch.Tensor) -> torch.Tensor:
-        """Samples of rays [R, N, 3] to evaluate, bool [R, N]: `occupied`, and with a seed,
-        every sample of a ray that meets no seeded cell inside the box (sky, a surface the
-        reconstruction missed: that ray samples its whole range)."""
-        if not self.seeded:
-            return self.occupied(rays)
+            return torch.ones(rays.shape[:-1], dtype=torch.bool, device=rays.device)
         flat, inside = self._cells_of(rays)
+        if not self.seeded:
+            return self.bits.flatten()[flat] | ~inside
         hits = self.seed_bits.flatten()[flat] & inside
-        bits = hits & self.bits.flatten()[flat] if bool(self.active) else hits
+        bits = hits & self.bits.flatten()[flat] if active else hits
         return bits | ~inside | ~hits.any(dim=1, keepdim=True)
 
     def _cells_of(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

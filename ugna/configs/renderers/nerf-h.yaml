@@ -72,10 +72,8 @@ quick:
   grid_warmup: 30
 
 # `frequency`: the CPU default before issue 17, for comparison: NeRF's positional encoding
-# (8 / 4 frequencies) into 4 x 96 MLPs, an occupancy grid learned from the coarse density only.
-# On validation views at a 240 s budget it scored 2.2 dB above the new default on the world and
-# 4.2 / 10.0 / 4.7 dB below on fern / fox / dino; at 600 s on the world, 0.2 dB below
-# (RESULTS.md).
+# (8 / 4 frequencies) into 4 x 96 MLPs, an occupancy grid learned from the coarse density only
+# (the A/B against the default: RESULTS.md, issue 17).
 frequency:
   encoding: frequency
   depth: 4
