@@ -18,7 +18,7 @@ composite at test time. Depth is the static field's z-depth.
 
 Presets (``configs/renderers/nerf-h.yaml``): ``paper`` = DFNet's sizes (8 x 128, 64 + 64
 samples, 1536 rays, Adam 5e-4); ``default`` = the CPU size (seeded occupancy grid, tri-plane
-encoding, 2 x 64 MLPs); ``frequency`` = the previous CPU default (positional encoding, 4 x 96,
+encoding, 2 x 64 MLPs, renders that march the grid); ``frequency`` = the previous CPU default (positional encoding, 4 x 96,
 unseeded grid); ``tiny`` for the tests.
 Addition to DFNet, stated in `backends.nerf.appearance`: unused embedding rows are filled by
 interpolation after training, so that unseen histogram values map to known appearances.
@@ -38,8 +38,9 @@ class NerfHConfig(NerfConfig):
 
     NeRF-H's CPU default differs from NeRF-O's in how it samples and encodes, not in the model
     (issue 17, chosen on validation views of the world, fern, fox and dino; RESULTS.md): the
-    occupancy grid is seeded from the `points` reconstruction and positions are encoded by
-    tri-plane features into a 2 x 64 MLP. The ``frequency`` preset is the previous default."""
+    occupancy grid is seeded from the `points` reconstruction, positions are encoded by
+    tri-plane features into a 2 x 64 MLP, and renders march the grid with the fine network
+    alone. The ``frequency`` preset is the previous default."""
 
     depth: int = 2
     """Layers of the density trunk (a small MLP suffices on tri-plane features)."""
@@ -50,6 +51,9 @@ class NerfHConfig(NerfConfig):
     grid_seed: GridSeed = "points"
     """Seed the occupancy grid from the `points` reconstruction (see `NerfConfig.grid_seed`);
     a scene the reconstruction cannot handle is fitted unseeded."""
+    render_samples: int = 64
+    """Renders march the seeded grid with the fine network at this many depths per ray
+    (see `NerfConfig.render_samples`; 0 = coarse + fine as in training)."""
 
     histogram_bins: int = 10
     """Luminance histogram bins (DFNet: 10)."""

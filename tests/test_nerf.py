@@ -220,6 +220,29 @@ def test_occupancy_grid_skips_samples_without_changing_the_render():
     assert (ref.fine.opacity > 0.5).float().mean() > 0.1  # the ball is in view
 
 
+def test_grid_marching_renders_the_same_image_without_the_coarse_network(monkeypatch):
+    """Renders that march the grid (`render_samples`) evaluate only the fine network, only in
+    occupied cells, and stop behind the surface: the image of a dense fp32 reference (512
+    coarse samples: at 48 its stratification misses the ball's silhouette)."""
+    model = _ball_model()
+    coarse_calls = []
+    model.coarse.forward = lambda *a, **k: coarse_calls.append(1)  # must not be called
+    cam = Camera(look_at((0.0, -1.1, 0.2), (0.0, 0.0, 0.0)), intrinsics_matrix(20, 20, 15.5, 11.5), 32, 24)
+    o, d = camera_rays(cam, model.frame)
+    march = render_rays(model, o, d, PassSettings(48, 32, False, fast=True, bf16=False, prune=True,
+                                                  march=256))
+    ref = render_rays(_ball_model(), o, d, PassSettings(512, 32, False, fast=False))
+    assert not coarse_calls
+    torch.testing.assert_close(march.fine.rgb, ref.fine.rgb, atol=2e-2, rtol=0)
+    torch.testing.assert_close(march.fine.opacity, ref.fine.opacity, atol=3e-2, rtol=0)
+    import backends.nerf.pipeline as pipeline
+    monkeypatch.setattr(pipeline, "MARCH_SEGMENTS", 1)  # no early termination
+    whole = render_rays(model, o, d, PassSettings(48, 32, False, fast=True, bf16=False, prune=True,
+                                                  march=256))
+    torch.testing.assert_close(march.fine.rgb, whole.fine.rgb, atol=2e-3, rtol=0)
+    assert march.samples < 0.8 * whole.samples  # stopped inside the ball: its far side skipped
+
+
 def test_bf16_fast_path_matches_the_fp32_reference():
     from backends.nerf.fields import cpu_bf16
 
@@ -458,3 +481,7 @@ def test_seeded_nerf_h_fits_the_tiny_world_with_fewer_samples(tiny_store, tmp_pa
     flat = np.mean([psnr(np.broadcast_to(mean, tiny_store.image(f).shape), tiny_store.image(f))
                     for f in frames])
     assert ours > flat, (ours, flat)
+    import dataclasses  # the default's renders: the fine network marching the seeded grid
+    r.config = dataclasses.replace(r.config, render_samples=64)
+    marched = np.mean([psnr(r.render([f.camera]).rgb[0], tiny_store.image(f)) for f in frames])
+    assert marched > max(flat, ours - 1.0), (marched, ours, flat)

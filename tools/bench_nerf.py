@@ -1,7 +1,8 @@
 """Benchmark `nerf-o` and `nerf-h`: training speed, render time and held-out quality per budget.
 
     .venv/bin/python tools/bench_nerf.py [--world DIR] [--fern DIR] [--budget 600] [--steps 30]
-                                         [--device auto|cpu|cuda|cuda:N]
+                                         [--device auto|cpu|cuda|cuda:N] [--keep DIR]
+    .venv/bin/python tools/bench_nerf.py --only d --saved LABEL=DIR [--render-samples 0,64]
 
 In one run it prints (as a table, and one JSON line per measurement with --json):
 
@@ -24,6 +25,13 @@ are not test views, for choosing settings: the world's ``val`` queries; every 6t
 from the 4th of the other stores, held out of the fit. ``--max-side`` scores at a reduced size.
 Each (b/c) row also reports the fit's steps, rays/s, samples per ray, final grid occupancy and
 render seconds per 96 x 128 frame.
+
+(d) render A/B on saved fits (``--saved LABEL=DIR``, a renderer saved by ``--keep`` or a
+    ``ugna train`` cache entry; LABEL names its store: world, fern or a ``--data`` label):
+    for each ``--render-samples`` value (0 = coarse + fine, N = the fine network marching the
+    grid), PSNR / SSIM on the same views as (c) and render seconds per 96 x 128 and 224 x 224,
+    the values timed in turn `--repeats` times in one process (medians), with their ratio to
+    the first value.
 
 Everything runs on ``--device`` (default auto: CUDA when available); timings wait for the
 device's work. Timings depend on the machine's load: note it beside the numbers. Fits write
@@ -125,10 +133,10 @@ def _scored_size(cam, max_side: int):
 
 def fit_and_score(name: str, store: FrameStore, views: list, budget: float, out: Path,
                   device, overrides: dict | None = None, fit_frames: list | None = None,
-                  max_side: int = 0) -> dict:
+                  max_side: int = 0, keep: Path | None = None) -> dict:
     """Fit `name` on `device` (default preset + `overrides`, capped at `budget` s) on
     `fit_frames` (default: the real train frames) and score the held-out `views` (at most
-    `max_side` pixels on the longest side; 0 = their stored size)."""
+    `max_side` pixels on the longest side; 0 = their stored size). `keep`: save the fit there."""
     import cv2
 
     renderer = create_renderer(name, renderer_config(name, "default",
@@ -139,6 +147,8 @@ def fit_and_score(name: str, store: FrameStore, views: list, budget: float, out:
                  progress=False)
     synchronize(device)
     fit_s = time.perf_counter() - t0
+    if keep:
+        renderer.save(keep)
     scores = []
     for f in views:
         gt = store.image(f)
@@ -163,6 +173,49 @@ def fit_and_score(name: str, store: FrameStore, views: list, budget: float, out:
             "render_s_96x128": round(render_s_small, 2), "psnr": round(float(np.mean([p for p, _ in scores])), 2),
             "ssim": round(float(np.mean([s for _, s in scores])), 3), "views": len(views),
             "render_s_224": round(render_s, 2)}
+
+
+def render_ab(saved: Path, store: FrameStore, views: list, values: list[int], repeats: int,
+              device) -> list[dict]:
+    """Part (d): the saved renderer at `saved`, rendered with each `render_samples` value:
+    quality on `views`, and render seconds per 96 x 128 / 224 x 224 (the first view's camera),
+    timed in turn `repeats` times (medians) so that the machine's drift hits every value."""
+    import dataclasses
+
+    from ugna.data.files import read_json_object
+
+    name = read_json_object(saved / "nerf.json", "nerf.json").get("renderer")
+    renderer = type(create_renderer(name, renderer_config(name, "default", {}))).load(saved)
+    renderer.to(device)
+    base = renderer.config
+    app = Appearance(image=store.image(views[0]), session=views[0].session)
+    small, large = views[0].camera.scaled(128, 96), views[0].camera.scaled(224, 224)
+    rows, times = [], {v: ([], []) for v in values}
+    for v in values:
+        renderer.config = dataclasses.replace(base, render_samples=v)
+        scores = [(psnr(pred, store.image(f)), ssim(pred, store.image(f)))
+                  for f in views
+                  for pred in [renderer.render([f.camera], Appearance(image=store.image(f),
+                                                                      session=f.session)).rgb[0]]]
+        rows.append({"renderer": name, "render_samples": v,
+                     "psnr": round(float(np.mean([a for a, _ in scores])), 2),
+                     "ssim": round(float(np.mean([b for _, b in scores])), 3), "views": len(views)})
+    for _ in range(repeats):
+        for v in values:
+            renderer.config = dataclasses.replace(base, render_samples=v)
+            for cam, out in ((small, times[v][0]), (large, times[v][1])):
+                t0 = time.perf_counter()
+                renderer.render([cam], app)
+                synchronize(device)
+                out.append(time.perf_counter() - t0)
+    first = values[0]
+    for row, v in zip(rows, values):
+        s96, s224 = (float(np.median(t)) for t in times[v])
+        row.update(render_s_96x128=round(s96, 3), render_s_224=round(s224, 3),
+                   speedup_96x128=round(float(np.median(times[first][0])) / s96, 2),
+                   speedup_224=round(float(np.median(times[first][1])) / s224, 2))
+    renderer.config = base
+    return rows
 
 
 def parse_variant(text: str) -> tuple[str, dict]:
@@ -199,7 +252,16 @@ def main() -> None:
     ap.add_argument("--views", type=int, default=6,
                     help="aligned test queries of the world scored in (c) (default: 6)")
     ap.add_argument("--only", default="abc",
-                    help="which parts to run, a subset of 'abc' (default: abc)")
+                    help="which parts to run, a subset of 'abcd' (default: abc)")
+    ap.add_argument("--keep", type=Path, default=None,
+                    help="(b/c) save each fit under DIR/DATA-RENDERER-VARIANT, for (d) later")
+    ap.add_argument("--saved", action="append", default=[], metavar="LABEL=DIR",
+                    help="(d) a saved NeRF fit of the store LABEL (repeatable)")
+    ap.add_argument("--render-samples", default="0,64",
+                    help="(d) comma-separated render_samples values, the first the baseline "
+                         "of the ratios (default: %(default)s)")
+    ap.add_argument("--repeats", type=int, default=5,
+                    help="(d) timed renders per value and size (default: 5)")
     ap.add_argument("--out", type=Path, default=Path("/tmp/bench-nerf"),
                     help="work directory for the fits (default: /tmp/bench-nerf)")
     ap.add_argument("--data", action="append", default=[], metavar="LABEL=DIR",
@@ -247,7 +309,7 @@ def main() -> None:
                   "ratio": round(rates["default"] / rates["paper"], 1)})
             print(f"(a) {name}: train rays/s default {rates['default']:.0f}, paper "
                   f"{rates['paper']:.0f}, ratio {rates['default'] / rates['paper']:.1f}x", flush=True)
-    if "b" in args.only or "c" in args.only:
+    if any(part in args.only for part in "bcd"):
         stores = [] if args.skip_world else [("world", world)]
         if args.fern.is_dir():
             stores.append(("fern", FrameStore.open(args.fern)))
@@ -264,12 +326,28 @@ def main() -> None:
                 datasets.append((label, store, None, world_views(world, args.views)))
             else:
                 datasets.append((label, store, None, store.frames(split="test", synthetic=False)))
-        for label, store, fit_frames, views in datasets:
+        by_label = {label: (store, views) for label, store, _, views in datasets}
+        for item in args.saved if "d" in args.only else []:
+            label, _, path = item.partition("=")
+            if label not in by_label:
+                raise SystemExit(f"--saved {item!r}: no store labelled {label!r} "
+                                 f"(have {', '.join(by_label) or 'none'})")
+            store, views = by_label[label]
+            values = [int(v) for v in args.render_samples.split(",") if v.strip()]
+            for res in render_ab(Path(path), store, views, values, args.repeats, device):
+                emit({"part": "d", "data": label, **res})
+                print(f"(d) {label} {res['renderer']} render_samples {res['render_samples']}: "
+                      f"PSNR {res['psnr']:.2f} dB, SSIM {res['ssim']:.3f} over {res['views']} "
+                      f"views, render {res['render_s_96x128']:.3f} s per 96x128 "
+                      f"({res['speedup_96x128']}x) / {res['render_s_224']:.3f} s per 224x224 "
+                      f"({res['speedup_224']}x)", flush=True)
+        for label, store, fit_frames, views in datasets if ("b" in args.only or "c" in args.only) else []:
             for name in names:
                 for vlabel, overrides in variants:
                     res = fit_and_score(name, store, views, args.budget,
                                         args.out / f"{label}-{name}-{vlabel}", device, overrides,
-                                        fit_frames, args.max_side)
+                                        fit_frames, args.max_side,
+                                        args.keep and args.keep / f"{label}-{name}-{vlabel}")
                     tag = name if vlabel == "default" else f"{name} [{vlabel}]"
                     emit({"part": "bc", "data": label, "renderer": tag, **res})
                     print(f"(b/c) {label} {tag}: fit {res['fit_s']} s ({res['steps']} steps, "

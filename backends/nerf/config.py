@@ -58,6 +58,11 @@ class NerfConfig:
     """Stratified samples per ray for the coarse network (paper: 64)."""
     fine_samples: int = 32
     """Importance samples per ray added for the fine network (paper: 128)."""
+    render_samples: int = 0
+    """Rendering: 0 = as in training, coarse network then importance samples for the fine one;
+    N > 0 = the fine network alone at N stratified depths, only those the occupancy grid keeps,
+    front to back with early ray termination (a seeded grid takes the coarse network's place
+    as the proposal; unseeded, the grid's learned bits do)."""
     spacing: Spacing = "auto"
     """Stratified spacing: linear in depth, linear in inverse depth, or auto: inverse depth for
     scenes bounded by LLFF depth bounds (forward-facing captures, where the reference code
@@ -140,6 +145,7 @@ class NerfConfig:
         check(self.plane_lr_scale > 0, "plane_lr_scale must be > 0")
         check(self.coarse_samples >= 2 and self.fine_samples >= 0,
                "need coarse_samples >= 2 and fine_samples >= 0")
+        check(self.render_samples >= 0, "render_samples must be >= 0 (0 = coarse + fine)")
         check(self.near >= 0 and self.far >= 0, "near and far must be >= 0 (0 = from the data)")
         check(not (self.near and self.far) or self.near < self.far, "near must be below far")
         check(0 < self.near_rel < self.far_rel, "need 0 < near_rel < far_rel")

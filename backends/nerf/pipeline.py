@@ -14,6 +14,12 @@ transmittance is below `TERMINATE_T` (early ray termination) and does not re-eva
 the fine pass, coarse samples whose coarse weight is below `PRUNE_WEIGHT` (free or occluded
 space: they keep density 0). The **reference** path evaluates every sample in float32.
 `tests/test_nerf.py` checks that they agree.
+
+**Grid-marching renders** (``march`` > 0, rendering on the fast path only): no coarse network
+and no importance samples; the fine network alone at ``march`` stratified depths, only those
+the occupancy grid keeps (seeded from the reconstruction, it is the proposal the coarse
+network is in training), evaluated front to back in `MARCH_SEGMENTS` segments and stopped per
+ray once its transmittance is below `TERMINATE_T` (Instant-NGP renders this way).
 """
 from __future__ import annotations
 
@@ -28,9 +34,11 @@ from backends.nerf.sampling import importance_samples, stratified_samples
 from backends.nerf.volume import Composite, composite, composite_transient, deltas
 
 TERMINATE_T = 1e-3
-"""Rendering: a ray whose transmittance fell below this skips its remaining coarse samples."""
+"""Rendering: a ray whose transmittance fell below this skips its remaining samples."""
 PRUNE_WEIGHT = 1e-4
 """Rendering: coarse samples with a coarse weight below this are not re-evaluated by the fine net."""
+MARCH_SEGMENTS = 4
+"""Grid-marching renders: segments of a ray's samples, with early termination after each."""
 
 
 @dataclass(frozen=True)
@@ -46,6 +54,7 @@ class PassSettings:
     density_noise: float = 0.0
     transient: bool = False  # composite NeRF-W's transient head (training NeRF-H)
     beta_min: float = 0.1
+    march: int = 0  # rendering: the fine network alone at this many grid-kept depths (0 = off)
 
 
 @dataclass
@@ -61,17 +70,26 @@ def render_rays(model: SceneModel, origins: torch.Tensor, dirs: torch.Tensor,
                 generator: torch.Generator | None = None) -> PassOutput:
     """origins [R, 3], dirs [R, 3] (unit coordinates, camera z = 1), app [R, A] and transient
     [R, T] codes (NeRF-H) -> coarse and fine composites. A `generator` means training:
-    jittered stratification, random importance samples and density noise."""
+    jittered stratification, random importance samples and density noise. Renders with
+    ``settings.march`` (no generator, fast path) march the grid instead: their composite is
+    both the coarse and the fine one."""
     r = origins.shape[0]
     frame = model.frame
     near = torch.full((r,), frame.near, device=origins.device)
     far = torch.full((r,), frame.far, device=origins.device)
     dir_norm = dirs.norm(dim=-1)
     d_enc = model.encode_dirs(dirs)
+    if settings.march and settings.fast and generator is None:
+        t = stratified_samples(near, far, settings.march, settings.disparity)
+        raw, n = _front_to_back(model, "fine", origins, dirs, t, d_enc, dir_norm, settings,
+                                MARCH_SEGMENTS, app)
+        out = composite(raw[..., 0], raw[..., 1:4], t, dir_norm)
+        return PassOutput(out, out, n)
     t_c = stratified_samples(near, far, settings.coarse_samples, settings.disparity, generator)
     prune = settings.fast and settings.prune
-    if prune:
-        raw_c, n_c = _coarse_terminating(model, origins, dirs, t_c, d_enc, dir_norm, settings)
+    if prune:  # early ray termination: the coarse samples in two halves
+        raw_c, n_c = _front_to_back(model, "coarse", origins, dirs, t_c, d_enc, dir_norm,
+                                    settings, 2)
     else:
         raw_c, n_c = _evaluate(model, "coarse", origins, dirs, t_c, d_enc, settings, generator)
     coarse = composite(raw_c[..., 0], raw_c[..., 1:4], t_c, dir_norm)
@@ -92,24 +110,31 @@ def render_rays(model: SceneModel, origins: torch.Tensor, dirs: torch.Tensor,
     return PassOutput(coarse, fine, n_c + n_f)
 
 
-def _coarse_terminating(model: SceneModel, origins, dirs, t, d_enc, dir_norm,
-                        settings: PassSettings) -> tuple[torch.Tensor, int]:
-    """The coarse network on the first half of the samples, then on the second half only for
-    rays still transmitting more than TERMINATE_T -> ([R, N, C] outputs, samples evaluated).
-    The grid's sample mask is taken over whole rays: a seeded ray's fallback to its full range
-    is decided by all its samples, not by each half."""
-    half = t.shape[1] // 2
+def _front_to_back(model: SceneModel, which: str, origins, dirs, t, d_enc, dir_norm,
+                   settings: PassSettings, segments: int, app=None) -> tuple[torch.Tensor, int]:
+    """The `which` network on the samples t [R, N] in `segments` consecutive segments, each
+    only for the rays still transmitting more than TERMINATE_T after the ones before
+    (early ray termination) -> ([R, N, C] outputs, zeros where skipped; samples evaluated).
+    The grid's sample mask is taken over whole rays: a seeded ray's fallback to its full
+    range is decided by all its samples, not by each segment."""
+    r, n = t.shape
     mask = _grid_mask(model, points_at_depth(origins, dirs, t), settings)
-    first, n1 = _evaluate(model, "coarse", origins, dirs, t[:, :half], d_enc, settings, None,
-                          keep=None if mask is None else mask[:, :half], masked=True)
-    optical = first[..., 0] * deltas(t, dir_norm)[:, :half]
-    alive = torch.exp(-optical.sum(dim=-1)) > TERMINATE_T  # [R]
-    keep = alive[:, None].expand(-1, t.shape[1] - half)
-    if mask is not None:
-        keep = keep & mask[:, half:]
-    second, n2 = _evaluate(model, "coarse", origins, dirs, t[:, half:], d_enc, settings, None,
+    optical = torch.zeros(r, device=t.device)
+    dl = deltas(t, dir_norm)
+    parts, evaluated = [], 0
+    edges = [round(i * n / segments) for i in range(segments + 1)]
+    for a, b in zip(edges[:-1], edges[1:]):
+        if a == b:
+            continue
+        keep = None if a == 0 else (torch.exp(-optical) > TERMINATE_T)[:, None].expand(-1, b - a)
+        if mask is not None:
+            keep = mask[:, a:b] if keep is None else keep & mask[:, a:b]
+        raw, k = _evaluate(model, which, origins, dirs, t[:, a:b], d_enc, settings, None, app,
                            keep=keep, masked=True)
-    return torch.cat([first, second], dim=1), n1 + n2
+        optical = optical + (raw[..., 0] * dl[:, a:b]).sum(dim=-1)
+        parts.append(raw)
+        evaluated += k
+    return torch.cat(parts, dim=1), evaluated
 
 
 def _grid_mask(model: SceneModel, pts: torch.Tensor, settings: PassSettings) -> torch.Tensor | None:

@@ -111,7 +111,8 @@ def pass_settings(cfg, model: SceneModel, recipe: Recipe, training: bool) -> Pas
         cfg.spacing == "auto" and model.frame.source == "bounds")
     return PassSettings(cfg.coarse_samples, cfg.fine_samples, disparity, True, cfg.bf16,
                         prune=not training, density_noise=cfg.density_noise if training else 0.0,
-                        transient=recipe.nerfw and training, beta_min=recipe.beta_min)
+                        transient=recipe.nerfw and training, beta_min=recipe.beta_min,
+                        march=0 if training else cfg.render_samples)
 
 
 def train_scene(model: SceneModel, rays: TrainRays, cfg, recipe: Recipe,

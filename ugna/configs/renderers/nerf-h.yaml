@@ -3,7 +3,7 @@
 # from the `points` reconstruction of each scene's training frames (it counts against the
 # 600 s; needs pycolmap, open3d and OpenCV, else the scene is fitted unseeded), tri-plane
 # features into 2 x 64 MLPs, 48 + 32 samples, 1024 rays, half-resolution training, capped at
-# 600 s of fitting; the histogram codes (10 bins, Embedding(1000, 5) / (1000, 2)) and the
+# 600 s of fitting; renders march the seeded grid with the fine network at 64 depths per ray; the histogram codes (10 bins, Embedding(1000, 5) / (1000, 2)) and the
 # 4 x 64 transient head are DFNet's at every preset.
 #
 # `paper`: DFNet's NeRF-Hist (Chen et al., ECCV 2022): 8 x 128 MLPs with the skip at layer 4,
@@ -17,6 +17,7 @@ paper:
   width: 128
   encoding: frequency
   grid_seed: "off"
+  render_samples: 0
   pos_freqs: 10
   dir_freqs: 4
   density_bias_init: 0.0
@@ -41,6 +42,7 @@ tiny:
   width: 64
   encoding: frequency
   grid_seed: "off"
+  render_samples: 0
   pos_freqs: 6
   dir_freqs: 0
   density_bias_init: -2.0
@@ -66,6 +68,7 @@ quick:
   depth: 4
   width: 96
   grid_seed: "off"
+  render_samples: 0
   max_seconds: 90
   coarse_samples: 32
   fine_samples: 16
@@ -79,3 +82,4 @@ frequency:
   depth: 4
   width: 96
   grid_seed: "off"
+  render_samples: 0
