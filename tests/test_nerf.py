@@ -243,6 +243,19 @@ def test_grid_marching_renders_the_same_image_without_the_coarse_network(monkeyp
     assert march.samples < 0.8 * whole.samples  # stopped inside the ball: its far side skipped
 
 
+def test_only_the_seeded_default_marches_the_grid():
+    """Grid-marching renders need a grid that knows the surface from the first step: the seeded
+    NeRF-H default marches; the unseeded presets and NeRF-O render coarse + fine."""
+    from ugna.render import renderer_config
+
+    default = renderer_config("nerf-h", "default")
+    assert default.grid_seed == "points" and default.render_samples > 0
+    for name, preset in [("nerf-h", p) for p in ("frequency", "quick", "tiny", "paper")] + [
+            ("nerf-o", "default")]:
+        cfg = renderer_config(name, preset)
+        assert (cfg.grid_seed, cfg.render_samples) == ("off", 0), (name, preset)
+
+
 def test_bf16_fast_path_matches_the_fp32_reference():
     from backends.nerf.fields import cpu_bf16
 
