@@ -241,6 +241,11 @@ def test_grid_marching_renders_the_same_image_without_the_coarse_network(monkeyp
                                                   march=256))
     torch.testing.assert_close(march.fine.rgb, whole.fine.rgb, atol=2e-3, rtol=0)
     assert march.samples < 0.8 * whole.samples  # stopped inside the ball: its far side skipped
+    young = SceneModel(NerfConfig(grid_resolution=32), _unit_frame(0.2, 4.0))  # grid not active
+    young.coarse, young.fine = _Ball(), _Ball()
+    out = render_rays(young, o, d, PassSettings(48, 32, False, fast=True, bf16=False, prune=True,
+                                                march=256))
+    assert out.coarse is not out.fine  # nothing to march: coarse + fine
 
 
 def test_only_the_seeded_default_marches_the_grid():

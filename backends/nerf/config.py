@@ -62,7 +62,8 @@ class NerfConfig:
     """Rendering: 0 = as in training, coarse network then importance samples for the fine one;
     N > 0 = the fine network alone at N stratified depths, only those the occupancy grid keeps,
     front to back with early ray termination (a seeded grid takes the coarse network's place
-    as the proposal; unseeded, the grid's learned bits do)."""
+    as the proposal; unseeded, the grid's learned bits do; without a grid, or before an
+    unseeded one is active, renders use coarse + fine)."""
     spacing: Spacing = "auto"
     """Stratified spacing: linear in depth, linear in inverse depth, or auto: inverse depth for
     scenes bounded by LLFF depth bounds (forward-facing captures, where the reference code

@@ -71,15 +71,15 @@ def render_rays(model: SceneModel, origins: torch.Tensor, dirs: torch.Tensor,
     """origins [R, 3], dirs [R, 3] (unit coordinates, camera z = 1), app [R, A] and transient
     [R, T] codes (NeRF-H) -> coarse and fine composites. A `generator` means training:
     jittered stratification, random importance samples and density noise. Renders with
-    ``settings.march`` (no generator, fast path) march the grid instead: their composite is
-    both the coarse and the fine one."""
+    ``settings.march`` (no generator, fast path, a grid that is seeded or active) march the
+    grid instead: their composite is both the coarse and the fine one."""
     r = origins.shape[0]
     frame = model.frame
     near = torch.full((r,), frame.near, device=origins.device)
     far = torch.full((r,), frame.far, device=origins.device)
     dir_norm = dirs.norm(dim=-1)
     d_enc = model.encode_dirs(dirs)
-    if settings.march and settings.fast and generator is None:
+    if settings.march and settings.fast and generator is None and _grid_knows(model):
         t = stratified_samples(near, far, settings.march, settings.disparity)
         raw, n = _front_to_back(model, "fine", origins, dirs, t, d_enc, dir_norm, settings,
                                 MARCH_SEGMENTS, app)
@@ -135,6 +135,13 @@ def _front_to_back(model: SceneModel, which: str, origins, dirs, t, d_enc, dir_n
         parts.append(raw)
         evaluated += k
     return torch.cat(parts, dim=1), evaluated
+
+
+def _grid_knows(model: SceneModel) -> bool:
+    """Whether the model's occupancy grid can tell where the surface is (seeded, or learned and
+    active): the condition for marching it; otherwise renders use coarse + fine."""
+    grid = model.grid
+    return grid is not None and (grid.seeded or bool(grid.active))
 
 
 def _grid_mask(model: SceneModel, pts: torch.Tensor, settings: PassSettings) -> torch.Tensor | None:
