@@ -131,14 +131,28 @@ def _scored_size(cam, max_side: int):
     return cam.scaled(max(1, round(cam.width * s)), max(1, round(cam.height * s)))
 
 
+def score_views(renderer, store: FrameStore, views: list, max_side: int = 0) -> list[tuple]:
+    """(PSNR, SSIM) of `renderer` on each held-out view (rendered with the view's own
+    appearance), at most `max_side` pixels on the longest side (0 = the stored size)."""
+    import cv2
+
+    scores = []
+    for f in views:
+        gt = store.image(f)
+        cam = _scored_size(f.camera, max_side)
+        if (cam.width, cam.height) != (f.camera.width, f.camera.height):
+            gt = cv2.resize(gt, (cam.width, cam.height), interpolation=cv2.INTER_AREA)
+        pred = renderer.render([cam], Appearance(image=store.image(f), session=f.session)).rgb[0]
+        scores.append((psnr(pred, gt), ssim(pred, gt)))
+    return scores
+
+
 def fit_and_score(name: str, store: FrameStore, views: list, budget: float, out: Path,
                   device, overrides: dict | None = None, fit_frames: list | None = None,
                   max_side: int = 0, keep: Path | None = None) -> dict:
     """Fit `name` on `device` (default preset + `overrides`, capped at `budget` s) on
     `fit_frames` (default: the real train frames) and score the held-out `views` (at most
     `max_side` pixels on the longest side; 0 = their stored size). `keep`: save the fit there."""
-    import cv2
-
     renderer = create_renderer(name, renderer_config(name, "default",
                                                      {**(overrides or {}), "max_seconds": budget}))
     renderer.to(device)
@@ -149,14 +163,7 @@ def fit_and_score(name: str, store: FrameStore, views: list, budget: float, out:
     fit_s = time.perf_counter() - t0
     if keep:
         renderer.save(keep)
-    scores = []
-    for f in views:
-        gt = store.image(f)
-        cam = _scored_size(f.camera, max_side)
-        if (cam.width, cam.height) != (f.camera.width, f.camera.height):
-            gt = cv2.resize(gt, (cam.width, cam.height), interpolation=cv2.INTER_AREA)
-        pred = renderer.render([cam], Appearance(image=store.image(f), session=f.session)).rgb[0]
-        scores.append((psnr(pred, gt), ssim(pred, gt)))
+    scores = score_views(renderer, store, views, max_side)
     cam = views[0].camera.scaled(224, 224)
     t0 = time.perf_counter()
     renderer.render([cam], Appearance(image=store.image(views[0]), session=views[0].session))
@@ -193,10 +200,7 @@ def render_ab(saved: Path, store: FrameStore, views: list, values: list[int], re
     rows, times = [], {v: ([], []) for v in values}
     for v in values:
         renderer.config = dataclasses.replace(base, render_samples=v)
-        scores = [(psnr(pred, store.image(f)), ssim(pred, store.image(f)))
-                  for f in views
-                  for pred in [renderer.render([f.camera], Appearance(image=store.image(f),
-                                                                      session=f.session)).rgb[0]]]
+        scores = score_views(renderer, store, views)
         rows.append({"renderer": name, "render_samples": v,
                      "psnr": round(float(np.mean([a for a, _ in scores])), 2),
                      "ssim": round(float(np.mean([b for _, b in scores])), 3), "views": len(views)})

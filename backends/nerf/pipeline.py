@@ -139,7 +139,8 @@ def _front_to_back(model: SceneModel, which: str, origins, dirs, t, d_enc, dir_n
 
 def _grid_knows(model: SceneModel) -> bool:
     """Whether the model's occupancy grid can tell where the surface is (seeded, or learned and
-    active): the condition for marching it; otherwise renders use coarse + fine."""
+    active): the condition for skipping samples with it, and for marching it (otherwise renders
+    use coarse + fine)."""
     grid = model.grid
     return grid is not None and (grid.seeded or bool(grid.active))
 
@@ -147,10 +148,9 @@ def _grid_knows(model: SceneModel) -> bool:
 def _grid_mask(model: SceneModel, pts: torch.Tensor, settings: PassSettings) -> torch.Tensor | None:
     """The occupancy grid's sample mask [R, N] for the samples pts [R, N, 3] on the fast path,
     or None (every sample)."""
-    grid = model.grid if settings.fast else None
-    if grid is None or not (bool(grid.active) or grid.seeded):
+    if not (settings.fast and _grid_knows(model)):
         return None
-    return grid.sample_mask(pts)
+    return model.grid.sample_mask(pts)
 
 
 def _evaluate(model: SceneModel, which: str, origins, dirs, t, d_enc, settings: PassSettings,
