@@ -87,3 +87,67 @@ def test_report_table_and_plot_carry_the_thresholds(tmp_path):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     json.dumps(result)  # plain data
     assert not any(math.isnan(v) for v in report["all"]["chance"].values())
+
+
+def _embedding_setup(tiny_world, network="mixvpr"):
+    import torch
+
+    from ugna.run.config import resolve_config
+    from ugna.vpr.data import ImageCache
+    from ugna.vpr.model import build_model
+
+    torch.manual_seed(0)
+    cfg = resolve_config(network, "tiny").model
+    store = FrameStore.open(tiny_world)
+    return store, build_model(cfg), ImageCache(store, tuple(cfg.image_size))
+
+
+@pytest.mark.parametrize("network", ["mixvpr", "cricavpr"])
+def test_the_batch_memo_reuses_exactly_the_batches_a_fresh_embedding_would_make(tiny_world,
+                                                                                network):
+    import torch
+
+    from ugna.vpr.data import FrameImages
+    from ugna.vpr.evaluate import BatchMemo, embed
+
+    store, model, cache = _embedding_setup(tiny_world, network)
+    with store:
+        frames = store.frames(split="train")[:11]
+        memo = BatchMemo()
+        first = embed(model, FrameImages(frames, cache), 4, memo=memo)
+        assert (memo.hits, memo.misses) == (0, 3)
+        # the failure search's batches again, then a set whose first two batches are the same
+        again = embed(model, FrameImages(frames, cache), 4, memo=memo)
+        grown = embed(model, FrameImages(frames[:8] + frames[:3], cache), 4, memo=memo)
+        assert (memo.hits, memo.misses) == (5, 4)
+        assert np.array_equal(again, first)  # bit for bit
+        fresh = embed(model, FrameImages(frames[:8] + frames[:3], cache), 4)
+        assert np.array_equal(grown, fresh)
+        # an optimiser step: nothing of the old weights is served
+        opt = torch.optim.SGD(model.parameters(), lr=0.1)
+        model.train()
+        model(FrameImages(frames[:4], cache).batch(range(4))).pow(2).sum().backward()
+        opt.step()
+        stepped = embed(model, FrameImages(frames, cache), 4, memo=memo)
+        assert memo.hits == 5 and not np.allclose(stepped, first)
+        assert np.array_equal(stepped, embed(model, FrameImages(frames, cache), 4))
+
+
+def test_the_batch_memo_keys_on_the_pixels_not_the_frame_id(tiny_world):
+    """A removed view's id is reused by the next view: its new image is embedded."""
+    from dataclasses import replace
+
+    from ugna.vpr.data import FrameImages
+    from ugna.vpr.evaluate import BatchMemo, embed
+
+    store, model, cache = _embedding_setup(tiny_world)
+    with store:
+        a, b = store.frames(split="train")[:2]
+        memo = BatchMemo()
+        before = embed(model, FrameImages([a], cache), 4, memo=memo)
+        cache.forget([a])
+        reused = replace(b, id=a.id, synthetic=a.synthetic)  # b's image under a's id
+        after = embed(model, FrameImages([reused], cache), 4, memo=memo)
+        assert memo.hits == 0
+        assert np.array_equal(after, embed(model, FrameImages([b], cache), 4))
+        assert not np.allclose(after, before)

@@ -10,7 +10,8 @@ In one run it prints (as a table, and one JSON line per measurement with --json)
     (``paper`` preset) for each of nerf-o and nerf-h, with their ratio: `--steps` optimiser steps
     of the default and `--paper-steps` of the paper preset (its steps take tens of seconds on a
     CPU) on the first scene of the world, after one warm-up step, fixed seed, no checkpoints;
-(b) render seconds per 224 x 224 frame of the CPU default (the fits of (c), first held-out view);
+(b) render seconds per 224 x 224 frame of the CPU default (the fits of (c); the mean over the
+    held-out views of (c), each in its own appearance);
 (c) PSNR / SSIM (`ugna.metrics`) on held-out views after a fit capped at `--budget` wall-clock
     seconds (the default preset with ``max_seconds = budget``, on the real ``train`` frames):
     on the embedded world, `--views` aligned test queries evenly spread (rendered with the held-out
@@ -24,7 +25,7 @@ overrides (each variant one after the other, same process), ``--data LABEL=DIR``
 are not test views, for choosing settings: the world's ``val`` queries; every 6th training frame
 from the 4th of the other stores, held out of the fit. ``--max-side`` scores at a reduced size.
 Each (b/c) row also reports the fit's steps, rays/s, samples per ray, final grid occupancy and
-render seconds per 96 x 128 frame.
+render seconds per 96 x 128 frame (the same mean).
 
 (d) render A/B on saved fits (``--saved LABEL=DIR``, a renderer saved by ``--keep`` or a
     ``ugna train`` cache entry; LABEL names its store: world, fern or a ``--data`` label):
@@ -147,6 +148,23 @@ def score_views(renderer, store: FrameStore, views: list, max_side: int = 0) -> 
     return scores
 
 
+def render_seconds(renderer, store: FrameStore, views: list, size: tuple[int, int],
+                   device) -> float:
+    """Mean seconds per render of every view in `views` at `size` (width, height), each in its
+    own appearance, after one untimed warm-up render. Every view, not one: a view that looks
+    past the reconstruction (its rays sample their whole range) costs several times another."""
+    def one(f):
+        renderer.render([f.camera.scaled(*size)], Appearance(image=store.image(f), session=f.session))
+
+    one(views[0])
+    synchronize(device)
+    t0 = time.perf_counter()
+    for f in views:
+        one(f)
+    synchronize(device)
+    return (time.perf_counter() - t0) / len(views)
+
+
 def fit_and_score(name: str, store: FrameStore, views: list, budget: float, out: Path,
                   device, overrides: dict | None = None, fit_frames: list | None = None,
                   max_side: int = 0, keep: Path | None = None) -> dict:
@@ -164,14 +182,8 @@ def fit_and_score(name: str, store: FrameStore, views: list, budget: float, out:
     if keep:
         renderer.save(keep)
     scores = score_views(renderer, store, views, max_side)
-    cam = views[0].camera.scaled(224, 224)
-    t0 = time.perf_counter()
-    renderer.render([cam], Appearance(image=store.image(views[0]), session=views[0].session))
-    render_s = time.perf_counter() - t0
-    cam = views[0].camera.scaled(128, 96)
-    t0 = time.perf_counter()
-    renderer.render([cam], Appearance(image=store.image(views[0]), session=views[0].session))
-    render_s_small = time.perf_counter() - t0
+    render_s = render_seconds(renderer, store, views, (224, 224), device)
+    render_s_small = render_seconds(renderer, store, views, (128, 96), device)
     stats = [s.stats for s in renderer._scenes.values()]
     return {"fit_s": round(fit_s, 1), "steps": int(sum(s["steps"] for s in stats)),
             "rays_s": round(float(np.mean([s["rays_per_s"] for s in stats]))),
@@ -185,8 +197,9 @@ def fit_and_score(name: str, store: FrameStore, views: list, budget: float, out:
 def render_ab(saved: Path, store: FrameStore, views: list, values: list[int], repeats: int,
               device) -> list[dict]:
     """Part (d): the saved renderer at `saved`, rendered with each `render_samples` value:
-    quality on `views`, and render seconds per 96 x 128 / 224 x 224 (the first view's camera),
-    timed in turn `repeats` times (medians) so that the machine's drift hits every value."""
+    quality on `views`, and render seconds per 96 x 128 / 224 x 224 (`render_seconds`: the
+    mean over the views), timed in turn `repeats` times (medians) so that the machine's drift
+    hits every value."""
     import dataclasses
 
     from ugna.data.files import read_json_object
@@ -195,8 +208,6 @@ def render_ab(saved: Path, store: FrameStore, views: list, values: list[int], re
     renderer = type(create_renderer(name, renderer_config(name, "default", {}))).load(saved)
     renderer.to(device)
     base = renderer.config
-    app = Appearance(image=store.image(views[0]), session=views[0].session)
-    small, large = views[0].camera.scaled(128, 96), views[0].camera.scaled(224, 224)
     rows, times = [], {v: ([], []) for v in values}
     for v in values:
         renderer.config = dataclasses.replace(base, render_samples=v)
@@ -207,11 +218,8 @@ def render_ab(saved: Path, store: FrameStore, views: list, values: list[int], re
     for _ in range(repeats):
         for v in values:
             renderer.config = dataclasses.replace(base, render_samples=v)
-            for cam, out in ((small, times[v][0]), (large, times[v][1])):
-                t0 = time.perf_counter()
-                renderer.render([cam], app)
-                synchronize(device)
-                out.append(time.perf_counter() - t0)
+            for size, out in (((128, 96), times[v][0]), ((224, 224), times[v][1])):
+                out.append(render_seconds(renderer, store, views, size, device))
     first = values[0]
     for row, v in zip(rows, values):
         s96, s224 = (float(np.median(t)) for t in times[v])

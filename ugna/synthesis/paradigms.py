@@ -399,8 +399,10 @@ def find_failures(ctx: TrainContext, sets: TrainingSets) -> list[int]:
     from ugna.vpr.evaluate import embed_shared
 
     batch = ctx.cfg.train.eval_batch
-    q = embed_shared(ctx.model, FrameImages(sets.queries, ctx.images), batch, ctx.world)
-    db = embed_shared(ctx.model, FrameImages(sets.database, ctx.images), batch, ctx.world)
+    memo = ctx.descriptors  # the next epoch's mining reuses these batches
+    q = embed_shared(ctx.model, FrameImages(sets.queries, ctx.images), batch, ctx.world, memo=memo)
+    db = embed_shared(ctx.model, FrameImages(sets.database, ctx.images), batch, ctx.world,
+                      memo=memo)
     pos, _, excl = training_pairs(sets.queries, sets.database, ctx.thresholds, sets.rule)
     return shared_failures(q, db, pos, excl, ctx.world)
 

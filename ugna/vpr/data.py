@@ -9,6 +9,8 @@ interchangeable.
 """
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 import torch
 from PIL import Image
@@ -44,7 +46,8 @@ class ImageCache:
     def __init__(self, store: FrameStore, size: tuple[int, int]):
         self.store = store
         self.size = tuple(size)
-        self._images: dict[int, np.ndarray] = {}
+        self._images: dict[tuple, np.ndarray] = {}
+        self._digests: dict[tuple, bytes] = {}
 
     @staticmethod
     def key(frame: Frame) -> tuple:
@@ -59,10 +62,21 @@ class ImageCache:
             self._images[key] = image
         return image
 
+    def digest(self, frame: Frame) -> bytes:
+        """A fingerprint of the frame's network input (BLAKE2b of the resized pixels): equal
+        digests, equal inputs, whatever the frame's id (ids of removed views are reused)."""
+        key = self.key(frame)
+        d = self._digests.get(key)
+        if d is None:
+            d = hashlib.blake2b(self.get(frame).tobytes(), digest_size=16).digest()
+            self._digests[key] = d
+        return d
+
     def forget(self, frames) -> None:
         """Drop frames from the cache (synthetic views removed from the run)."""
         for f in frames:
             self._images.pop(self.key(f), None)
+            self._digests.pop(self.key(f), None)
 
 
 class FrameImages(Dataset):

@@ -121,11 +121,13 @@ def epoch_queries(ctx: TrainContext, n_queries: int) -> np.ndarray:
 def mine_epoch(ctx: TrainContext, sets: TrainingSets,
                database: FrameImages) -> tuple[list[Triplet], int, int]:
     """(triplets of this epoch, number of queries considered, how many of them fail), from a
-    fresh descriptor cache; the epoch's `PairRule` (``sets.rule``) applies to both."""
+    fresh descriptor cache (embedding batches the last failure search already embedded with
+    these weights are reused: ``ctx.descriptors``); the epoch's `PairRule` (``sets.rule``)
+    applies to both."""
     chosen = epoch_queries(ctx, len(sets.queries))
     q_frames = [sets.queries[i] for i in chosen]
     cache = DescriptorCache.refresh(ctx.model, FrameImages(q_frames, ctx.images), database,
-                                    ctx.cfg.train.eval_batch, ctx.world)
+                                    ctx.cfg.train.eval_batch, ctx.world, ctx.descriptors)
     t = ctx.cfg.train
     pos, near, excl = training_pairs(q_frames, sets.database, ctx.thresholds, sets.rule)
     triplets = shared_triplets(cache, pos, near, t.negatives, t.margin, ctx.world)

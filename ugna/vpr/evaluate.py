@@ -16,7 +16,6 @@ from pathlib import Path
 import faiss
 import numpy as np
 import torch
-from torch.utils.data import DataLoader
 from tqdm import tqdm
 
 from ugna.data.frame import Frame
@@ -32,31 +31,79 @@ from ugna.vpr.model import VPRModel
 CURVE_MAX_N = 20
 
 
+class BatchMemo:
+    """Descriptors of whole embedding batches, valid while the network's weights stay as they
+    were: the training queries and database are embedded after an epoch to find its failures
+    and again, with the same weights, to mine the next epoch's triplets; the batches both
+    embeddings share (same images, same order) are computed once. Keyed by the images'
+    digests (`ImageCache.digest`), so a reused batch is the one the network saw, and cleared
+    as soon as any parameter or buffer of the network changed (an optimiser step, BatchNorm
+    statistics, a loaded checkpoint): a descriptor it returns is bit for bit the one a fresh
+    embedding would give, batch-dependent networks (CricaVPR) included."""
+
+    def __init__(self) -> None:
+        self._state: tuple | None = None
+        self._batches: dict[tuple, np.ndarray] = {}
+        self.hits = self.misses = 0
+
+    @staticmethod
+    def weights_state(model: torch.nn.Module) -> tuple:
+        """Changes whenever a tensor of `model` is replaced or modified in place (the tensors'
+        storage and autograd version counters)."""
+        tensors = [*model.parameters(), *model.buffers()]
+        return (id(model), tuple((t.data_ptr(), t._version) for t in tensors))
+
+    def lookup(self, model: torch.nn.Module, key: tuple) -> np.ndarray | None:
+        state = self.weights_state(model)
+        if state != self._state:
+            self._state, self._batches = state, {}
+        found = self._batches.get(key)
+        self.hits += found is not None
+        self.misses += found is None
+        return found
+
+    def store(self, key: tuple, descriptors: np.ndarray) -> None:
+        self._batches[key] = descriptors
+
+
 def embed(model: VPRModel, images: FrameImages, batch_size: int, progress: bool = False,
-          desc: str = "embed") -> np.ndarray:
+          desc: str = "embed", memo: BatchMemo | None = None) -> np.ndarray:
     """Descriptors float32 [N, D] of `images` in order, in eval mode, `batch_size` at a time,
-    on the model's device (mixed precision on CUDA: `ugna.devices.autocast`)."""
+    on the model's device (mixed precision on CUDA: `ugna.devices.autocast`). `memo`: reuse
+    the batches it holds for the current weights, and keep the new ones there."""
     model.eval()
     device = model.device
-    loader = DataLoader(images, batch_size=batch_size, shuffle=False, num_workers=0,
-                        pin_memory=device.type == "cuda")
     out = [np.zeros((0, model.descriptor_dim), np.float32)]
+    starts = range(0, len(images), batch_size)
     with torch.inference_mode(), autocast(device):
-        for batch in tqdm(loader, desc=desc, disable=not progress, leave=False):
-            out.append(model(batch.to(device, non_blocking=True)).float().cpu().numpy())
+        for lo in tqdm(starts, desc=desc, disable=not progress, leave=False):
+            idx = range(lo, min(lo + batch_size, len(images)))
+            key = None if memo is None else tuple(images.cache.digest(images.frames[i])
+                                                  for i in idx)
+            found = None if memo is None else memo.lookup(model, key)
+            if found is None:
+                batch = images.batch(idx)
+                if device.type == "cuda":
+                    batch = batch.pin_memory()
+                found = model(batch.to(device, non_blocking=True)).float().cpu().numpy()
+                if memo is not None:
+                    memo.store(key, found)
+            out.append(found)
     return np.concatenate(out)
 
 
 def embed_shared(model: VPRModel, images: FrameImages, batch_size: int, world: World,
-                 progress: bool = False, desc: str = "embed") -> np.ndarray:
+                 progress: bool = False, desc: str = "embed",
+                 memo: BatchMemo | None = None) -> np.ndarray:
     """`embed` with the work shared by the ranks of `world`: each embeds a contiguous block of
     whole batches (the batches one process would make, so batch-dependent descriptors agree)
-    and every rank gets all descriptors, in order. One process: `embed` itself."""
+    and every rank gets all descriptors, in order. One process: `embed` itself. `memo`: as
+    `embed`'s (each rank's own)."""
     if not world.distributed:
-        return embed(model, images, batch_size, progress, desc)
+        return embed(model, images, batch_size, progress, desc, memo)
     lo, hi = world.block(len(images), batch_size)
     part = embed(model, FrameImages(images.frames[lo:hi], images.cache), batch_size,
-                 progress and world.is_main, desc)
+                 progress and world.is_main, desc, memo)
     return np.concatenate(world.all_gather(part))
 
 

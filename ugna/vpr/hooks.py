@@ -23,6 +23,7 @@ from ugna.data.store import FrameStore
 from ugna.distributed import World
 from ugna.vpr.config import ModelConfig, TrainConfig
 from ugna.vpr.data import ImageCache
+from ugna.vpr.evaluate import BatchMemo
 from ugna.vpr.model import VPRModel
 
 
@@ -100,3 +101,6 @@ class TrainContext:
     trainer: torch.nn.Module | None = None
     """What training steps call: `model` wrapped in DistributedDataParallel when the world
     has several ranks; None = `model` itself."""
+    descriptors: BatchMemo = field(default_factory=BatchMemo)
+    """Embedding batches of the training sets under the current weights: what an epoch's
+    failure search embedded, the next epoch's mining reuses (`ugna.vpr.evaluate.BatchMemo`)."""

@@ -26,7 +26,7 @@ import numpy as np
 
 from ugna.distributed import World
 from ugna.vpr.data import FrameImages
-from ugna.vpr.evaluate import embed_shared, knn
+from ugna.vpr.evaluate import BatchMemo, embed_shared, knn
 from ugna.vpr.model import VPRModel
 
 
@@ -48,11 +48,13 @@ class DescriptorCache:
 
     @classmethod
     def refresh(cls, model: VPRModel, queries: FrameImages, database: FrameImages,
-                batch_size: int, world: World | None = None) -> "DescriptorCache":
-        """Embed both with the current network (shared by the ranks of `world`, whole on each)."""
+                batch_size: int, world: World | None = None,
+                memo: BatchMemo | None = None) -> "DescriptorCache":
+        """Embed both with the current network (shared by the ranks of `world`, whole on each;
+        `memo`: batches already embedded with these weights are reused)."""
         world = world or World()
-        return cls(embed_shared(model, queries, batch_size, world),
-                   embed_shared(model, database, batch_size, world))
+        return cls(embed_shared(model, queries, batch_size, world, memo=memo),
+                   embed_shared(model, database, batch_size, world, memo=memo))
 
 
 def nearest_positive(query: np.ndarray, database: np.ndarray,

@@ -67,11 +67,20 @@ def feature_shape(backbone: Backbone, image_size: tuple[int, int]) -> tuple[int,
     return int(out.shape[-2]), int(out.shape[-1])
 
 
+MEMORY_FORMAT = torch.channels_last
+"""Layout of the convolution weights (and so of the feature maps): channels-last lets oneDNN
+(and cuDNN under mixed precision) pick its faster kernels; on 2 CPU cores a default training
+step is ~15 % and an embedding batch ~20 % faster than in the contiguous layout
+(`tools/bench_vpr.py --memory-formats`). The arithmetic is the same up to float rounding."""
+
+
 def build_model(cfg: ModelConfig, load_weights: bool = True,
-                device: torch.device | str = "cpu") -> VPRModel:
+                device: torch.device | str = "cpu",
+                memory_format: torch.memory_format = MEMORY_FORMAT) -> VPRModel:
     """The network `cfg` describes, on `device` (initialised on the CPU, so that a seed gives
-    the same weights on every device); ``cfg.trunk.weights`` is loaded when set and
-    `load_weights`."""
+    the same weights on every device), its convolution weights in `memory_format`;
+    ``cfg.trunk.weights`` is loaded when set and `load_weights`."""
     backbone = build_backbone(cfg.trunk, load=load_weights)
     hw = feature_shape(backbone, tuple(cfg.image_size))
-    return VPRModel(cfg, backbone, build_aggregator(cfg, backbone.out_channels, hw), hw).to(device)
+    model = VPRModel(cfg, backbone, build_aggregator(cfg, backbone.out_channels, hw), hw)
+    return model.to(device=device, memory_format=memory_format)
