@@ -53,10 +53,14 @@ class BatchMemo:
         tensors = [*model.parameters(), *model.buffers()]
         return (id(model), tuple((t.data_ptr(), t._version) for t in tensors))
 
-    def lookup(self, model: torch.nn.Module, key: tuple) -> np.ndarray | None:
+    def sync(self, model: torch.nn.Module) -> None:
+        """Forget every batch if `model`'s state is not the one they were embedded with."""
         state = self.weights_state(model)
         if state != self._state:
             self._state, self._batches = state, {}
+
+    def lookup(self, key: tuple) -> np.ndarray | None:
+        """The batch's descriptors under the state of the last `sync`, or None."""
         found = self._batches.get(key)
         self.hits += found is not None
         self.misses += found is None
@@ -74,13 +78,15 @@ def embed(model: VPRModel, images: FrameImages, batch_size: int, progress: bool 
     model.eval()
     device = model.device
     out = [np.zeros((0, model.descriptor_dim), np.float32)]
+    if memo is not None:
+        memo.sync(model)  # embedding changes no weights: once per call
     starts = range(0, len(images), batch_size)
     with torch.inference_mode(), autocast(device):
         for lo in tqdm(starts, desc=desc, disable=not progress, leave=False):
             idx = range(lo, min(lo + batch_size, len(images)))
             key = None if memo is None else tuple(images.cache.digest(images.frames[i])
                                                   for i in idx)
-            found = None if memo is None else memo.lookup(model, key)
+            found = None if memo is None else memo.lookup(key)
             if found is None:
                 batch = images.batch(idx)
                 if device.type == "cuda":

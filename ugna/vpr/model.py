@@ -69,9 +69,8 @@ def feature_shape(backbone: Backbone, image_size: tuple[int, int]) -> tuple[int,
 
 MEMORY_FORMAT = torch.channels_last
 """Layout of the convolution weights (and so of the feature maps): channels-last lets oneDNN
-(and cuDNN under mixed precision) pick its faster kernels; on 2 CPU cores a default training
-step is ~15 % and an embedding batch ~20 % faster than in the contiguous layout
-(`tools/bench_vpr.py --memory-formats`). The arithmetic is the same up to float rounding."""
+(and cuDNN under mixed precision) pick their faster kernels; the arithmetic is the same up to
+float rounding. `tools/bench_vpr.py --memory-formats` compares the layouts (RESULTS.md)."""
 
 
 def build_model(cfg: ModelConfig, load_weights: bool = True,
