@@ -13,6 +13,8 @@ DepthMethod = Literal["sweep", "sgbm"]
 Fusion = Literal["tsdf", "poisson"]
 Background = Literal["black", "mean", "border", "auto"]
 SweepPlanes = Literal["fronto", "ground", "street"]
+Colour = Literal["vertex", "blend"]
+AppearanceMode = Literal["none", "match"]
 
 
 @dataclass(frozen=True)
@@ -88,6 +90,31 @@ class ReconstructionConfig:
     min_component: float = 0.002
     """Drop mesh components with fewer than this fraction of the triangles (floaters)."""
     # -- rendering ----------------------------------------------------------------------------
+    colour: Colour = "blend"
+    """Where a render's colours come from: ``vertex``, the fused geometry's own colours (at
+    the fusion resolution), or ``blend``, the training images reprojected through the
+    geometry's depth and blended by viewing angle (`backends.mesh.blend`; the images are kept
+    with the fit at `texture_max_size`)."""
+    appearance: AppearanceMode = "match"
+    """With ``colour: blend``, what a render's `Appearance` does: ``none`` (ignored: every view
+    in the training images' own lighting) or ``match``: a session with training images is
+    drawn from that session's images, an unseen one gets the lighting of the appearance image
+    (`backends.mesh.appearance`)."""
+    texture_max_size: int = 640
+    """Longest side (pixels) of the training images kept for ``colour: blend``."""
+    blend_sources: int = 4
+    """Training images blended per rendered view (``colour: blend``)."""
+    blend_angle_deg: float = 10.0
+    """Angular falloff of a source image's weight: exp(-(a / blend_angle_deg)^2 / 2) for the
+    angle a between its ray and the rendered view's ray to the surface point."""
+    blend_depth_tol: float = 0.03
+    """A source image sees a surface point when the geometry's depth in that image agrees
+    with the point's within this fraction (else it is occluded there and not used)."""
+    blend_max_view_deg: float = 90.0
+    """Source images looking more than this many degrees away from the view are not used."""
+    blend_fill_holes: bool = True
+    """Pixels the geometry misses take the source images through a plane at the view's
+    median depth (before inpainting and the background)."""
     background: Background = "auto"
     """Colour where nothing was reconstructed: black, the mean training-image colour, the
     median colour of the training images' border bands (the backdrop), or auto: the border
@@ -124,8 +151,15 @@ class ReconstructionConfig:
             (0 < self.voxel_rel < 1, "voxel_rel must be in (0, 1), e.g. 0.005"),
             (self.voxel_max_px >= 0, "voxel_max_px must be >= 0 (0 = no cap)"),
             (self.poisson_max_dist >= 0, "poisson_max_dist must be >= 0 (0 = keep all)"),
-            (self.dense_max_size >= 16 and self.sparse_max_size >= 16,
-             "dense_max_size and sparse_max_size must be at least 16 pixels"),
+            (self.dense_max_size >= 16 and self.sparse_max_size >= 16
+             and self.texture_max_size >= 16,
+             "dense_max_size, sparse_max_size and texture_max_size must be at least 16 pixels"),
+            (self.colour in ("vertex", "blend"), "colour must be 'vertex' or 'blend'"),
+            (self.appearance in ("none", "match"), "appearance must be 'none' or 'match'"),
+            (self.blend_sources >= 1 and self.blend_angle_deg > 0 and self.blend_depth_tol > 0
+             and 0 < self.blend_max_view_deg <= 180,
+             "need blend_sources >= 1, blend_angle_deg > 0, blend_depth_tol > 0 and "
+             "0 < blend_max_view_deg <= 180"),
         ]
         for ok, message in checks:
             require(ok, message, type(self).__name__)

@@ -183,8 +183,9 @@ class Raster:
         k[1, 2] -= dy
         return Camera(cam.c2w, k, cam.width, cam.height)
 
-    def render_one(self, cam: Camera) -> tuple[np.ndarray, np.ndarray]:
-        """(rgb [H, W, 3] uint8, depth [H, W] float32) of one camera."""
+    def draw(self, cam: Camera, depth_only: bool = False) -> tuple[np.ndarray | None, np.ndarray]:
+        """What the GL draws for one camera: (rgb [H, W, 3] uint8, the background where
+        nothing was drawn, or None with `depth_only`; depth [H, W] float32, 0 there)."""
         from ugna.gl import import_pyrender, pyrender_camera
 
         pr = import_pyrender()
@@ -196,17 +197,30 @@ class Raster:
         pcam, pose = pyrender_camera(self._gl_camera(cam), znear=near, zfar=far)
         node = self._scene.add(pcam, pose=pose)
         try:
-            rgb, depth = renderer.render(self._scene, flags=pr.RenderFlags.FLAT)
+            if depth_only:
+                rgb, depth = None, renderer.render(self._scene, flags=pr.RenderFlags.DEPTH_ONLY)
+            else:
+                rgb, depth = renderer.render(self._scene, flags=pr.RenderFlags.FLAT)
+                rgb = np.ascontiguousarray(rgb[..., :3])
         finally:
             self._scene.remove_node(node)
-        rgb = np.ascontiguousarray(rgb[..., :3])
-        if self.environment is not None and not (depth > 0).any():
+        return rgb, depth.astype(np.float32)
+
+    def finish(self, rgb: np.ndarray, covered: np.ndarray, cam: Camera) -> np.ndarray:
+        """The pixels nothing covered (`covered` [H, W] bool False): inpainted, or the
+        environment when nothing at all was covered."""
+        if self.environment is not None and not covered.any():
             from backends.mesh.environment import environment_image
 
-            rgb = environment_image(self.environment, cam, self.up)  # nothing to inpaint from
-        elif self.inpaint_empty:
-            rgb = fill_empty(rgb, depth, self.inpaint_max)
-        return rgb, depth.astype(np.float32)
+            return environment_image(self.environment, cam, self.up)  # nothing to inpaint from
+        if self.inpaint_empty:
+            return fill_empty(rgb, covered.astype(np.float32), self.inpaint_max)
+        return rgb
+
+    def render_one(self, cam: Camera) -> tuple[np.ndarray, np.ndarray]:
+        """(rgb [H, W, 3] uint8, depth [H, W] float32) of one camera."""
+        rgb, depth = self.draw(cam)
+        return self.finish(rgb, depth > 0, cam), depth
 
     def render(self, cameras: list[Camera]) -> RenderOutput:
         if not cameras:

@@ -20,6 +20,7 @@ from ugna.render import Appearance, FitReport, Renderer, RendererSpec, RenderOut
 STATE_FILE = "reconstruction.json"
 MESH_FILE = "mesh.ply"
 POINTS_FILE = "points.ply"
+TEXTURE_DIR = "textures"
 SCHEMA_VERSION = 1
 REQUIRES = ("pycolmap", "open3d", "pyrender", "cv2")
 
@@ -74,6 +75,59 @@ def backdrop_share(images: list[np.ndarray], band: float = BORDER_BAND,
     return float(np.mean(np.abs(px - med).max(axis=1) <= tol))
 
 
+BLEND_DEPTH_FILL = 0.002
+"""`colour: blend`: depth holes up to this fraction of the image (gaps between splats, mesh
+pinholes) are filled before the images are reprojected through the depth."""
+
+
+VISIBILITY_MAX_SIZE = 320
+"""`colour: blend`: the geometry's depth at a source image, which tells where that image sees
+a surface point, is drawn at most this many pixels on a side."""
+
+
+def texture_views(frames: list, store, cfg: ReconstructionConfig):
+    """The frames' images at `cfg.texture_max_size` as `blend.TextureViews`."""
+    from backends.mesh.blend import TextureViews
+    from backends.mesh.views import resize_view
+
+    views = [resize_view(f.camera, store.image(f), cfg.texture_max_size) for f in frames]
+    return TextureViews([v.camera for v in views], [v.rgb for v in views],
+                        [f.session for f in frames])
+
+
+def save_textures(textures, folder: Path) -> list[dict]:
+    """Each texture view as ``folder/NNNNN.png``; returns the cameras, in order, for the
+    saved state."""
+    from ugna.data.imageio import atomic_write_bytes, encode_png
+
+    shutil.rmtree(folder, ignore_errors=True)
+    folder.mkdir(parents=True)
+    for i, image in enumerate(textures.images):
+        atomic_write_bytes(folder / f"{i:05d}.png", encode_png(image))
+    return [{**c.to_dict(), "session": s} for c, s in zip(textures.cameras, textures.sessions)]
+
+
+def load_textures(cameras: list, folder: Path, state: Path):
+    """The texture views `save_textures` wrote (one `UgnaError` naming what is wrong)."""
+    from backends.mesh.blend import TextureViews
+    from ugna.data.imageio import read_image
+
+    cams, images, sessions = [], [], []
+    for i, d in enumerate(cameras):
+        try:
+            cam = Camera.from_dict(d)
+            sessions.append(str(d["session"]))
+        except (KeyError, TypeError, ValueError) as e:
+            raise UgnaError(f"{state}: texture camera {i}: {e}") from None
+        image = read_image(folder / f"{i:05d}.png")
+        if image.shape[:2] != (cam.height, cam.width):
+            raise UgnaError(f"{folder / f'{i:05d}.png'}: {image.shape[1]}x{image.shape[0]}, "
+                            f"its camera in {state.name} is {cam.width}x{cam.height}")
+        cams.append(cam)
+        images.append(image)
+    return TextureViews(cams, images, sessions)
+
+
 class _Reconstructed(Renderer):
     """Shared fit / save / load of the two backends; subclasses choose what is drawn."""
 
@@ -86,6 +140,8 @@ class _Reconstructed(Renderer):
         self.info: dict = {}
         self._sparse_dir: Path | None = None
         self._raster = None
+        self.textures = None  # blend.TextureViews (colour: blend)
+        self._source_depths: dict[int, np.ndarray] = {}
 
     # -- fitting -------------------------------------------------------------------------------
     def fit(self, frames: Sequence | None, store, workdir: Path,
@@ -112,7 +168,9 @@ class _Reconstructed(Renderer):
             raise UgnaError(f"{self.spec.name}: nothing could be reconstructed: "
                             + "; ".join(f"{s}: {why}" for s, why in skipped.items()))
         self._merge(parts, skipped)
-        self._sparse_dir, self._raster = workdir / MODEL_DIR, None
+        self._sparse_dir, self._raster, self._source_depths = workdir / MODEL_DIR, None, {}
+        kept = [f for f in frames if f.scene in parts]
+        self.textures = texture_views(kept, store, self.config) if self.config.colour == "blend" else None
         seconds = time.perf_counter() - t0
         self.info["fit_seconds"] = round(seconds, 3)
         return FitReport(seconds=seconds, frames=sum(p[2]["frames"] for p in parts.values()),
@@ -211,12 +269,56 @@ class _Reconstructed(Renderer):
 
     def render(self, cameras: Sequence[Camera],
                appearance: Appearance | None = None) -> RenderOutput:
-        """RGB and metric z-depth of each camera; `appearance` is ignored (static colours)."""
+        """RGB and metric z-depth of each camera. With ``colour: blend`` and ``appearance:
+        match``, `appearance` picks the sources' session or, for a session without training
+        images, the lighting (`backends.mesh.appearance`); otherwise it is ignored."""
         if self.dense is None:
             raise UgnaError(f"{self.spec.name}: render called before fit or load")
         if self._raster is None:
             self._raster = self._make_raster()
-        return self._raster.render(list(cameras))
+        cams = list(cameras)
+        if self.textures is None:
+            return self._raster.render(cams)
+        if not cams:
+            raise ValueError("render needs at least one camera")
+        if len({(c.width, c.height) for c in cams}) > 1:
+            raise ValueError("all cameras of one render call must share a size")
+        if self.config.appearance == "none":
+            appearance = None
+        out = [self._render_blended(c, appearance) for c in cams]
+        return RenderOutput(np.stack([o[0] for o in out]), np.stack([o[1] for o in out]))
+
+    def _render_blended(self, cam: Camera,
+                        appearance: Appearance | None) -> tuple[np.ndarray, np.ndarray]:
+        """One camera with `colour: blend`: the geometry's depth, the training images
+        reprojected through it (those of the appearance's session where it has some), the
+        raster's hole handling for what none covers, then the lighting of an unseen session."""
+        from backends.mesh.appearance import match_lighting
+        from backends.mesh.blend import blend_colour
+        from backends.mesh.depth import fill_holes
+
+        session = appearance.session if appearance is not None else None
+        drawn, depth = self._raster.draw(cam)
+        surface = fill_holes(depth, BLEND_DEPTH_FILL)  # splat gaps, pinholes of the mesh
+        rgb, covered = blend_colour(cam, surface, drawn, self.textures, self._source_depth,
+                                    self.config, self.info["scene_scale"], session)
+        rgb = self._raster.finish(rgb, covered, cam)
+        if (appearance is not None and appearance.image is not None
+                and session not in self.textures.sessions):
+            rgb = match_lighting(rgb, appearance.image, self.textures.thumbnails,
+                                 self.textures.images)
+        return rgb, depth
+
+    def _source_depth(self, i: int) -> np.ndarray:
+        """The geometry's depth at texture view i, at most `VISIBILITY_MAX_SIZE` pixels on a
+        side (drawn once per process, then kept)."""
+        from backends.mesh.views import fit_size
+
+        if i not in self._source_depths:
+            cam = self.textures.cameras[i]
+            small = cam.scaled(*fit_size(cam.width, cam.height, VISIBILITY_MAX_SIZE))
+            self._source_depths[i] = self._raster.draw(small, depth_only=True)[1]
+        return self._source_depths[i]
 
     # -- persistence ---------------------------------------------------------------------------
     def save(self, path: Path) -> None:
@@ -238,6 +340,8 @@ class _Reconstructed(Renderer):
             shutil.copytree(src, dst)
         doc = {"schema_version": SCHEMA_VERSION, "renderer": self.spec.name,
                "config": config_to_plain(self.config), "info": self.info}
+        if self.textures is not None:
+            doc["textures"] = save_textures(self.textures, path / TEXTURE_DIR)
         atomic_write_bytes(path / STATE_FILE, json.dumps(doc, indent=2).encode())
 
     @classmethod
@@ -258,6 +362,8 @@ class _Reconstructed(Renderer):
         obj.sparse = concat_sparse([read_sparse(path / MODEL_DIR / d)
                                     for d in doc["info"]["model_dirs"]])
         obj.info, obj._sparse_dir = doc["info"], path / MODEL_DIR
+        if "textures" in doc:
+            obj.textures = load_textures(doc["textures"], path / TEXTURE_DIR, state)
         return obj
 
 
@@ -269,7 +375,7 @@ class MeshRenderer(_Reconstructed):
         description="pycolmap known-pose SfM + OpenCV multi-view depth fused by open3d into a "
                     "vertex-coloured mesh, drawn with pyrender",
         config=MeshConfig, requires=REQUIRES, system_check=gl_system_check, depth=True,
-        appearance=False)
+        appearance=True)
 
     def _geometry(self):
         return self.dense.vertices, self.dense.vertex_rgb, self.dense.faces
@@ -283,7 +389,7 @@ class PointsRenderer(_Reconstructed):
         description="the mesh backend's fused coloured point cloud, drawn as pyrender point "
                     "splats",
         config=PointsConfig, requires=REQUIRES, system_check=gl_system_check, depth=True,
-        appearance=False)
+        appearance=True)
 
     def _geometry(self):
         return self.dense.points, self.dense.point_rgb, None
