@@ -74,6 +74,11 @@ class WorldConfig:
     """Buildings stand up to this far behind the building line (m)."""
     props_per_scene: int = 10
     """Static trees and lamp posts along the pavements of each scene."""
+    thin_props_per_scene: int = 0
+    """Thin structures along the pavements of each scene, alternately a railing (square bars
+    `THIN_BAR` m wide, `THIN_GAP` m apart, 1 m high, under a top rail) and a slender column
+    (`THIN_COLUMN` m across, 3.5 m high): known answers for depth on structures one or two
+    pixels wide (the `thin` preset). 0 = none; the rest of the world does not change with it."""
     texture_px_per_m: float = 20.0
     """Facade texture resolution (texels per metre)."""
     scene_spacing: float = 1000.0

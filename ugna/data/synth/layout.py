@@ -89,6 +89,7 @@ def build_scene(cfg: WorldConfig, seed: int, index: int) -> SceneBuild:
         _body(solids, f)
     _kerbs(solids, cfg)
     props = _props(cfg, rng, solids)
+    props += _thin_props(cfg, rng_for(seed, "thin", name), solids, props)
     meshes = {"facades": _facade_mesh(facades, transform), "solids": solids.to_trimesh(transform),
               **_ground_meshes(cfg, rng, transform)}
     summary = {"index": index, "transform": transform.tolist(), "street_length": cfg.street_length,
@@ -202,6 +203,44 @@ def _props(cfg: WorldConfig, rng, mb: MeshBuilder) -> list[dict]:
             mb.prism(x, y, KERB_HEIGHT, 4.6, 0.07, np.array([0.16, 0.17, 0.18]), sides=6)
             mb.box([0.5, 0.3, 0.2], yaw_pose(x, y - side * 0.2, 4.5, 0.0), np.array([0.9, 0.88, 0.7]))
     return placed
+
+
+THIN_BAR = 0.05
+"""Side of a railing's square bars (m)."""
+THIN_GAP = 0.25
+"""Spacing of a railing's bars (m)."""
+THIN_COLUMN = 0.15
+"""Diameter of a slender column (m)."""
+RAILING_LENGTH = 3.0
+
+
+def _thin_props(cfg: WorldConfig, rng, mb: MeshBuilder, placed: list[dict]) -> list[dict]:
+    """Railings and slender columns on the pavements, clear of the trees and lamps (their own
+    random stream, so the rest of the world is the same with or without them)."""
+    out: list[dict] = []
+    iron = np.array([0.08, 0.08, 0.09])
+    stone = np.array([0.85, 0.83, 0.78])
+    for _ in range(cfg.thin_props_per_scene * 20):
+        if len(out) >= cfg.thin_props_per_scene:
+            break
+        kind = "railing" if len(out) % 2 == 0 else "column"
+        side = float(rng.choice([-1.0, 1.0]))
+        x = rng.uniform(2.0, cfg.street_length - 2.0 - RAILING_LENGTH)
+        span = RAILING_LENGTH if kind == "railing" else 0.0
+        if any(p["side"] == side and p["x"] - 1.5 < x + span and x < p["x"] + 1.5
+               + p.get("length", 0.0) for p in placed + out):
+            continue
+        y = side * (cfg.road_width / 2 + 1.6)
+        if kind == "railing":
+            for bx in np.arange(x, x + RAILING_LENGTH + 1e-9, THIN_GAP):
+                mb.box([THIN_BAR, THIN_BAR, 1.0], yaw_pose(bx, y, KERB_HEIGHT, 0.0), iron)
+            mb.box([RAILING_LENGTH + THIN_BAR, THIN_BAR, THIN_BAR],
+                   yaw_pose(x + RAILING_LENGTH / 2, y, KERB_HEIGHT + 1.0, 0.0), iron)
+            out.append({"kind": kind, "x": float(x), "side": side, "length": RAILING_LENGTH})
+        else:
+            mb.prism(x, y, KERB_HEIGHT, 3.5, THIN_COLUMN / 2, stone, sides=8)
+            out.append({"kind": kind, "x": float(x), "side": side})
+    return out
 
 
 # -- transients ---------------------------------------------------------------------------------
