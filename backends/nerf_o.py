@@ -5,9 +5,9 @@ Presets (``configs/renderers/nerf-o.yaml``): ``paper`` is the published recipe â
 PE 10 / 4, 64 + 128 samples, 4096 rays per step, Adam 5e-4 -> 5e-5, ReLU density â€” for a GPU;
 ``default`` (the `NerfConfig` defaults) is the same method sized for a 2-core CPU; ``tiny`` is
 for the conformance suite. Every preset keeps the method; only sizes and the shared
-accelerations (occupancy grid, bf16 matmuls) differ. Renders ignore the appearance (NeRF-O
-has no appearance control) and return z-depth. Differences from the reference code, stated:
-world-space sampling linear in inverse depth instead of NDC for forward-facing (LLFF) captures
+accelerations (occupancy grid, bf16 matmuls where measured faster) differ. Renders ignore the
+appearance (NeRF-O has no appearance control) and return z-depth. Differences from the
+reference code, stated: world-space sampling linear in inverse depth instead of NDC for forward-facing (LLFF) captures
 (so that views facing other ways render too), linear in depth elsewhere; OpenCV camera axes
 throughout (`backends.nerf.rays`); the CPU default starts from a nearly empty density
 (`NerfConfig.density_bias_init`), the ``paper`` preset from PyTorch's initialisation.

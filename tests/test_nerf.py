@@ -2,8 +2,10 @@
 render / save / load behaviour is covered by the conformance suite (test_renderer_conformance)."""
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -202,7 +204,7 @@ def _ball_model():
     cfg = NerfConfig(grid_resolution=32)
     model = SceneModel(cfg, _unit_frame(0.2, 4.0))
     model.coarse, model.fine = _Ball(), _Ball()
-    model.grid.update(lambda x: model.coarse_density(x, False), torch.Generator().manual_seed(0), 1.0)
+    model.grid.update(lambda x: model.coarse_density(x, "fp32"), torch.Generator().manual_seed(0), 1.0)
     model.grid.activate()
     return model
 
@@ -212,7 +214,7 @@ def test_occupancy_grid_skips_samples_without_changing_the_render():
     assert 0.0 < model.grid.occupancy() < 0.1
     cam = Camera(look_at((0.0, -1.1, 0.2), (0.0, 0.0, 0.0)), intrinsics_matrix(20, 20, 15.5, 11.5), 32, 24)
     o, d = camera_rays(cam, model.frame)
-    fast = render_rays(model, o, d, PassSettings(48, 32, False, fast=True, bf16=False, prune=True))
+    fast = render_rays(model, o, d, PassSettings(48, 32, False, fast=True, prune=True))
     ref = render_rays(model, o, d, PassSettings(48, 32, False, fast=False))
     assert fast.samples < 0.5 * ref.samples
     torch.testing.assert_close(fast.fine.rgb, ref.fine.rgb, atol=2e-3, rtol=0)
@@ -229,7 +231,7 @@ def test_grid_marching_renders_the_same_image_without_the_coarse_network(monkeyp
     model.coarse.forward = lambda *a, **k: coarse_calls.append(1)  # must not be called
     cam = Camera(look_at((0.0, -1.1, 0.2), (0.0, 0.0, 0.0)), intrinsics_matrix(20, 20, 15.5, 11.5), 32, 24)
     o, d = camera_rays(cam, model.frame)
-    march = render_rays(model, o, d, PassSettings(48, 32, False, fast=True, bf16=False, prune=True,
+    march = render_rays(model, o, d, PassSettings(48, 32, False, fast=True, prune=True,
                                                   march=256))
     ref = render_rays(_ball_model(), o, d, PassSettings(512, 32, False, fast=False))
     assert not coarse_calls
@@ -237,13 +239,13 @@ def test_grid_marching_renders_the_same_image_without_the_coarse_network(monkeyp
     torch.testing.assert_close(march.fine.opacity, ref.fine.opacity, atol=3e-2, rtol=0)
     import backends.nerf.pipeline as pipeline
     monkeypatch.setattr(pipeline, "MARCH_SEGMENTS", 1)  # no early termination
-    whole = render_rays(model, o, d, PassSettings(48, 32, False, fast=True, bf16=False, prune=True,
+    whole = render_rays(model, o, d, PassSettings(48, 32, False, fast=True, prune=True,
                                                   march=256))
     torch.testing.assert_close(march.fine.rgb, whole.fine.rgb, atol=2e-3, rtol=0)
     assert march.samples < 0.8 * whole.samples  # stopped inside the ball: its far side skipped
     young = SceneModel(NerfConfig(grid_resolution=32), _unit_frame(0.2, 4.0))  # grid not active
     young.coarse, young.fine = _Ball(), _Ball()
-    out = render_rays(young, o, d, PassSettings(48, 32, False, fast=True, bf16=False, prune=True,
+    out = render_rays(young, o, d, PassSettings(48, 32, False, fast=True, prune=True,
                                                 march=256))
     assert out.coarse is not out.fine  # nothing to march: coarse + fine
 
@@ -262,10 +264,8 @@ def test_only_the_seeded_default_marches_the_grid():
 
 
 def test_bf16_fast_path_matches_the_fp32_reference():
-    from backends.nerf.fields import cpu_bf16
-
-    if not cpu_bf16():
-        pytest.skip("this CPU runs no oneDNN bf16 kernels: the fast path stays in fp32 here")
+    """bf16 runs on every CPU (oneDNN's fused kernels where `cpu_bf16`, else the plain ops)
+    and renders what fp32 does up to bf16 rounding."""
     cfg = NerfConfig(width=64)
     torch.manual_seed(0)
     model = SceneModel(cfg, _unit_frame())
@@ -274,9 +274,11 @@ def test_bf16_fast_path_matches_the_fp32_reference():
     d = torch.cat([torch.rand(256, 2, generator=g) - 0.5, torch.ones(256, 1)], dim=-1)
     ref = render_rays(model, o, d, PassSettings(32, 16, True, fast=False))
     for prune in (False, True):
-        fast = render_rays(model, o, d, PassSettings(32, 16, True, fast=True, bf16=True, prune=prune))
+        fast = render_rays(model, o, d, PassSettings(32, 16, True, precision="bf16", prune=prune))
         assert (fast.fine.rgb - ref.fine.rgb).abs().max() < 0.03
         assert (fast.fine.opacity - ref.fine.opacity).abs().max() < 0.03
+        fp32 = render_rays(model, o, d, PassSettings(32, 16, True, precision="fp32", prune=prune))
+        assert not torch.equal(fast.fine.rgb, fp32.fine.rgb)  # bf16 did run: it rounds
 
 
 # -- training ---------------------------------------------------------------------------------
@@ -316,7 +318,8 @@ def test_killed_fit_resumes_to_the_same_numbers(tmp_path):
 
 
 def test_import_of_the_backend_modules_loads_no_torch():
-    code = ("import sys, backends.nerf_o, backends.nerf_h, backends.nerf.config; "
+    code = ("import sys, backends.nerf_o, backends.nerf_h, backends.nerf.config, "
+            "backends.nerf.precision; "
             "print('torch' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
@@ -350,7 +353,8 @@ def test_fused_inference_layers_equal_the_plain_ones():
     from backends.nerf import fields
 
     if not fields.cpu_bf16():
-        pytest.skip("this CPU / torch build runs no oneDNN bf16 kernels (the fp32 path is used)")
+        pytest.skip("this CPU / torch build has no fused oneDNN bf16 kernels (bf16 runs the "
+                    "plain ops)")
     torch.manual_seed(0)
     layer = fields.SplitLinear(16, 8, 32)
     x, x_full = torch.randn(500, 16).to(torch.bfloat16), torch.randn(500, 24).to(torch.bfloat16)
@@ -431,7 +435,7 @@ def test_seeded_grid_samples_only_near_the_surface():
     cam = Camera(look_at((0.0, -1.1, 0.2), (0.0, 0.0, 0.0)), intrinsics_matrix(20, 20, 15.5, 11.5), 32, 24)
     o, d = camera_rays(cam, model.frame)
     hit = (torch.cross(d / d.norm(dim=1, keepdim=True), -o, dim=1).norm(dim=1) < 0.35)
-    fast = render_rays(model, o[hit], d[hit], PassSettings(48, 32, False, fast=True, bf16=False))
+    fast = render_rays(model, o[hit], d[hit], PassSettings(48, 32, False, fast=True))
     ref = render_rays(model, o[hit], d[hit], PassSettings(48, 32, False, fast=False))
     assert hit.sum() > 50 and fast.samples < 0.6 * ref.samples
     torch.testing.assert_close(fast.fine.rgb, ref.fine.rgb, atol=1e-2, rtol=0)
@@ -445,7 +449,7 @@ def test_a_ray_that_meets_no_seeded_cell_samples_its_whole_range():
     o = torch.tensor([[0.0, -1.1, 0.2]]).expand(16, 3).contiguous()
     d = torch.cat([torch.linspace(-0.2, 0.2, 16)[:, None], -torch.ones(16, 1),
                    torch.zeros(16, 1)], 1)  # looking away from the ball
-    out = render_rays(model, o, d, PassSettings(48, 32, False, fast=True, bf16=False))
+    out = render_rays(model, o, d, PassSettings(48, 32, False, fast=True))
     assert out.samples == 16 * (48 + 48 + 32)  # every coarse and fine sample: the full range
     unseeded = SceneModel(NerfConfig(grid_resolution=32), _unit_frame(0.2, 3.0))  # rays end inside the box
     unseeded.coarse, unseeded.fine = _Ball(), _Ball()
@@ -469,8 +473,8 @@ def test_early_termination_keeps_the_whole_rays_seed_fallback():
     o = torch.tensor([[0.0, -1.1, 0.0]]).expand(8, 3).contiguous()
     d = torch.cat([torch.linspace(-0.05, 0.05, 8)[:, None], torch.ones(8, 1),
                    torch.zeros(8, 1)], 1)  # through the ball, which lies in the first half
-    pruned = render_rays(model, o, d, PassSettings(48, 32, False, fast=True, bf16=False, prune=True))
-    whole = render_rays(model, o, d, PassSettings(48, 32, False, fast=True, bf16=False))
+    pruned = render_rays(model, o, d, PassSettings(48, 32, False, fast=True, prune=True))
+    whole = render_rays(model, o, d, PassSettings(48, 32, False, fast=True))
     assert (whole.coarse.weights[:, 24:].sum(dim=1) > 0.05).all()  # alive after the first half
     torch.testing.assert_close(pruned.coarse.weights, whole.coarse.weights)
     torch.testing.assert_close(pruned.coarse.rgb, whole.coarse.rgb)
@@ -503,3 +507,250 @@ def test_seeded_nerf_h_fits_the_tiny_world_with_fewer_samples(tiny_store, tmp_pa
     r.config = dataclasses.replace(r.config, render_samples=64)
     marched = np.mean([psnr(r.render([f.camera]).rgb[0], tiny_store.image(f)) for f in frames])
     assert marched > max(flat, ours - 1.0), (marched, ours, flat)
+
+
+# -- precision: fp32 or bf16 by measurement -----------------------------------------------------
+class _LinearInputs(torch.overrides.TorchFunctionMode):
+    """Records the dtype and grad mode of every linear layer's input, and backward calls."""
+
+    def __init__(self):
+        super().__init__()
+        self.dtypes, self.grad, self.backward = set(), set(), False
+
+    def __torch_function__(self, func, types, args=(), kwargs=None):
+        if func in (torch.nn.functional.linear, torch.addmm):
+            self.dtypes.add((args[1] if func is torch.addmm else args[0]).dtype)
+            self.grad.add(torch.is_grad_enabled())
+        self.backward |= func is torch.Tensor.backward
+        return func(*args, **(kwargs or {}))
+
+
+@pytest.fixture
+def probe_env(monkeypatch, tmp_path):
+    """A fresh probe: its own cache directory, no UGNA_PRECISION, no answers in the process;
+    returns the precision module."""
+    from backends.nerf import precision
+
+    monkeypatch.setenv("UGNA_CACHE", str(tmp_path / "cache"))
+    monkeypatch.delenv(precision.ENV, raising=False)
+    monkeypatch.setattr(precision, "_CHOICES", {})
+    return precision
+
+
+def _probe_cfg(**kw):
+    return NerfConfig(**{"depth": 2, "width": 32, "coarse_samples": 8, "fine_samples": 8, **kw})
+
+
+def _plant(precision, monkeypatch, times: dict) -> list:
+    """Make every probe timing return times[use, arithmetic]; returns the list of timed
+    workloads (one entry per timing)."""
+    timed = []
+
+    def fake(w):
+        timed.append((w.use, w.arithmetic))
+        return times[w.use, w.arithmetic]
+
+    monkeypatch.setattr(precision, "_elapsed_ms", fake)
+    return timed
+
+
+def test_probe_picks_the_faster_arithmetic_for_each_use(probe_env, monkeypatch):
+    precision = probe_env
+    cfg = _probe_cfg()
+    model = SceneModel(cfg, _unit_frame())
+    _plant(precision, monkeypatch, {("render", "bf16"): 5.0, ("render", "fp32"): 10.0,
+                                    ("train", "bf16"): 30.0, ("train", "fp32"): 10.0})
+    choice = precision.resolve(cfg, model, nerfw=False)
+    assert (choice.render, choice.train, choice.source) == ("bf16", "fp32", "probe")
+    assert choice.ms == {"render": {"fp32": 10.0, "bf16": 5.0},
+                         "train": {"fp32": 10.0, "bf16": 30.0}}
+    monkeypatch.setattr(precision, "_CHOICES", {})
+    monkeypatch.setenv("UGNA_CACHE", str(Path(os.environ["UGNA_CACHE"]) / "other"))
+    _plant(precision, monkeypatch, {("render", "bf16"): 12.0, ("render", "fp32"): 10.0,
+                                    ("train", "bf16"): 8.0, ("train", "fp32"): 10.0})
+    choice = precision.resolve(cfg, model, nerfw=False)
+    assert (choice.render, choice.train) == ("fp32", "bf16")
+    # a tie within BF16_MIN_GAIN keeps the reference arithmetic
+    near = 1.0 - precision.BF16_MIN_GAIN / 2
+    assert precision.faster({"fp32": 10.0, "bf16": 10.0 * near}) == "fp32"
+
+
+def test_probe_workloads_run_the_network_as_renders_and_training_do(probe_env):
+    """Each workload is the model's own networks in its arithmetic: render without gradients,
+    train with a backward pass (NeRF-H's codes and transient head included)."""
+    from backends.nerf.model import HistogramSpec
+
+    precision = probe_env
+    cfg = _probe_cfg()
+    model = SceneModel(cfg, _unit_frame(), HistogramSpec(10, 1000, 5, 2, 2, 16))
+    loads = precision.workloads(cfg, model, nerfw=True)
+    assert sorted((w.use, w.arithmetic) for w in loads) == [
+        ("render", "bf16"), ("render", "fp32"), ("train", "bf16"), ("train", "fp32")]
+    for w in loads:
+        with _LinearInputs() as seen:
+            w.run()
+        want = torch.bfloat16 if w.arithmetic == "bf16" else torch.float32
+        assert seen.dtypes == {want}, (w.use, w.arithmetic, seen.dtypes)
+        assert seen.grad == {w.use == "train"} and seen.backward is (w.use == "train")
+    assert all(p.grad is None for p in model.parameters())  # the probe ran on a copy
+
+
+def test_probe_answer_is_cached_by_machine_and_network(probe_env, monkeypatch):
+    from backends.nerf.runtime import torch_runtime
+
+    precision = probe_env
+    cfg = _probe_cfg()
+    model = SceneModel(cfg, _unit_frame())
+    timed = _plant(precision, monkeypatch, {("render", "bf16"): 5.0, ("render", "fp32"): 10.0,
+                                            ("train", "bf16"): 30.0, ("train", "fp32"): 10.0})
+    first = precision.resolve(cfg, model, nerfw=False)
+    assert timed and not first.cached
+    entries = precision.read_cache(precision.cache_path())
+    assert len(entries) == 1
+    (entry,) = entries.values()
+    assert entry["cpu"] == precision.cpu_identity()[0] and entry["network"]["width"] == 32
+    real_read = precision.read_cache
+    monkeypatch.setattr(precision, "read_cache", lambda path: pytest.fail("read the file again"))
+    assert precision.resolve(cfg, model, nerfw=False) is first  # the in-process answer
+    monkeypatch.setattr(precision, "read_cache", real_read)
+    ties = {(u, a): 1.0 for u in ("render", "train") for a in ("fp32", "bf16")}
+    timed = _plant(precision, monkeypatch, ties)
+    monkeypatch.setattr(precision, "_CHOICES", {})  # a new process: the same key reads the file
+    again = precision.resolve(cfg, model, nerfw=False)
+    assert not timed and again.cached and (again.render, again.train) == ("bf16", "fp32")
+    name, flags = precision.cpu_identity()
+    monkeypatch.setattr(precision, "cpu_identity", lambda: (name, flags + " avx512_bf16"))
+    other_cpu = precision.resolve(cfg, model, nerfw=False)
+    per_probe = len(timed)
+    assert per_probe and not other_cpu.cached and other_cpu.render == "fp32"  # ties: fp32
+    wider = _probe_cfg(width=48)
+    precision.resolve(wider, SceneModel(wider, _unit_frame()), nerfw=False)
+    assert len(timed) == 2 * per_probe  # another network
+    threads = 2 if torch.get_num_threads() != 2 else 1
+    with torch_runtime(threads):
+        precision.resolve(wider, SceneModel(wider, _unit_frame()), nerfw=False)
+    assert len(timed) == 3 * per_probe  # another thread count
+    assert len(precision.read_cache(precision.cache_path())) == 4
+
+
+def test_the_real_probe_times_both_arithmetics_quickly(probe_env):
+    """Unplanted: every use gets a time per arithmetic, and a small network's probe is short."""
+    import time
+
+    precision = probe_env
+    cfg = _probe_cfg()
+    t0 = time.perf_counter()
+    choice = precision.resolve(cfg, SceneModel(cfg, _unit_frame()), nerfw=False)
+    assert time.perf_counter() - t0 < 10.0
+    assert choice.source == "probe" and choice.probe_s > 0
+    assert all(choice.ms[u][a] > 0 for u in ("render", "train") for a in ("fp32", "bf16"))
+    assert choice.render == precision.faster(choice.ms["render"])
+    assert choice.train == precision.faster(choice.ms["train"])
+
+
+def test_ugna_precision_forces_every_nerf_and_a_bad_value_is_one_error(probe_env, monkeypatch):
+    from backends.nerf.train import Recipe, pass_settings
+
+    precision = probe_env
+    timed = _plant(precision, monkeypatch, {})  # any timing would be a KeyError
+    cfg = _probe_cfg(precision="fp32")
+    model = SceneModel(cfg, _unit_frame())
+    assert precision.resolve(cfg, model, False).source == "config"
+    monkeypatch.setenv(precision.ENV, "bf16")
+    choice = precision.resolve(cfg, model, False)
+    assert (choice.render, choice.train, choice.source) == ("bf16", "bf16", "forced")
+    settings = pass_settings(cfg, model, Recipe(), training=False)
+    assert settings.precision == "bf16"
+    o, d = torch.zeros(8, 3), torch.tensor([[0.1, 0.0, 1.0]]).expand(8, 3)
+    with _LinearInputs() as seen:
+        render_rays(model, o, d, settings)
+    assert seen.dtypes == {torch.bfloat16}
+    monkeypatch.setenv(precision.ENV, " FP32 ")
+    assert precision.resolve(_probe_cfg(precision="bf16"), model, False).train == "fp32"
+    assert not timed
+    monkeypatch.setenv(precision.ENV, "half")
+    with pytest.raises(UgnaError, match="UGNA_PRECISION='half'"):
+        precision.resolve(cfg, model, False)
+    with pytest.raises(UgnaError, match="UGNA_PRECISION"):
+        pass_settings(cfg, model, Recipe(), training=True)
+
+
+def test_a_bad_ugna_precision_stops_ugna_fit_with_one_line(probe_env, monkeypatch, tiny_world,
+                                                          tmp_path, capsys):
+    from ugna.cli import main
+
+    monkeypatch.setenv(probe_env.ENV, "fp64")
+    rc = main(["fit", str(tmp_path / "r"), "--renderer", "nerf-o", "--data", str(tiny_world),
+               "--preset", "tiny", "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and "UGNA_PRECISION='fp64'" in err
+
+
+def test_ugna_fit_records_and_prints_the_precision(probe_env, tiny_world, tmp_path, capsys):
+    import json
+
+    from ugna.cli import main
+
+    out = tmp_path / "fit"
+    assert main(["fit", str(out), "--renderer", "nerf-o", "--data", str(tiny_world), "--preset",
+                 "tiny", "--quiet", "--set", "iterations=3"]) == 0
+    printed = capsys.readouterr().out
+    recorded = json.loads((out / "renderer.json").read_text())["details"]["precision"]
+    assert recorded["source"] == "probe" and set(recorded["ms"]) == {"render", "train"}
+    assert recorded["cpu"] == probe_env.cpu_identity()[0] and recorded["threads"] == 1
+    assert (f"precision: render {recorded['render']}, train {recorded['train']} (probe, "
+            f"{recorded['cpu']}, threads 1)") in printed
+
+
+def test_ugna_renderers_shows_the_cached_precision_without_torch(probe_env, tmp_path):
+    from ugna.render import renderer_config
+
+    env = {**os.environ, "UGNA_CACHE": str(tmp_path / "cache")}
+    code = ("import sys; from ugna.cli import main; main(['renderers']); "
+            "print('torch loaded:', 'torch' in sys.modules)")
+
+    def listing():
+        return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                              check=True, env=env).stdout
+
+    before = listing()
+    assert "torch loaded: False" in before
+    assert before.count("precision: auto, measured at the first fit on this CPU") == 2
+    cfg = renderer_config("nerf-h")
+    digest = probe_env._digest(probe_env.probe_key(cfg, cfg.threads))
+    probe_env._write_entry(probe_env.cache_path(), digest, {
+        "render": "bf16", "train": "fp32", "cpu": "planted CPU", "threads": cfg.threads,
+        "ms": {"render": {"fp32": 2.0, "bf16": 1.0}, "train": {"fp32": 3.0, "bf16": 9.0}}})
+    after = listing()
+    nerf_h = after[after.index("nerf-h"):after.index("nerf-o")]
+    assert (f"precision on this CPU: render bf16, train fp32 (probe, planted CPU, threads "
+            f"{cfg.threads}; probe: render fp32 2.0 ms / bf16 1.0 ms") in nerf_h
+    assert "measured at the first fit" in after[after.index("nerf-o"):]
+    env["UGNA_PRECISION"] = "fp32"
+    assert listing().count("precision: fp32 (forced by UGNA_PRECISION)") == 2
+
+
+def test_a_saved_fit_with_the_former_bf16_key_loads(tmp_path, monkeypatch):
+    import json
+
+    from backends.nerf.config import current_keys
+    from backends.nerf.renderer import STATE_JSON, FittedScene
+    from backends.nerf_o import NerfORenderer
+    from ugna.render import renderer_config
+
+    monkeypatch.setenv("UGNA_PRECISION", "fp32")
+    r = NerfORenderer(renderer_config("nerf-o", "tiny"))
+    model = SceneModel(r.config, _unit_frame())
+    r._scenes = {"s": FittedScene("s", model, np.zeros((1, 3)), {})}
+    cam = _camera(16, 12)
+    want = r.render([cam]).rgb
+    for old, new in ((True, "auto"), (False, "fp32")):
+        r.save(tmp_path / new)
+        doc = json.loads((tmp_path / new / STATE_JSON).read_text())
+        del doc["config"]["precision"]
+        doc["config"]["bf16"] = old
+        (tmp_path / new / STATE_JSON).write_text(json.dumps(doc))
+        loaded = NerfORenderer.load(tmp_path / new)
+        assert loaded.config.precision == new
+        assert np.array_equal(loaded.render([cam]).rgb, want)
+    assert current_keys({"bf16": False, "precision": "bf16"}) == {"precision": "bf16"}

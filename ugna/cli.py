@@ -98,6 +98,9 @@ def _add_data_commands(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_renderers(args: argparse.Namespace) -> None:
+    """One row per registered backend; below an available one, the lines of its optional
+    ``listing_notes()`` classmethod (e.g. the NeRFs' precision on this machine), which must
+    stay cheap: no torch, no measuring."""
     from ugna.render import availability, get_renderer, renderer_names
 
     names = renderer_names()
@@ -116,17 +119,26 @@ def _cmd_renderers(args: argparse.Namespace) -> None:
               f"{'yes' if sp.appearance else 'no':<8} {sp.description}")
         if not ok:
             print(f"{'':<10} -> {why}")
+            continue
+        for line in getattr(cls, "listing_notes", list)():
+            print(f"{'':<10} {line}")
 
 
 def _cmd_fit(args: argparse.Namespace) -> None:
     from ugna.data.store import FrameStore
-    from ugna.render import fit_or_load
+    from ugna.render import fit_or_load, fitted_info
 
     with FrameStore.open(args.data) as store:
         _, seconds = fit_or_load(args.renderer, store, Path(args.out), args.preset, refit=True,
                                  progress=not args.quiet, overrides=parse_overrides(args.set),
                                  device=args.device)
     print(f"fitted {args.renderer} ({args.preset}) on {args.data} in {seconds:.1f} s -> {args.out}")
+    precision = (fitted_info(Path(args.out)) or {}).get("details", {}).get("precision")
+    if precision:  # a backend that chooses its arithmetic says which (renderer.json: details)
+        where = (f", {precision['cpu']}, threads {precision['threads']}"
+                 if precision.get("cpu") else "")
+        print(f"precision: render {precision['render']}, train {precision['train']} "
+              f"({precision['source']}{where})")
 
 
 def _cmd_render(args: argparse.Namespace) -> None:
@@ -166,7 +178,13 @@ def _add_render_commands(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("renderers", help="list the synthesis backends and whether they run here")
     p.set_defaults(func=_cmd_renderers)
 
-    p = sub.add_parser("fit", help="fit a renderer on a dataset's real train frames and save it")
+    p = sub.add_parser("fit", help="fit a renderer on a dataset's real train frames and save it",
+                       epilog="Environment: UGNA_PRECISION=fp32|bf16|auto forces the arithmetic "
+                              "of the NeRFs' MLPs (nerf-o, nerf-h) over their config's "
+                              "`precision`; auto measures fp32 against bf16 once per machine and "
+                              "network, for rendering and training, and caches the answer in "
+                              "$UGNA_CACHE (else ~/.cache/ugna). The choice is printed after the "
+                              "fit and kept in OUT/renderer.json (details.precision).")
     p.add_argument("out", help="renderer directory to write")
     p.add_argument("--renderer", required=True, help="backend name (see `ugna renderers`)")
     p.add_argument("--data", required=True, help="dataset directory (frame store)")

@@ -16,6 +16,8 @@ fields          the NeRF MLP: trunk with skip, density, view-dependent colour, o
                 appearance input and transient head
 appearance      DFNet's luminance histogram and its embedding tables
 occupancy       an occupancy grid that skips empty space (acceleration that keeps the method)
+precision       fp32 or bf16 MLPs: chosen per machine by a short probe of the network,
+                for rendering and for training, cached (no torch import)
 pipeline        coarse + fine rendering of ray batches (fast path and plain reference path),
                 chunked rendering of whole cameras
 losses          NeRF's and NeRF-W's losses

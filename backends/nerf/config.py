@@ -1,16 +1,17 @@
 """`NerfConfig`: the knobs `nerf-o` and `nerf-h` share, each default once on its field.
 
 The defaults are the **CPU default** (small MLPs, few samples, reduced training resolution,
-occupancy grid, bf16 matmuls, a 10-minute cap): a faithful NeRF at an honest size for a 2-core CPU. The
-published sizes are the ``paper`` presets in ``configs/renderers/nerf-o.yaml`` / ``nerf-h.yaml``.
-No torch here: the class is read by ``ugna renderers`` without loading the backend.
+occupancy grid, bf16 matmuls where they measure faster, a 10-minute cap): a faithful NeRF at
+an honest size for a 2-core CPU. The published sizes are the ``paper`` presets in
+``configs/renderers/nerf-o.yaml`` / ``nerf-h.yaml``. No torch here: the class is read by
+``ugna renderers`` without loading the backend.
 """
 from __future__ import annotations
 
 from functools import partial
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, get_args
 
 from ugna.presets import require
 
@@ -18,6 +19,7 @@ Spacing = Literal["auto", "linear", "disparity"]
 DensityActivation = Literal["softplus", "relu"]
 Encoding = Literal["frequency", "triplane"]
 GridSeed = Literal["off", "points"]
+Precision = Literal["auto", "fp32", "bf16"]
 
 
 @dataclass(frozen=True)
@@ -130,8 +132,13 @@ class NerfConfig:
     """Preset of the `points` reconstruction that seeds the grid."""
     grid_seed_dilate: int = 2
     """Cells of dilation around the reconstructed points."""
-    bf16: bool = True
-    """Run the MLP matmuls in bfloat16 (CPU autocast); encodings and compositing stay fp32."""
+    precision: Precision = "auto"
+    """Arithmetic of the MLPs on the fast path; encodings and compositing stay fp32. ``auto``:
+    measured once per machine and network, bf16 where it is the faster there, separately for
+    rendering and training (`backends.nerf.precision`; cached in the ugna cache directory);
+    ``fp32`` / ``bf16``: that arithmetic. The environment variable ``UGNA_PRECISION=fp32|bf16|
+    auto`` overrides this for every NeRF. On CUDA, auto and bf16 mean the device's autocast
+    dtype. A saved config's former ``bf16: true / false`` reads as auto / fp32."""
     chunk_rays: int = 1024
     """Rays per batch when rendering whole images (small enough that a batch's activations
     stay in a CPU's L3 cache; RESULTS.md has the A/B)."""
@@ -164,6 +171,17 @@ class NerfConfig:
               "grid_seed needs occupancy_grid: true")
         check(self.grid_seed_dilate >= 0, "grid_seed_dilate must be >= 0")
         check(self.chunk_rays >= 1, "chunk_rays must be >= 1")
+        check(self.precision in get_args(Precision), "precision must be auto, fp32 or bf16")
+
+
+def current_keys(plain: dict) -> dict:
+    """A saved NeRF config (plain mapping) in today's keys: the former ``bf16: bool`` request
+    becomes `precision` (true -> auto, false -> fp32)."""
+    if "bf16" not in plain:
+        return plain
+    out = {k: v for k, v in plain.items() if k != "bf16"}
+    out.setdefault("precision", "auto" if plain["bf16"] else "fp32")
+    return out
 
 
 check = partial(require, family="NeRF config")

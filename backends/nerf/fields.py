@@ -21,7 +21,6 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from ugna.devices import amp_dtype
 
 STATIC_CHANNELS = 4
 TRANSIENT_CHANNELS = 9
@@ -157,11 +156,10 @@ def _act(x: torch.Tensor, act: str) -> torch.Tensor:
 
 
 def _fused_inference(x: torch.Tensor) -> bool:
-    """Rendering in bf16 on a CPU with oneDNN: linear + ReLU (or + add) as one oneDNN kernel,
-    the same arithmetic (renders differ by at most 1/255 in ~1 % of pixels: rounding). A
-    separate bf16 ReLU pass cost as much as the matmul; fused, a default NeRF-H render at
-    96x128 took 1.2-1.4x less time (A/B in one process; this machine's timings are noisy).
-    Training and fp32 keep the plain ops."""
+    """Whether a layer runs as one oneDNN kernel (linear + ReLU, or linear + the per-ray add):
+    on bf16 tensors without gradients on a CPU where `cpu_bf16` (renders; the same arithmetic
+    as the plain ops up to rounding). Training, fp32 and bf16 without the kernels keep the
+    plain ops."""
     return (x.dtype == torch.bfloat16 and not torch.is_grad_enabled()
             and x.device.type == "cpu" and (cpu_bf16() if _FUSED is None else _FUSED))
 
@@ -169,27 +167,22 @@ def _fused_inference(x: torch.Tensor) -> bool:
 _FUSED: bool | None = None
 """Force the fused kernels on or off (tests compare both); None: where `cpu_bf16`."""
 
+_LOW_DTYPES = {"fp32": None, "bf16": torch.bfloat16, "fp16": torch.float16}
 
-def mlp_dtype(device: torch.device, bf16: bool, training: bool) -> torch.dtype | None:
-    """The reduced precision the fast path's MLPs run in on `device`, or None (float32).
-    `bf16` is the config's request. On the CPU it is honoured where `cpu_bf16`; on CUDA the
-    device's autocast dtype (`ugna.devices.amp_dtype`): bfloat16, or float16 on GPUs without
-    bf16, and float16 there only without gradients (training it would need loss scaling).
-    Positional encodings and compositing stay float32 on every device."""
-    if not bf16:
-        return None
-    if device.type == "cpu":
-        return torch.bfloat16 if cpu_bf16() else None
-    dtype = amp_dtype(device)
-    return dtype if dtype == torch.bfloat16 or not training else None
+
+def mlp_dtype(precision: str) -> torch.dtype | None:
+    """The reduced dtype the MLPs run in (under autocast) for a resolved precision ("fp32" |
+    "bf16" | "fp16", `precision.Choice`), or None for float32. Positional encodings and
+    compositing stay float32 whatever it is."""
+    return _LOW_DTYPES[precision]
 
 
 @functools.cache
 def cpu_bf16() -> bool:
-    """Whether this CPU runs oneDNN's bf16 kernels (native bf16: AVX-512 BF16 / AMX), probed
-    once with a real fused linear + ReLU. Where it cannot (e.g. AVX2-only CPUs: oneDNN refuses
-    the primitive, and plain bf16 matmuls are emulated, ~60x slower than fp32), the NeRFs run
-    in fp32: `NeRFConfig.bf16` is a request, honoured only where it pays."""
+    """Whether this CPU runs oneDNN's fused bf16 kernels (native bf16: AVX-512 BF16 / AMX),
+    probed once with a real fused linear + ReLU. Where it cannot (e.g. AVX2-only CPUs: oneDNN
+    refuses the primitive), bf16 still runs, through the plain (emulated) ops; whether bf16
+    is used at all is measured (`backends.nerf.precision`)."""
     try:
         x = torch.ones(2, 4, dtype=torch.bfloat16)
         w = torch.ones(3, 4, dtype=torch.bfloat16)

@@ -85,10 +85,11 @@ class SceneModel(nn.Module):
         return positional_encoding(d / d.norm(dim=-1, keepdim=True), self.dir_freqs)
 
     @torch.no_grad()
-    def coarse_density(self, x: torch.Tensor, bf16: bool) -> torch.Tensor:
-        """Coarse density at points [P, 3] -> [P] (for the occupancy grid)."""
+    def coarse_density(self, x: torch.Tensor, precision: str = "fp32") -> torch.Tensor:
+        """Coarse density at points [P, 3] -> [P] (for the occupancy grid), the MLP in
+        `precision` ("fp32" | "bf16" | "fp16")."""
         x_enc = self.encode_points(x)
-        dtype = mlp_dtype(x.device, bf16, training=False)
+        dtype = mlp_dtype(precision)
         with torch.autocast(x.device.type, dtype=dtype or torch.bfloat16,
                             enabled=dtype is not None):
             return self.coarse.density(x_enc.to(dtype) if dtype else x_enc)

@@ -7,13 +7,13 @@ while training, composites the transient head with the static field (NeRF-W); re
 static field only.
 
 Two paths with the same maths: the **fast** path skips samples in empty occupancy-grid cells
-(they get density 0 without evaluating the networks) and runs the MLPs under bf16 autocast
-(`fields.mlp_dtype`: where the CPU has native bf16; on CUDA, bf16, or float16 for renders);
-when rendering (``prune``) it also stops evaluating a ray's coarse samples once its
-transmittance is below `TERMINATE_T` (early ray termination) and does not re-evaluate, in
-the fine pass, coarse samples whose coarse weight is below `PRUNE_WEIGHT` (free or occluded
-space: they keep density 0). The **reference** path evaluates every sample in float32.
-`tests/test_nerf.py` checks that they agree.
+(they get density 0 without evaluating the networks) and runs the MLPs in the settings'
+`precision` (bf16 under autocast where `backends.nerf.precision` chose it for that use; on
+CUDA, the device's autocast dtype); when rendering (``prune``) it also stops evaluating a
+ray's coarse samples once its transmittance is below `TERMINATE_T` (early ray termination)
+and does not re-evaluate, in the fine pass, coarse samples whose coarse weight is below
+`PRUNE_WEIGHT` (free or occluded space: they keep density 0). The **reference** path
+evaluates every sample in float32. `tests/test_nerf.py` checks that they agree.
 
 **Grid-marching renders** (``march`` > 0, rendering on the fast path only): no coarse network
 and no importance samples; the fine network alone at ``march`` stratified depths, only those
@@ -48,8 +48,8 @@ class PassSettings:
     coarse_samples: int
     fine_samples: int
     disparity: bool
-    fast: bool = True  # occupancy-grid skipping + bf16 autocast
-    bf16: bool = True
+    fast: bool = True  # occupancy-grid skipping + the MLPs in `precision`
+    precision: str = "fp32"  # fast path: "fp32" | "bf16" | "fp16" (`precision.Choice`)
     prune: bool = False  # rendering: early ray termination and fine-pass pruning (fast only)
     density_noise: float = 0.0
     transient: bool = False  # composite NeRF-W's transient head (training NeRF-H)
@@ -182,20 +182,29 @@ def _evaluate(model: SceneModel, which: str, origins, dirs, t, d_enc, settings: 
 
 def _run(model, which: str, pts, rows, d_enc, app, transient, settings: PassSettings,
          generator) -> torch.Tensor:
-    """One network on flat points [P, 3] of rays `rows` [P] (per-ray inputs d_enc [R, Dd],
-    app [R, A], transient [R, T]) -> [P, C] float32. On the fast path the encodings are
-    cast to the MLPs' reduced precision (`fields.mlp_dtype`) once, so that every
-    concatenation inside the MLP stays in it."""
-    net = getattr(model, which)
+    """`run_network` with the pass's settings; no points -> [0, C]."""
     if pts.shape[0] == 0:
-        return torch.zeros(0, _channels(net, settings), device=pts.device)
+        return torch.zeros(0, _channels(getattr(model, which), settings), device=pts.device)
     noise = settings.density_noise if generator is not None else 0.0
-    low = mlp_dtype(pts.device, settings.fast and settings.bf16, torch.is_grad_enabled())
+    low = mlp_dtype(settings.precision) if settings.fast else None
+    return run_network(model, which, pts, rows, d_enc, app, transient, low, noise, generator,
+                       settings.transient)
+
+
+def run_network(model: SceneModel, which: str, pts, rows, d_enc, app=None, transient=None,
+                low: torch.dtype | None = None, noise: float = 0.0,
+                generator: torch.Generator | None = None,
+                with_transient: bool = False) -> torch.Tensor:
+    """The `which` network on flat points [P, 3] of rays `rows` [P] (per-ray inputs d_enc
+    [R, Dd], app [R, A], transient [R, T]) -> [P, C] float32; the MLP in float32 or, given
+    `low`, in that dtype under autocast, the encodings cast to it once so that every
+    concatenation inside the MLP stays in it."""
     dtype = low or torch.float32
     cast = lambda x: None if x is None else x.to(dtype)  # noqa: E731
     with torch.autocast(pts.device.type, dtype=low or torch.bfloat16, enabled=low is not None):
-        return net(cast(model.encode_points(pts, which)), rows, cast(d_enc), cast(app), cast(transient),
-                   noise, generator, with_transient=settings.transient).float()
+        return getattr(model, which)(
+            cast(model.encode_points(pts, which)), rows, cast(d_enc), cast(app), cast(transient),
+            noise, generator, with_transient=with_transient).float()
 
 
 def _channels(net, settings: PassSettings) -> int:

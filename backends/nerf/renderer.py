@@ -6,7 +6,8 @@ apart, Cambridge's scenes are separate captures), each in its own normalised coo
 unless moved), renders come back as CPU numpy images. A camera is rendered by the scene whose training camera centres are
 nearest to it. Fitting writes resumable checkpoints to ``WORKDIR/checkpoints/`` and removes
 them once every scene is done; a killed fit started again with the same data and config
-resumes where it stopped.
+resumes where it stopped. A fit's report says which arithmetic its MLPs ran in
+(``details.precision``, `backends.nerf.precision`).
 
 Saved state: ``nerf.json`` (schema version, config, per-scene normalisation and training
 camera centres, fit statistics; plain JSON) and ``nerf.pt`` (per-scene tensors, loaded with
@@ -75,9 +76,11 @@ class NerfRendererBase(Renderer):
 
     # -- fitting --------------------------------------------------------------------------
     def fit(self, frames: Sequence, store, workdir: Path, progress: bool = True) -> FitReport:
+        from backends.nerf.precision import env_precision
         from backends.nerf.runtime import torch_runtime
         from backends.nerf.scene import load_points
 
+        env_precision()  # a bad UGNA_PRECISION is an error before any work
         t0 = time.perf_counter()
         groups = _group_by_scene(frames)
         if not groups:
@@ -91,9 +94,27 @@ class NerfRendererBase(Renderer):
                 budget = self.config.max_seconds * len(group) / total
                 self._scenes[name] = self._fit_scene(name, group, store, points, ckpt_dir,
                                                      budget, progress)
+            precision = self.precision(next(iter(self._scenes.values())).model)
         shutil.rmtree(ckpt_dir, ignore_errors=True)
         details = {name: s.stats for name, s in self._scenes.items()}
-        return FitReport(time.perf_counter() - t0, frames=total, details={"scenes": details})
+        return FitReport(time.perf_counter() - t0, frames=total,
+                         details={"scenes": details, "precision": precision.to_dict()})
+
+    def precision(self, model):
+        """`precision.Choice` of `model`'s MLPs (one of this renderer's scene models) at the
+        current torch thread count (fits run at `threads`, renders at `render_threads`)."""
+        from backends.nerf.precision import resolve
+
+        return resolve(self.config, model, self.recipe().nerfw)
+
+    @classmethod
+    def listing_notes(cls) -> list[str]:
+        """Lines for ``ugna renderers``: the precision a default fit gets on this machine, from
+        the environment, the preset or the probe cache (no torch, no probe)."""
+        from backends.nerf.precision import describe
+        from ugna.render import renderer_config
+
+        return [describe(renderer_config(cls.spec.name))]
 
     def _fit_scene(self, name: str, group: list, store, points, ckpt_dir: Path, budget: float,
                    progress: bool) -> FittedScene:
@@ -265,6 +286,7 @@ class NerfRendererBase(Renderer):
 
     @classmethod
     def load(cls, path: Path) -> "NerfRendererBase":
+        from backends.nerf.config import current_keys
         from backends.nerf.scene import SceneFrame
         from backends.nerf.train import seeded_model
         from ugna.data.files import load_torch_dict
@@ -272,7 +294,8 @@ class NerfRendererBase(Renderer):
 
         path = Path(path)
         doc = _read_state(path, cls.spec.name)
-        self = cls(build_config(cls.spec.config, doc["config"], source=str(path / STATE_JSON)))
+        self = cls(build_config(cls.spec.config, current_keys(doc["config"]),
+                                source=str(path / STATE_JSON)))
         tensors = load_torch_dict(path / STATE_PT, f"{cls.spec.name} weights")
         for item in doc["scenes"]:
             frame = SceneFrame.from_dict(item["frame"])

@@ -26,6 +26,7 @@ from backends.nerf.appearance import luminance_histogram
 from backends.nerf.losses import nerf_loss, nerfw_loss
 from backends.nerf.model import SceneModel
 from backends.nerf.pipeline import PassSettings, render_rays
+from backends.nerf.precision import resolve
 from backends.nerf.rays import camera_rays
 from backends.nerf.scene import SceneFrame
 from ugna.data.files import load_torch
@@ -107,9 +108,12 @@ def seeded_model(build: Callable[[], SceneModel], seed: int) -> SceneModel:
 
 
 def pass_settings(cfg, model: SceneModel, recipe: Recipe, training: bool) -> PassSettings:
+    """The fast path's settings for training or rendering `model`, in the arithmetic
+    `precision.resolve` gives that use (probed on the first call where it is auto)."""
     disparity = cfg.spacing == "disparity" or (
         cfg.spacing == "auto" and model.frame.source == "bounds")
-    return PassSettings(cfg.coarse_samples, cfg.fine_samples, disparity, True, cfg.bf16,
+    arithmetic = resolve(cfg, model, recipe.nerfw).for_use(training)
+    return PassSettings(cfg.coarse_samples, cfg.fine_samples, disparity, True, arithmetic,
                         prune=not training, density_noise=cfg.density_noise if training else 0.0,
                         transient=recipe.nerfw and training, beta_min=recipe.beta_min,
                         march=0 if training else cfg.render_samples)
@@ -126,6 +130,7 @@ def train_scene(model: SceneModel, rays: TrainRays, cfg, recipe: Recipe,
     state = _resume(checkpoint, signature, model, opt, generator)
     stats = TrainStats(steps=state["step"], resumed_from=state["step"])
     settings = pass_settings(cfg, model, recipe, training=True)
+    grid_precision = resolve(cfg, model, recipe.nerfw).render  # grid updates: no gradients
     hist_idx = model.codes.indices(rays.histograms) if model.codes is not None else None
     ema, evaluated, t_start = state["ema"], 0, time.perf_counter() - state["elapsed"]
     window = 0
@@ -142,7 +147,7 @@ def train_scene(model: SceneModel, rays: TrainRays, cfg, recipe: Recipe,
         mse, n = _step(model, rays, cfg, recipe, settings, opt, generator, hist_idx)
         evaluated, window = evaluated + n, window + n
         step += 1
-        _maybe_update_grid(model, cfg, step, generator)
+        _maybe_update_grid(model, cfg, step, generator, grid_precision)
         ema = mse if math.isnan(ema) else PSNR_EMA * ema + (1 - PSNR_EMA) * mse
         if step % HISTORY_EVERY == 0:
             stats.history.append(_history_entry(model, step, time.perf_counter() - t_start, ema,
@@ -205,11 +210,11 @@ def _step(model, rays: TrainRays, cfg, recipe: Recipe, settings: PassSettings, o
     return sq_err / (3 * idx.numel()), samples
 
 
-def _maybe_update_grid(model: SceneModel, cfg, step: int, generator) -> None:
+def _maybe_update_grid(model: SceneModel, cfg, step: int, generator, precision: str) -> None:
     grid = model.grid
     if grid is None or step < cfg.grid_warmup:
         return
-    density = lambda x: model.coarse_density(x, cfg.bf16)  # noqa: E731
+    density = lambda x: model.coarse_density(x, precision)  # noqa: E731
     if not bool(grid.active):
         grid.update(density, generator, fraction=1.0)
         grid.activate()

@@ -10,8 +10,9 @@
 # PE 10 / 4, softplus density, 64 stratified + 64 importance samples, 1536 rays per step, Adam
 # 5e-4 (constant), the 10-bin histogram codes and the 4 x 64 transient head. DFNet trains
 # Cambridge at 1/4 resolution: import the dataset at that size (train_scale 1 here). The
-# accelerations that do not change the method stay on (occupancy-grid skipping, bf16 matmuls):
-# occupancy_grid=false bf16=false gives the reference arithmetic. For comparison on a CPU only.
+# accelerations that do not change the method stay on (occupancy-grid skipping, bf16 matmuls
+# where they measure faster): occupancy_grid=false precision=fp32 gives the reference
+# arithmetic. For comparison on a CPU only.
 paper:
   depth: 8
   width: 128

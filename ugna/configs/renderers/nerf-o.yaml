@@ -1,13 +1,15 @@
 # Presets of the `nerf-o` renderer: overrides of NerfOConfig (backends/nerf/config.py).
 # `default` is the dataclass defaults: the CPU default (4 x 96 MLPs, 48 + 32 samples, 1024 rays,
-# half-resolution training, occupancy grid, bf16 matmuls), capped at 600 s of fitting.
+# half-resolution training, occupancy grid, bf16 matmuls where they measure faster: precision
+# auto), capped at 600 s of fitting.
 #
 # `paper`: Mildenhall et al. (ECCV 2020) as published: 8 x 256 MLPs with the skip at layer 4,
 # PE 10 / 4 frequencies, 64 stratified + 128 importance samples, 4096 rays per step, Adam
 # 5e-4 -> 5e-5 (exponential), ReLU density, full-resolution training. The accelerations that do
-# not change the method stay on (occupancy-grid skipping of empty space, bf16 matmuls): turn them
-# off with occupancy_grid=false bf16=false for the reference arithmetic. The published run is
-# 200k-300k steps on a GPU; on a 2-core CPU this preset is for comparison, not for use.
+# not change the method stay on (occupancy-grid skipping of empty space, bf16 matmuls where they
+# measure faster): occupancy_grid=false precision=fp32 gives the reference arithmetic. The
+# published run is 200k-300k steps on a GPU; on a 2-core CPU this preset is for comparison, not
+# for use.
 paper:
   depth: 8
   width: 256
