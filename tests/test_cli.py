@@ -94,6 +94,43 @@ def test_fit_render_psnr_with_the_oracle(tmp_path, tiny_world):
     assert set(base) == {"flat (training mean colour)", "nearest training image"}
     assert all(5 < p < min(ceiling.values()) for p in base.values())
     assert (tmp_path / "report" / "sheet.png").is_file() and "PSNR" in out
+    assert rep["warnings"] == [] and rep["appearance"] == "own"
+    assert (tmp_path / "report" / "report.md").read_text().startswith("# Renderer comparison")
+
+
+def test_floor_warnings_name_each_backend_below_a_baseline():
+    """A backend below the flat image or the nearest training image is named on the report's
+    first lines, with both numbers; the oracle's lighting rows and the baselines never are."""
+    from ugna.render_eval import floor_warnings
+
+    rows = [{"renderer": "mesh", "PSNR": 12.8}, {"renderer": "points", "PSNR": 13.9},
+            {"renderer": "gaussians", "PSNR": 25.0}, {"renderer": "oracle, s0 lighting", "PSNR": 9.0},
+            {"renderer": "flat (training mean colour)", "PSNR": 13.9},
+            {"renderer": "nearest training image", "PSNR": 23.5}]
+    assert floor_warnings(rows) == [
+        "WARNING: mesh (12.80 dB PSNR) is below the flat image (13.90 dB) and the nearest "
+        "training image (23.50 dB) on this capture",
+        "WARNING: points (13.90 dB PSNR) is below the nearest training image (23.50 dB) on "
+        "this capture"]
+
+
+def test_psnr_appearance_session_uses_another_frame_of_the_session(tiny_store):
+    """`--appearance session`: the nearest other real frame of the held-out frame's session
+    (its lighting without its pixels); `none`: no appearance; `own`: the frame itself."""
+    import numpy as np
+
+    from ugna.render_eval import appearance_for
+
+    f = tiny_store.frames(split="test", synthetic=False)[3]
+    own = appearance_for(tiny_store, f, "own")
+    assert own.session == f.session and np.array_equal(own.image, tiny_store.image(f))
+    assert appearance_for(tiny_store, f, "none") is None
+    other = appearance_for(tiny_store, f, "session")
+    same = [g for g in tiny_store.frames(session=f.session, synthetic=False) if g.id != f.id]
+    d = [np.linalg.norm(g.camera.center - f.camera.center) for g in same]
+    assert other.session == f.session
+    assert np.array_equal(other.image, tiny_store.image(same[int(np.argmin(d))]))
+    assert not np.array_equal(other.image, own.image)
 
 
 @pytest.mark.skipif(not (SHARED_DATA / "fern").is_dir(), reason="shared/data/fern not present")

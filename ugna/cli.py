@@ -151,14 +151,16 @@ def _cmd_render(args: argparse.Namespace) -> None:
 
 
 def _cmd_psnr(args: argparse.Namespace) -> None:
-    from ugna.render_eval import EvalOptions, evaluate_renderers
+    from ugna.render_eval import EvalOptions, evaluate_renderers, floor_warnings
     from ugna.report.tables import markdown_table
 
     names = [n.strip() for n in args.renderers.split(",") if n.strip()]
     opts = EvalOptions(split=args.split, max_frames=args.max_frames, preset=args.preset,
-                       refit=args.refit, device=args.device)
+                       refit=args.refit, device=args.device, appearance=args.appearance)
     rows, skipped = evaluate_renderers(names, Path(args.data), Path(args.out), opts,
                                        progress=not args.quiet)
+    for line in floor_warnings(rows):
+        print(line, file=sys.stderr)
     print(markdown_table(rows))
     for name, why in skipped.items():
         print(f"{name}: not evaluated: {why}", file=sys.stderr)
@@ -175,6 +177,8 @@ def _add_device_option(p: argparse.ArgumentParser, what: str) -> None:
 
 
 def _add_render_commands(sub: argparse._SubParsersAction) -> None:
+    from ugna.render import EVAL_APPEARANCES
+
     p = sub.add_parser("renderers", help="list the synthesis backends and whether they run here")
     p.set_defaults(func=_cmd_renderers)
 
@@ -217,7 +221,9 @@ def _add_render_commands(sub: argparse._SubParsersAction) -> None:
                                    "oracle, rows 'oracle, S lighting' add the true geometry under "
                                    "each training session's lighting (the ceiling of a renderer "
                                    "that cannot see the held-out lighting). A renderer that "
-                                   "cannot run on the data is listed as not evaluated, with why.")
+                                   "cannot run on the data is listed as not evaluated, with why; "
+                                   "one below the flat or the nearest-training-image baseline "
+                                   "gets a warning on the report's first lines.")
     p.add_argument("out", help="report directory (fitted renderers are kept in OUT/<name>)")
     p.add_argument("--renderers", required=True, help="comma-separated backend names")
     p.add_argument("--data", required=True, help="dataset directory (frame store)")
@@ -226,6 +232,11 @@ def _add_render_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-frames", type=int, default=24,
                    help="at most this many held-out frames, evenly spread; 0 = all (default: %(default)s)")
     p.add_argument("--refit", action="store_true", help="fit again even if OUT/<name> has a fit")
+    p.add_argument("--appearance", default="own", choices=EVAL_APPEARANCES,
+                   help="what each held-out view is rendered with: own = its image and session "
+                        "(as NeRF-W / DFNet evaluate), session = the nearest other real frame "
+                        "of its session (the lighting without its pixels), none (default: "
+                        "%(default)s)")
     _add_device_option(p, "to fit and render on (OpenGL and numpy backends ignore it)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=_cmd_psnr)

@@ -55,6 +55,11 @@ class Appearance:
     session: str | None = None
 
 
+EVAL_APPEARANCES = ("own", "session", "none")
+"""How an evaluation of held-out views chooses each view's `Appearance`: its own image and
+session, the nearest other real frame of its session, or none (`ugna.render_eval`)."""
+
+
 @dataclass
 class RenderOutput:
     rgb: np.ndarray  # [B, H, W, 3] uint8

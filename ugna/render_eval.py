@@ -26,7 +26,8 @@ from ugna.data.store import FrameStore
 from ugna.devices import DEFAULT_DEVICE, resolve_device
 from ugna.errors import UgnaError
 from ugna.metrics import psnr, ssim
-from ugna.render import Appearance, Renderer, fit_or_load, get_renderer, load_fitted
+from ugna.render import (EVAL_APPEARANCES, Appearance, Renderer, fit_or_load, get_renderer,
+                         load_fitted)
 
 
 @dataclass
@@ -44,6 +45,14 @@ class EvalOptions:
     device: str = DEFAULT_DEVICE
     """Torch device the renderers fit and render on: auto | cpu | cuda | cuda:N (OpenGL and
     numpy backends ignore it)."""
+    appearance: str = "own"
+    """The appearance each held-out view is rendered with: ``own`` (its own image and session,
+    as NeRF-W / DFNet evaluate), ``session`` (the nearest other real frame of its session: the
+    lighting without the pixels) or ``none``."""
+
+
+BASELINES = ("flat (training mean colour)", "nearest training image")
+BASELINE_NAMES = ("flat image", "nearest training image")
 
 
 def heldout_frames(store: FrameStore, split: str, max_frames: int) -> list:
@@ -54,13 +63,26 @@ def heldout_frames(store: FrameStore, split: str, max_frames: int) -> list:
     return frames
 
 
+def appearance_for(store: FrameStore, frame, mode: str) -> Appearance | None:
+    """The appearance `frame` is rendered with under `EvalOptions.appearance` = `mode`."""
+    if mode == "none":
+        return None
+    if mode == "own":
+        return Appearance(image=store.image(frame), session=frame.session)
+    others = [g for g in store.frames(session=frame.session, synthetic=False) if g.id != frame.id]
+    if not others:
+        return Appearance(session=frame.session)
+    d = [np.linalg.norm(g.camera.center - frame.camera.center) for g in others]
+    return Appearance(image=store.image(others[int(np.argmin(d))]), session=frame.session)
+
+
 def render_frames(renderer: Renderer, store: FrameStore, frames: list, progress: bool = True,
-                  desc: str = "render", session: str | None = None):
-    """Render each frame's camera with its own appearance (or, given `session`, with that
-    session's and no image) -> (rgb list, seconds rendering)."""
+                  desc: str = "render", session: str | None = None, appearance: str = "own"):
+    """Render each frame's camera with the `appearance` mode's appearance (or, given
+    `session`, with that session's and no image) -> (rgb list, seconds rendering)."""
     images, seconds = [], 0.0
     for f in tqdm(frames, desc=desc, disable=not progress, leave=False):
-        app = (Appearance(image=store.image(f), session=f.session) if session is None
+        app = (appearance_for(store, f, appearance) if session is None
                else Appearance(session=session))
         t0 = time.perf_counter()
         out = renderer.render([f.camera], appearance=app)
@@ -120,9 +142,26 @@ def baseline_rows(store: FrameStore, frames: list, gts: list) -> tuple[list[dict
         img = store.image(train[int(np.argmin(d))])
         near.append(cv2.resize(img, (gt.shape[1], gt.shape[0]), interpolation=cv2.INTER_AREA))
     near_s = time.perf_counter() - t0
-    rows = [score_row("flat (training mean colour)", flat, gts, 0.0, flat_s),
-            score_row("nearest training image", near, gts, 0.0, near_s)]
-    return rows, {"nearest training image": near}
+    rows = [score_row(BASELINES[0], flat, gts, 0.0, flat_s),
+            score_row(BASELINES[1], near, gts, 0.0, near_s)]
+    return rows, {BASELINES[1]: near}
+
+
+def floor_warnings(rows: list[dict]) -> list[str]:
+    """One line per renderer row whose PSNR is below the flat image's or the nearest training
+    image's: such a backend draws this capture worse than knowing nothing of its geometry."""
+    base = {r["renderer"]: r["PSNR"] for r in rows if r["renderer"] in BASELINES}
+    out = []
+    for r in rows:
+        name = r["renderer"]
+        if name in BASELINES or name.startswith("oracle, "):
+            continue
+        below = [f"the {short} ({base[b]:.2f} dB)" for b, short in zip(BASELINES, BASELINE_NAMES)
+                 if b in base and r["PSNR"] < base[b]]
+        if below:
+            out.append(f"WARNING: {name} ({r['PSNR']:.2f} dB PSNR) is below "
+                       + " and ".join(below) + " on this capture")
+    return out
 
 
 def evaluate_renderers(names: list[str], data: Path, out: Path, opts: EvalOptions,
@@ -135,6 +174,9 @@ def evaluate_renderers(names: list[str], data: Path, out: Path, opts: EvalOption
     for name in names:  # a misspelt name fails before anything is fitted
         get_renderer(name)
     resolve_device(opts.device)  # so does a device this machine lacks
+    if opts.appearance not in EVAL_APPEARANCES:
+        raise UgnaError(f"appearance must be one of {', '.join(EVAL_APPEARANCES)}, "
+                        f"got {opts.appearance!r}")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rows, sheet, skipped = [], {}, {}
@@ -154,7 +196,8 @@ def evaluate_renderers(names: list[str], data: Path, out: Path, opts: EvalOption
             except UgnaError as e:  # e.g. the oracle on a dataset that is not the embedded world
                 skipped[name] = str(e)
                 continue
-            preds, render_s = render_frames(renderer, store, frames, progress, f"render {name}")
+            preds, render_s = render_frames(renderer, store, frames, progress, f"render {name}",
+                                            appearance=opts.appearance)
             rows.append(score_row(name, preds, gts, fit_s, render_s))
             sheet[name] = [preds[i] for i in pick]
             if name == "oracle":
@@ -163,9 +206,12 @@ def evaluate_renderers(names: list[str], data: Path, out: Path, opts: EvalOption
         raise UgnaError(f"{data}: no renderer could be evaluated: "
                         + "; ".join(f"{n}: {why}" for n, why in skipped.items()))
     rows += base_rows
-    title = f"{Path(data).name}: {opts.split} split, preset {opts.preset}"
-    doc = {"data": str(data), "split": opts.split, "preset": opts.preset, "rows": rows,
-           "skipped": skipped}
+    warnings = floor_warnings(rows)
+    title = (f"{Path(data).name}: {opts.split} split, preset {opts.preset}, appearance "
+             f"{opts.appearance}")
+    doc = {"data": str(data), "split": opts.split, "preset": opts.preset,
+           "appearance": opts.appearance, "rows": rows, "skipped": skipped,
+           "warnings": warnings}
     atomic_write_bytes(out / "report.json", json.dumps(doc, indent=2).encode())
     notes = [f"`{n}` not evaluated: {why}" for n, why in skipped.items()]
     notes.append("`flat` and `nearest training image` are baselines that know nothing of the "
@@ -176,7 +222,8 @@ def evaluate_renderers(names: list[str], data: Path, out: Path, opts: EvalOption
                      "lighting and transient objects, not the held-out frame's: the ceiling of a "
                      "renderer that cannot see the held-out lighting (mesh, points, nerf-o).")
     body = "".join(f"\n\n{n}" for n in notes)
-    atomic_write_bytes(out / "report.md", f"# Renderer comparison: {title}\n\n"
+    head = "".join(f"**{w}**\n\n" for w in warnings)
+    atomic_write_bytes(out / "report.md", f"{head}# Renderer comparison: {title}\n\n"
                        f"{markdown_table(rows)}{body}\n\n![sheet](sheet.png)\n".encode())
     image_sheet(sheet, out / "sheet.png", title)
     return rows, skipped
