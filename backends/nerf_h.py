@@ -11,7 +11,11 @@ histogram (rounded integer percentages, each indexing shared ``Embedding(1000, 5
 
 `render(cameras, appearance)`: the appearance code comes from the histogram of
 ``appearance.image`` (in the UGNA loop: the failing query image, so the synthetic view has
-its lighting); without an image, the mean code of the training frames. **Renders are the
+its lighting); without an image, the mean code of the training frames. Addition to DFNet: an
+image of a session the fit has no frames of (another time of day: codes learned from two or
+three lightings do not extrapolate to it) takes the code of the training frame it resembles
+most in structure, and the render is moved from that frame's colours to the image's
+(`backends.common.lighting`). **Renders are the
 static scene** — the static field with that appearance code, no transient head — because
 they are used as augmentation; DFNet's released renderer returns the static + transient
 composite at test time. Depth is the static field's z-depth.
@@ -26,6 +30,8 @@ interpolation after training, so that unseen histogram values map to known appea
 from __future__ import annotations
 
 from dataclasses import dataclass
+
+import numpy as np
 
 from backends.nerf.config import Encoding, GridSeed, NerfConfig, check
 from backends.nerf.renderer import NerfRendererBase
@@ -110,13 +116,44 @@ class NerfHRenderer(NerfRendererBase):
         with torch.no_grad():
             model.mean_app.copy_(model.codes(idx)[0].mean(dim=0))
 
-    def appearance_code(self, model, appearance: Appearance | None):
+    def training_frames(self, group: list, images: list, rays):
+        """The training frames' sessions, histograms and `Lighting` (for unseen sessions)."""
+        from backends.common.lighting import Lighting
+        from backends.nerf.renderer import TrainingFrames
+
+        return TrainingFrames([f.session for f in group], np.asarray(rays.histograms),
+                              Lighting.of(images))
+
+    def unseen_match(self, scene, appearance: Appearance | None) -> int | None:
+        """With an appearance image of a session this scene has no training frames of (or of
+        no named session): the training frame it resembles most (`Lighting.match`), whose
+        code the render takes before `finish_image` moves it to the image's lighting; None
+        otherwise (the image's own histogram picks the code, as DFNet does)."""
+        frames = scene.frames
+        if (appearance is None or appearance.image is None or frames is None
+                or appearance.session in frames.sessions):
+            return None
+        return frames.lighting.match(appearance.image)
+
+    def appearance_code(self, scene, appearance: Appearance | None):
         import torch
 
         from backends.nerf.appearance import luminance_histogram
 
+        model = scene.model
         if appearance is None or appearance.image is None:
             return model.mean_app
-        hist = luminance_histogram(appearance.image, self.config.histogram_bins)
+        k = self.unseen_match(scene, appearance)
+        hist = (scene.frames.histograms[k] if k is not None
+                else luminance_histogram(appearance.image, self.config.histogram_bins))
         with torch.no_grad():
-            return model.codes(model.codes.indices(hist[None]))[0][0]
+            return model.codes(model.codes.indices(np.asarray(hist)[None]))[0][0]
+
+    def finish_image(self, scene, image, appearance: Appearance | None):
+        """An unseen session's lighting: the render, drawn in the matched training frame's
+        code, moved from that frame's colours to the appearance image's
+        (`backends.common.lighting`)."""
+        k = self.unseen_match(scene, appearance)
+        if k is None:
+            return image
+        return scene.frames.lighting.transfer(image, appearance.image, k)

@@ -20,7 +20,7 @@ class Cfg:
     """The `blend_*` fields of a `ReconstructionConfig` (the defaults)."""
 
     blend_sources: int = 4
-    blend_angle_deg: float = 10.0
+    blend_angle_deg: float = 5.0
     blend_depth_tol: float = 0.03
     blend_max_view_deg: float = 90.0
     blend_fill_holes: bool = True

@@ -51,11 +51,11 @@ class TextureViews:
         return len(self.cameras)
 
     @functools.cached_property
-    def thumbnails(self) -> np.ndarray:
-        """[V, D] structure thumbnails of the images (`appearance.structure_thumbnail`)."""
-        from backends.mesh.appearance import structure_thumbnail
+    def lighting(self):
+        """The images' `backends.common.lighting.Lighting` (for unseen sessions)."""
+        from backends.common.lighting import Lighting
 
-        return np.stack([structure_thumbnail(im) for im in self.images])
+        return Lighting.of(self.images)
 
 
 def pixel_points(cam: Camera, depth: np.ndarray) -> np.ndarray:

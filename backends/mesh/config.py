@@ -99,12 +99,13 @@ class ReconstructionConfig:
     """With ``colour: blend``, what a render's `Appearance` does: ``none`` (ignored: every view
     in the training images' own lighting) or ``match``: a session with training images is
     drawn from that session's images, an unseen one gets the lighting of the appearance image
-    (`backends.mesh.appearance`)."""
+    (`backends.common.lighting`)."""
     texture_max_size: int = 640
     """Longest side (pixels) of the training images kept for ``colour: blend``."""
     blend_sources: int = 4
-    """Training images blended per rendered view (``colour: blend``)."""
-    blend_angle_deg: float = 10.0
+    """Training images blended per rendered view (``colour: blend``; `PointsConfig` blends
+    more)."""
+    blend_angle_deg: float = 5.0
     """Angular falloff of a source image's weight: exp(-(a / blend_angle_deg)^2 / 2) for the
     angle a between its ray and the rendered view's ray to the surface point."""
     blend_depth_tol: float = 0.03
@@ -177,6 +178,9 @@ class MeshConfig(ReconstructionConfig):
 class PointsConfig(ReconstructionConfig):
     """The `points` backend: the fused coloured point cloud, drawn as square splats."""
 
+    blend_sources: int = 8
+    """Training images blended per rendered view (``colour: blend``; chosen with the other
+    blend settings by leaving one capture out, `tools/loco_mesh.py`)."""
     point_size: float = 2.0
     """Splat side in pixels at the fused images' resolution (scaled with the output size;
     chosen on the default world's val split: RESULTS.md)."""

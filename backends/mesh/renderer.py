@@ -271,7 +271,7 @@ class _Reconstructed(Renderer):
                appearance: Appearance | None = None) -> RenderOutput:
         """RGB and metric z-depth of each camera. With ``colour: blend`` and ``appearance:
         match``, `appearance` picks the sources' session or, for a session without training
-        images, the lighting (`backends.mesh.appearance`); otherwise it is ignored."""
+        images, the lighting (`backends.common.lighting`); otherwise it is ignored."""
         if self.dense is None:
             raise UgnaError(f"{self.spec.name}: render called before fit or load")
         if self._raster is None:
@@ -293,7 +293,6 @@ class _Reconstructed(Renderer):
         """One camera with `colour: blend`: the geometry's depth, the training images
         reprojected through it (those of the appearance's session where it has some), the
         raster's hole handling for what none covers, then the lighting of an unseen session."""
-        from backends.mesh.appearance import match_lighting
         from backends.mesh.blend import blend_colour
         from backends.mesh.depth import fill_holes
 
@@ -305,8 +304,7 @@ class _Reconstructed(Renderer):
         rgb = self._raster.finish(rgb, covered, cam)
         if (appearance is not None and appearance.image is not None
                 and session not in self.textures.sessions):
-            rgb = match_lighting(rgb, appearance.image, self.textures.thumbnails,
-                                 self.textures.images)
+            rgb = self.textures.lighting.transfer(rgb, appearance.image)
         return rgb, depth
 
     def _source_depth(self, i: int) -> np.ndarray:

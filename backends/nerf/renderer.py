@@ -46,6 +46,35 @@ class FittedScene:
     model: Any  # SceneModel
     centres: np.ndarray  # [C, 3] world positions of its training cameras
     stats: dict
+    frames: "TrainingFrames | None" = None  # what renders need of the training images
+
+
+@dataclass
+class TrainingFrames:
+    """What a scene keeps of its training images for renders in a lighting it has no images
+    of: their sessions, luminance histograms [F, bins] and `backends.common.lighting.Lighting`."""
+
+    sessions: list[str]
+    histograms: np.ndarray
+    lighting: Any  # backends.common.lighting.Lighting
+
+    def to_tensors(self, prefix: str) -> dict:
+        import torch
+
+        return {f"{prefix}::histograms": torch.from_numpy(np.asarray(self.histograms)),
+                f"{prefix}::thumbnails": torch.from_numpy(self.lighting.thumbnails),
+                f"{prefix}::colour_stats": torch.from_numpy(self.lighting.stats)}
+
+    @classmethod
+    def from_tensors(cls, tensors: dict, prefix: str, sessions: list[str] | None):
+        """The saved frames of scene `prefix`, or None where the fit predates them."""
+        from backends.common.lighting import Lighting
+
+        keys = [f"{prefix}::{k}" for k in ("histograms", "thumbnails", "colour_stats")]
+        if sessions is None or not all(k in tensors for k in keys):
+            return None
+        hist, thumbs, stats = (tensors[k].numpy() for k in keys)
+        return cls(list(sessions), hist, Lighting(thumbs, stats))
 
 
 class NerfRendererBase(Renderer):
@@ -130,8 +159,8 @@ class NerfRendererBase(Renderer):
         seed = scene_seed(cfg.seed, name)
         model = seeded_model(lambda: self._new_model(frame), seed).to(self._device)
         generator = torch.Generator(device=self._device).manual_seed(seed)
-        rays = training_rays(cams, [store.image(f) for f in group], frame, cfg.train_scale,
-                             self._bins()).to(self._device)
+        images = [store.image(f) for f in group]
+        rays = training_rays(cams, images, frame, cfg.train_scale, self._bins()).to(self._device)
         ckpt = ckpt_dir / f"{_slug(name)}.pt"
         signature = self._signature(name, group)
         seed_s, seed_note = 0.0, ""
@@ -151,8 +180,13 @@ class NerfRendererBase(Renderer):
                 "seed_share": model.grid.seed_share() if model.grid is not None else 1.0,
                 **({"seed_skipped": seed_note} if seed_note else {}),
                 "normalisation": frame.source, "near": frame.near / frame.scale,
-                "far": frame.far / frame.scale}
-        return FittedScene(name, model, np.stack([c.center for c in cams]), info)
+                "far": frame.far / frame.scale, "sessions": [f.session for f in group]}
+        return FittedScene(name, model, np.stack([c.center for c in cams]), info,
+                           self.training_frames(group, images, rays))
+
+    def training_frames(self, group: list, images: list, rays) -> TrainingFrames | None:
+        """Hook: what renders keep of the training images (NeRF-H: `TrainingFrames`)."""
+        return None
 
     def _seed_points(self, name: str, group: list, store, scratch: Path, signature: str,
                      progress: bool) -> tuple[np.ndarray | None, float, str]:
@@ -243,16 +277,22 @@ class NerfRendererBase(Renderer):
         origins, dirs = (t.to(self._device) for t in camera_rays(cam, model.frame))
         settings = pass_settings(self.config, model, self.recipe(), training=False)
         rgb, depth = render_image_rays(model, origins, dirs, settings, self.config.chunk_rays,
-                                       self.appearance_code(model, appearance))
+                                       self.appearance_code(scene, appearance))
         image = (rgb.cpu().numpy() * 255.0 + 0.5).astype(np.uint8).reshape(cam.height, cam.width, 3)
+        image = self.finish_image(scene, image, appearance)
         # float64 division whatever the type of `scale`, so a loaded model gives the same bits
         z = (depth.cpu().numpy().astype(np.float64) / float(model.frame.scale)).astype(np.float32)
         z = z.reshape(cam.height, cam.width)
         return image, z
 
-    def appearance_code(self, model, appearance: Appearance | None):
+    def appearance_code(self, scene: FittedScene, appearance: Appearance | None):
         """The appearance code [A] to render with, or None (NeRF-O has none)."""
         return None
+
+    def finish_image(self, scene: FittedScene, image: np.ndarray,
+                     appearance: Appearance | None) -> np.ndarray:
+        """Hook on each rendered image [H, W, 3] uint8 (NeRF-H: an unseen lighting)."""
+        return image
 
     def _scene_for(self, cam: Camera) -> FittedScene:
         best, best_d = None, np.inf
@@ -275,7 +315,11 @@ class NerfRendererBase(Renderer):
             raise UgnaError(f"{self.spec.name} renderer is not fitted: nothing to save")
         path = Path(path)
         buf = io.BytesIO()
-        torch.save({name: s.model.state_dict() for name, s in self._scenes.items()}, buf)
+        tensors = {name: s.model.state_dict() for name, s in self._scenes.items()}
+        for name, s in self._scenes.items():
+            if s.frames is not None:
+                tensors.update(s.frames.to_tensors(name))
+        torch.save(tensors, buf)
         atomic_write_bytes(path / STATE_PT, buf.getvalue())
         doc = {"schema_version": SCHEMA_VERSION, "renderer": self.spec.name,
                "config": config_to_plain(self.config),
@@ -301,8 +345,11 @@ class NerfRendererBase(Renderer):
             frame = SceneFrame.from_dict(item["frame"])
             model = seeded_model(lambda: self._new_model(frame), 0)
             _load_scene_state(model, tensors.get(item["name"]), path / STATE_PT, item["name"])
+            frames = TrainingFrames.from_tensors(tensors, item["name"],
+                                                 item["stats"].get("sessions"))
             self._scenes[item["name"]] = FittedScene(item["name"], model,
-                                                     np.asarray(item["centres"]), item["stats"])
+                                                     np.asarray(item["centres"]), item["stats"],
+                                                     frames)
         return self
 
 
