@@ -72,7 +72,7 @@ def test_blend_reproduces_a_plane_seen_from_shifted_sources():
     truth = plane_image(target)
     drawn = np.zeros_like(truth)
     rgb, covered = blend_colour(target, plane_depth(target), drawn, views,
-                                lambda i: plane_depth(sources[i]), Cfg(), PLANE_Z)
+                                lambda i: plane_depth(sources[i]), Cfg())
     inner = (slice(8, -8), slice(8, -8))  # the borders fall outside some sources
     assert covered.all()
     assert psnr(rgb[inner], truth[inner]) > 30.0
@@ -89,14 +89,14 @@ def test_an_occluded_source_is_not_sampled():
     views = views_of(sources, [garbage, plane_image(sources[1])])
     occluded = lambda i: plane_depth(sources[i]) * (0.5 if i == 0 else 1.0)  # noqa: E731
     rgb, _ = blend_colour(target, plane_depth(target), np.zeros((H, W, 3), np.uint8), views,
-                          occluded, Cfg(), PLANE_Z)
+                          occluded, Cfg())
     truth = plane_image(target)
     inner = (slice(8, -8), slice(16, -16))
     assert psnr(rgb[inner], truth[inner]) > 30.0
     # the same blend where source 0 is told it sees the surface: the garbage comes through
     seen = lambda i: plane_depth(sources[i])  # noqa: E731
     bad, _ = blend_colour(target, plane_depth(target), np.zeros((H, W, 3), np.uint8), views,
-                          seen, Cfg(), PLANE_Z)
+                          seen, Cfg())
     assert psnr(bad[inner], truth[inner]) < 15.0
 
 
@@ -109,12 +109,12 @@ def test_pixels_without_geometry_take_the_median_depth_plane():
     depth[:, : W // 2] = 0
     truth = plane_image(target)
     rgb, covered = blend_colour(target, depth, np.zeros_like(truth), views_of(sources),
-                                lambda i: plane_depth(sources[i]), Cfg(), PLANE_Z)
+                                lambda i: plane_depth(sources[i]), Cfg())
     assert covered.all()
     assert psnr(rgb[8:-8, 8:W // 2], truth[8:-8, 8:W // 2]) > 28.0
     none, covered = blend_colour(target, depth, np.zeros_like(truth), views_of(sources),
                                  lambda i: plane_depth(sources[i]),
-                                 Cfg(blend_fill_holes=False), PLANE_Z)
+                                 Cfg(blend_fill_holes=False))
     assert not covered[:, : W // 2].any() and covered[:, W // 2:].all()
     assert (none[:, : W // 2] == 0).all(), "an uncovered pixel keeps the drawn colour"
 
@@ -142,3 +142,14 @@ def test_ray_weight_falls_off_with_angle_and_distance(angle):
     assert w == pytest.approx(np.exp(-0.5 * (angle / 10.0) ** 2), rel=0.01)
     farther = np.array([0.0, 0.0, -10.0])  # on the same ray, twice as far
     assert ray_weight(p, target, farther, 10.0)[0] == pytest.approx(0.5, rel=1e-4)
+
+
+def test_a_view_without_any_surface_is_left_to_the_caller():
+    """No depth anywhere: there is no plane to reproject through, so nothing is covered and the
+    drawn pixels (the backdrop or the environment the caller shows) come back unchanged."""
+    sources = [camera(-0.3), camera(0.3)]
+    target = camera(0.0)
+    drawn = np.full((H, W, 3), 7, np.uint8)
+    rgb, covered = blend_colour(target, np.zeros((H, W), np.float32), drawn, views_of(sources),
+                                lambda i: plane_depth(sources[i]), Cfg())
+    assert not covered.any() and np.array_equal(rgb, drawn)

@@ -13,7 +13,8 @@ slightly off a nearby source still lands close to the right pixel.
 
 Pixels the geometry does not cover take the sources reprojected through a plane at the view's
 median depth (what a nearby training image shows there: an object's backdrop, sky, a wall the
-stereo missed); only pixels no source sees are left to the caller (inpainting, background).
+stereo missed); only pixels no source sees are left to the caller (inpainting, background), and
+so is a view that drew no surface at all (there is no depth to put the plane at).
 Numpy and OpenCV only.
 """
 from __future__ import annotations
@@ -149,7 +150,7 @@ def reproject(points: np.ndarray, has_surface: np.ndarray, source: Camera, image
 
 
 def blend_colour(target: Camera, depth: np.ndarray, drawn: np.ndarray, views: TextureViews,
-                 source_depth: Callable[[int], np.ndarray], cfg, fallback_depth: float,
+                 source_depth: Callable[[int], np.ndarray], cfg,
                  session: str | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The blended colour of the target view -> (rgb [H, W, 3] uint8, covered [H, W] bool).
 
@@ -159,9 +160,11 @@ def blend_colour(target: Camera, depth: np.ndarray, drawn: np.ndarray, views: Te
     `ReconstructionConfig`. With a `session` that some views have, the sources are that
     session's views (its lighting) wherever one of them sees the view, else any. Covered
     pixels are those with a surface or with a source through the median-depth plane
-    (`blend_fill_holes`)."""
+    (`blend_fill_holes`); a view that drew no surface at all is returned as drawn, uncovered."""
     surface = depth > 0
-    plane = float(np.median(depth[surface])) if surface.any() else fallback_depth
+    if not surface.any():  # no depth to put the plane at: the caller's environment
+        return drawn, surface
+    plane = float(np.median(depth[surface]))
     z = np.where(surface, depth, plane if cfg.blend_fill_holes else 0.0)
     points = pixel_points(target, z)
     sample = _sample_points(target, depth, plane)

@@ -300,7 +300,7 @@ class _Reconstructed(Renderer):
         drawn, depth = self._raster.draw(cam)
         surface = fill_holes(depth, BLEND_DEPTH_FILL)  # splat gaps, pinholes of the mesh
         rgb, covered = blend_colour(cam, surface, drawn, self.textures, self._source_depth,
-                                    self.config, self.info["scene_scale"], session)
+                                    self.config, session)
         rgb = self._raster.finish(rgb, covered, cam)
         if (appearance is not None and appearance.image is not None
                 and session not in self.textures.sessions):
