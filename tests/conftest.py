@@ -1,9 +1,37 @@
 """Shared fixtures: one tiny embedded world per test session, generated once."""
+import os
 from pathlib import Path
 
 import pytest
 
 SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+
+EMULATED_BF16_TIMEOUT_SCALE = 4
+"""With ``UGNA_PRECISION=bf16`` forced on a CPU without native bf16 units (no ``avx512_bf16`` /
+``amx_bf16`` flag), every test's timeout is this many times longer: the NeRF fits then run
+emulated bf16, measured 7.8x slower to train than fp32 on an AVX2 EPYC. The suite is run that
+way to check that its comparisons hold on the other arithmetic, not to time it."""
+
+
+def _bf16_emulated() -> bool:
+    if os.environ.get("UGNA_PRECISION", "").strip().lower() != "bf16":
+        return False
+    from backends.nerf.precision import cpu_identity
+
+    flags = cpu_identity()[1].split()
+    return not ({"avx512_bf16", "amx_bf16"} & set(flags))
+
+
+def pytest_collection_modifyitems(config, items):
+    if not _bf16_emulated():
+        return
+    base = float(config.getini("timeout") or 0)
+    for item in items:
+        mark = item.get_closest_marker("timeout")
+        seconds = float(mark.args[0]) if mark and mark.args else base
+        if seconds > 0:
+            item.add_marker(pytest.mark.timeout(seconds * EMULATED_BF16_TIMEOUT_SCALE),
+                            append=False)
 
 
 @pytest.fixture(scope="session")

@@ -728,6 +728,9 @@ def test_ugna_renderers_shows_the_cached_precision_without_torch(probe_env, tmp_
     assert "measured at the first fit" in after[after.index("nerf-o"):]
     env["UGNA_PRECISION"] = "fp32"
     assert listing().count("precision: fp32 (forced by UGNA_PRECISION)") == 2
+    env["UGNA_PRECISION"] = "bogus"  # said under each NeRF; the others are still listed
+    bad = listing()
+    assert bad.count("-> UGNA_PRECISION='bogus'") == 2 and "oracle" in bad
 
 
 def test_a_saved_fit_with_the_former_bf16_key_loads(tmp_path, monkeypatch):
@@ -754,3 +757,19 @@ def test_a_saved_fit_with_the_former_bf16_key_loads(tmp_path, monkeypatch):
         assert loaded.config.precision == new
         assert np.array_equal(loaded.render([cam]).rgb, want)
     assert current_keys({"bf16": False, "precision": "bf16"}) == {"precision": "bf16"}
+
+
+def test_cuda_keeps_the_devices_autocast_dtype(monkeypatch):
+    """No probe on CUDA: auto and bf16 mean the device's autocast dtype (float16 for renders
+    only, where the GPU has no bf16), fp32 means fp32."""
+    import ugna.devices
+    from backends.nerf import precision
+
+    gpu = torch.device("cuda", 0)
+    for amp, render, train in ((torch.bfloat16, "bf16", "bf16"), (torch.float16, "fp16", "fp32")):
+        monkeypatch.setattr(ugna.devices, "amp_dtype", lambda device, amp=amp: amp)
+        auto = precision._cuda_choice(gpu, "auto", "config")
+        assert (auto.render, auto.train, auto.source) == (render, train, "device")
+        forced = precision._cuda_choice(gpu, "bf16", "forced")
+        assert (forced.render, forced.train, forced.source) == (render, train, "forced")
+        assert precision._cuda_choice(gpu, "fp32", "config").train == "fp32"

@@ -15,6 +15,9 @@ from ugna.render import (Appearance, availability, create_renderer, get_renderer
                          renderer_names, save_fitted)
 
 GL_ONLY = os.environ.get("UGNA_CONFORMANCE_GL_ONLY") == "1"
+NEAR_SURFACES = ("nerf-o",)
+"""Backends whose tiny fits put the surfaces too near at novel poses (a known defect): their
+depth check there gets `NERF_DEPTH_BOUND` and a strict xfail at `DEPTH_BOUND`."""
 
 
 def _is_gl(name: str) -> bool:
@@ -121,6 +124,17 @@ def test_declared_appearance_matches_behaviour(fitted, heldout, store):
         f"{'change' if changed else 'do not change'} with the appearance")
 
 
+Y_FLIP_MARGIN_DB = 0.5
+"""A render at a held-out pose must match the truth this much better than its upside-down
+image (an OpenCV / OpenGL axis confusion), in mean PSNR over the held-out views."""
+X_FLIP_MARGIN_DB = 0.25
+"""...and this much better than its mirror image (a handedness error). Smaller than the y
+margin: a street is far more alike to its mirror image than to its upside-down one, so a
+blurry render's lead over its mirror is small even when the geometry is right; but larger
+than the spread that another arithmetic (fp32 or bf16 MLPs: `UGNA_PRECISION`) or another
+CPU gives a fit, so that the check holds on every machine."""
+
+
 def test_camera_convention_against_ground_truth(fitted, heldout, store):
     """The render at a held-out pose matches the ground truth better than an axis mix-up
     (a y flip is what an OpenCV/OpenGL confusion looks like; an x flip a handedness error), and
@@ -135,16 +149,15 @@ def test_camera_convention_against_ground_truth(fitted, heldout, store):
         pred = r.render([f.camera], Appearance(image=gt, session=f.session)).rgb[0]
         scores.append((psnr(pred, gt), psnr(pred[::-1], gt), psnr(pred[:, ::-1], gt)))
     good, y_flip, x_flip = np.mean(scores, axis=0)
-    # streets are nearly left-right symmetric, so the x flip gets no margin (and is judged over
-    # both views: one blurry render of a symmetric street can tie with its mirror image); the
-    # depth check below is what pins the geometry to the right pixels
-    assert good > y_flip + 0.5 and good > x_flip, scores
+    print(f"{name}: held-out PSNR {good:.2f} dB, y-flipped {y_flip:.2f}, x-flipped {x_flip:.2f}")
+    assert good > y_flip + Y_FLIP_MARGIN_DB, scores
+    assert good > x_flip + X_FLIP_MARGIN_DB, scores
     frame = heldout[0]
     cam = frame.camera
     out = r.render([cam], Appearance(image=store.image(frame), session=frame.session))
     if name in ("nerf-o", "nerf-h"):  # issue 4 stays open on this
         pytest.xfail("known defect: the NeRFs' 400-step tiny fits put the surfaces too near "
-                     "(median relative depth error measured 0.38 nerf-o / 0.51 nerf-h on the tiny "
+                     "(median relative depth error measured 0.38 nerf-o / 0.26 nerf-h on the tiny "
                      "world, limit 0.25); their flip checks above pass")
     if out.depth is not None:
         with load_world(store.root) as world:
@@ -164,8 +177,8 @@ than another session's appearance does (mean over the views)."""
 DEPTH_BOUND = 0.25
 """Median relative depth error every backend must stay under at novel poses..."""
 NERF_DEPTH_BOUND = 0.7
-"""...except the NeRFs' 400-step tiny fits, which get this looser real bound (measured 0.44
-nerf-o) plus a strict xfail at DEPTH_BOUND, so that a fix or a regression shows."""
+"""...except the `NEAR_SURFACES` backends' tiny fits, which get this looser real bound plus a
+strict xfail at DEPTH_BOUND, so that a fix or a regression shows."""
 
 
 def _novel_camera(frame, shift=NOVEL_SHIFT_M, yaw_deg=NOVEL_YAW_DEG):
@@ -260,21 +273,22 @@ def test_depth_at_novel_poses_is_bounded(fitted, novel, store):
     name, r, _ = fitted
     if not r.spec.depth:
         pytest.skip(f"{name} declares no depth")
-    bound = NERF_DEPTH_BOUND if name in ("nerf-o", "nerf-h") else DEPTH_BOUND
+    bound = NERF_DEPTH_BOUND if name in NEAR_SURFACES else DEPTH_BOUND
     err = _novel_depth_error(r, store, novel)
+    print(f"{name}: median relative depth error at novel poses {err:.3f}")
     assert err < bound, (name, err)
 
 
 def test_nerf_depth_at_novel_poses_meets_the_common_bound(fitted, novel, store, request):
-    """The NeRFs against the tighter bound the other backends meet: a strict xfail (known
-    defect), so that a fix shows as XPASS (a failure to act on) and a regression past the
-    looser bound fails `test_depth_at_novel_poses_is_bounded`."""
+    """The `NEAR_SURFACES` backends against the tighter bound the others meet: a strict xfail
+    (known defect), so that a fix shows as XPASS (a failure to act on) and a regression past
+    the looser bound fails `test_depth_at_novel_poses_is_bounded`."""
     name, r, _ = fitted
-    if name not in ("nerf-o", "nerf-h"):
+    if name not in NEAR_SURFACES:
         pytest.skip("the common bound is asserted by test_depth_at_novel_poses_is_bounded")
     request.node.add_marker(pytest.mark.xfail(
-        strict=True, reason="known defect: the NeRFs' 400-step tiny fits put the surfaces too "
-        "near (median relative depth error at novel poses measured 0.44 nerf-o)"))
+        strict=True, reason="known defect: NeRF-O's 400-step tiny fit puts the surfaces too "
+        "near (median relative depth error at novel poses measured 0.44)"))
     assert _novel_depth_error(r, store, novel) < DEPTH_BOUND
 
 

@@ -120,7 +120,11 @@ def _cmd_renderers(args: argparse.Namespace) -> None:
         if not ok:
             print(f"{'':<10} -> {why}")
             continue
-        for line in getattr(cls, "listing_notes", list)():
+        try:
+            notes = getattr(cls, "listing_notes", list)()
+        except Exception as e:  # e.g. a bad environment variable: said, and the list goes on
+            notes = [f"-> {' '.join(str(e).split())}"]
+        for line in notes:
             print(f"{'':<10} {line}")
 
 

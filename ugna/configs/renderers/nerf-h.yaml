@@ -33,15 +33,19 @@ paper:
   max_seconds: 0
 
 # `tiny`: for the conformance suite on the tiny embedded world (~28 frames of 160 x 120, two
-# scenes): 150 steps of 256 rays per scene, ~20 s per fit on 2 busy cores. Lower frequencies,
-# linear spacing, no direction frequencies and a nearly empty start, so that so short a fit
+# scenes): 400 steps of 256 rays per scene. The default's tri-plane features into 2 x 64 MLPs
+# (at 128 cells: the world is small), unseeded (the reconstruction would take longer than the
+# fit): on positional encoding so short a NeRF-W fit renders the streets as left-right
+# symmetric blurs, which the camera-convention check cannot tell from their mirror images.
+# Linear spacing, no direction frequencies and a nearly empty start, so that so short a fit
 # already puts the surfaces at roughly the right depth instead of in front of each camera.
 # One fitting thread: the suite must not oversubscribe the cores when other work runs beside it.
 tiny:
   threads: 1
-  depth: 4
+  depth: 2
   width: 64
-  encoding: frequency
+  encoding: triplane
+  plane_resolution: 128
   grid_seed: "off"
   render_samples: 0
   pos_freqs: 6
