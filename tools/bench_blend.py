@@ -71,7 +71,7 @@ def main() -> None:
         idx = np.linspace(0, len(frames) - 1, min(args.views, len(frames))).round().astype(int)
         base = [frames[i].camera for i in idx]
         rs = colourings(args.fitted, store)
-        print(f"{args.fitted}: {rs['vertex'].name}, {len(base)} views, CPU {cpu_name()}, "
+        print(f"{args.fitted}: {rs['vertex'].spec.name}, {len(base)} views, CPU {cpu_name()}, "
               f"{os.cpu_count()} cores")
         full = (base[0].height, base[0].width)
         for h, w in ((96, 128), (224, 224), full):
