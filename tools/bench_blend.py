@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
-import platform
 import time
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
@@ -22,18 +21,9 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 import numpy as np  # noqa: E402
 
 from backends.mesh.renderer import texture_views  # noqa: E402
+from backends.nerf.precision import cpu_identity  # noqa: E402
 from ugna.data.store import FrameStore  # noqa: E402
 from ugna.render import load_fitted  # noqa: E402
-
-
-def cpu_name() -> str:
-    try:
-        for line in open("/proc/cpuinfo"):
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
 
 
 def colourings(fitted: str, store: FrameStore) -> dict:
@@ -71,8 +61,8 @@ def main() -> None:
         idx = np.linspace(0, len(frames) - 1, min(args.views, len(frames))).round().astype(int)
         base = [frames[i].camera for i in idx]
         rs = colourings(args.fitted, store)
-        print(f"{args.fitted}: {rs['vertex'].spec.name}, {len(base)} views, CPU {cpu_name()}, "
-              f"{os.cpu_count()} cores")
+        print(f"{args.fitted}: {rs['vertex'].spec.name}, {len(base)} views, "
+              f"CPU {cpu_identity()[0]}, {os.cpu_count()} cores")
         full = (base[0].height, base[0].width)
         for h, w in ((96, 128), (224, 224), full):
             cams = [c.scaled(w, h) for c in base]
