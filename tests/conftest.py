@@ -7,19 +7,19 @@ import pytest
 SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 
 EMULATED_BF16_TIMEOUT_SCALE = 4
-"""With ``UGNA_PRECISION=bf16`` forced on a CPU without native bf16 units (no ``avx512_bf16`` /
-``amx_bf16`` flag), every test's timeout is this many times longer: the NeRF fits then run
-emulated bf16, measured 7.8x slower to train than fp32 on an AVX2 EPYC. The suite is run that
+"""With ``UGNA_PRECISION=bf16`` forced on a CPU without native bf16 (`cpu_bf16` false), every
+test's timeout is this many times longer: the NeRF fits then run emulated bf16, several times
+slower than fp32 (RESULTS.md, "Tests that hold on either arithmetic"). The suite is run that
 way to check that its comparisons hold on the other arithmetic, not to time it."""
 
 
 def _bf16_emulated() -> bool:
+    """``UGNA_PRECISION=bf16`` on a CPU without native bf16 (`backends.nerf.fields.cpu_bf16`)."""
     if os.environ.get("UGNA_PRECISION", "").strip().lower() != "bf16":
         return False
-    from backends.nerf.precision import cpu_identity
+    from backends.nerf.fields import cpu_bf16
 
-    flags = cpu_identity()[1].split()
-    return not ({"avx512_bf16", "amx_bf16"} & set(flags))
+    return not cpu_bf16()
 
 
 def pytest_collection_modifyitems(config, items):
