@@ -35,4 +35,6 @@ else
   # the editable install can go stale if entry points change; reinstalling metadata is cheap
   :
 fi
+# the compiled CPU Gaussian rasteriser (seconds; where it cannot build, the PyTorch one runs)
+.venv/bin/python -m backends.gaussians.native
 echo "[setup] ready: .venv ($(.venv/bin/python -c 'import ugna; print("ugna", ugna.__version__)'))"

@@ -15,7 +15,7 @@ from ugna.presets import require
 
 Background = Literal["mean", "black"]
 InitPoints = Literal["sparse", "random"]
-RasterBackend = Literal["auto", "torch", "gsplat"]
+RasterBackend = Literal["auto", "native", "torch", "gsplat"]
 
 
 @dataclass(frozen=True)
@@ -29,8 +29,10 @@ class GaussiansConfig:
     seed: int = 0
     """Seed of initialisation, view order and densification (same seed, same data: same fit)."""
     backend: RasterBackend = "auto"
-    """Rasteriser: our plain-PyTorch one (any device), gsplat's CUDA one, or auto (gsplat when
-    the renderer runs on a CUDA device, `--device`, and gsplat is installed, else PyTorch)."""
+    """Rasteriser: our compiled CPU one (native; built by tools/setup.sh, else on first use),
+    our plain-PyTorch reference (torch, any device), gsplat's CUDA one, or auto (gsplat when
+    the renderer runs on a CUDA device, `--device`, and gsplat is installed; else native on
+    the CPU, falling back to torch with one warning line where it cannot be built)."""
     # -- initialisation ----------------------------------------------------------------------
     init_points: InitPoints = "sparse"
     """Initial means: the store's sparse points else pycolmap's known-pose triangulation of the
@@ -141,7 +143,8 @@ class GaussiansConfig:
             (self.max_gaussians >= self.random_points, "max_gaussians must be >= random_points"),
             (self.init_points in ("sparse", "random"), "init_points must be 'sparse' or 'random'"),
             (self.background in ("mean", "black"), "background must be 'mean' or 'black'"),
-            (self.backend in ("auto", "torch", "gsplat"), "backend must be auto, torch or gsplat"),
+            (self.backend in ("auto", "native", "torch", "gsplat"),
+             "backend must be auto, native, torch or gsplat"),
         ]
         for ok, message in checks:
             require(ok, message, type(self).__name__)

@@ -2,7 +2,8 @@
 
 Returns what `raster.rasterize` returns (same keys, same meaning), so that fitting and
 rendering do not know which rasteriser ran. `rasterizer` picks one for a config's backend and
-the renderer's device: gsplat only on CUDA, the plain-PyTorch rasteriser on any device. gsplat puts pixel centres at (i + 0.5, j + 0.5);
+the renderer's device: gsplat only on CUDA, the compiled one (`native`) on the CPU, the
+plain-PyTorch reference on any device. gsplat puts pixel centres at (i + 0.5, j + 0.5);
 ours (`ugna.cameras`) at (i, j), hence the half-pixel shift of the principal point.
 Untested on this project's CPU machines: the parity test (tests/test_gaussians.py) checks it
 where gsplat and a GPU are present.
@@ -52,8 +53,10 @@ def rasterize_gsplat(g: Gaussians, w2c: Tensor, K: Tensor, width: int, height: i
 
 def rasterizer(backend: str, device: torch.device | str = "cpu"):
     """The rasterise function for a config's `backend` on `device`: ``gsplat`` needs a CUDA
-    device and gsplat; ``auto`` is gsplat on a CUDA device where gsplat is installed, else the
-    plain-PyTorch rasteriser (``torch``), which runs on any device."""
+    device and gsplat; ``native`` (the compiled CPU rasteriser, `native`) needs the CPU and
+    falls back to the plain-PyTorch one with one warning line where it cannot be built;
+    ``torch`` is the plain-PyTorch reference on any device; ``auto`` is gsplat on a CUDA
+    device where gsplat is installed, native on the CPU, else torch."""
     from backends.gaussians.raster import rasterize
     from ugna.errors import UgnaError
 
@@ -61,10 +64,23 @@ def rasterizer(backend: str, device: torch.device | str = "cpu"):
     ok, why = gsplat_available()
     if backend == "gsplat" and not on_cuda:
         raise UgnaError(f"gaussians: backend 'gsplat' needs a CUDA device, the renderer runs on "
-                        f"{device} (pass --device cuda, or use backend=torch or auto)")
+                        f"{device} (pass --device cuda, or use backend=native, torch or auto)")
     if backend == "gsplat" and not ok:
         raise UgnaError(f"gaussians: backend 'gsplat' cannot run here: {why} "
                         "(use backend=torch or auto)")
+    if backend == "native" and torch.device(device).type != "cpu":
+        raise UgnaError(f"gaussians: backend 'native' is the CPU rasteriser, the renderer runs "
+                        f"on {device} (use backend=gsplat, torch or auto)")
     if backend == "gsplat" or (backend == "auto" and ok and on_cuda):
         return rasterize_gsplat
+    if backend in ("native", "auto") and torch.device(device).type == "cpu":
+        from backends.gaussians import native
+
+        if native.available():
+            return native.rasterize_native
     return rasterize
+
+
+def rasteriser_name(fn) -> str:
+    """"gsplat", "native" or "torch": which rasteriser `fn` (from `rasterizer`) is."""
+    return {"rasterize_gsplat": "gsplat", "rasterize_native": "native"}.get(fn.__name__, "torch")

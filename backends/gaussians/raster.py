@@ -7,7 +7,8 @@ order, each pass one batched tensor computation over all tiles that still have G
 unsaturated pixels; the transmittance carries over from pass to pass, so no Gaussian of a
 crowded tile is dropped.
 
-Owns: `project`, `bin_tiles`, `composite`, `rasterize`. Does not own: fitting, gsplat.
+Owns: `project`, `tile_rects`, `bin_tiles`, `composite`, `rasterize`, `splat` (the steps
+shared with the compiled path, `native`). Does not own: fitting, gsplat, the C++ kernels.
 """
 from __future__ import annotations
 
@@ -33,6 +34,8 @@ class RasterSettings:
     chunk: int = 32
     eps2d: float = 0.3
     near_plane: float = 0.01
+    threads: int = 1
+    """Worker threads of the compiled rasteriser (`native`; the reference uses torch's)."""
 
 
 @dataclass(frozen=True)
@@ -85,21 +88,29 @@ def screen_radii(lam_max: Tensor, opacities: Tensor) -> Tensor:
 
 
 @torch.no_grad()
-def bin_tiles(means2d: Tensor, radii: Tensor, depths: Tensor, width: int, height: int,
-              tile: int) -> tuple[Tensor, Tensor]:
-    """(tile id, Gaussian index) [P] of every (tile, Gaussian) overlap, sorted by tile, then
-    by depth front to back. means2d [M, 2], radii [M] (0 = not drawn), depths [M]."""
+def tile_rects(means2d: Tensor, radii: Tensor, width: int, height: int, tile: int):
+    """The drawn Gaussians and the tiles they touch: (idx [M'] of the on-screen ones with
+    radius > 0, their inclusive tile ranges x0, x1, y0, y1 [M'], tiles across ntx, down nty)."""
     ntx, nty = math.ceil(width / tile), math.ceil(height / tile)
     u, v = means2d[:, 0], means2d[:, 1]
     on = ((radii > 0) & (u + radii >= 0) & (u - radii <= width - 1)
           & (v + radii >= 0) & (v - radii <= height - 1))
     idx = torch.nonzero(on).squeeze(1)
-    dev = idx.device
     r, u, v = radii[idx], u[idx], v[idx]
     x0 = torch.floor((u - r) / tile).clamp(0, ntx - 1).long()
     x1 = torch.floor((u + r) / tile).clamp(0, ntx - 1).long()
     y0 = torch.floor((v - r) / tile).clamp(0, nty - 1).long()
     y1 = torch.floor((v + r) / tile).clamp(0, nty - 1).long()
+    return idx, x0, x1, y0, y1, ntx, nty
+
+
+@torch.no_grad()
+def bin_tiles(means2d: Tensor, radii: Tensor, depths: Tensor, width: int, height: int,
+              tile: int) -> tuple[Tensor, Tensor]:
+    """(tile id, Gaussian index) [P] of every (tile, Gaussian) overlap, sorted by tile, then
+    by depth front to back. means2d [M, 2], radii [M] (0 = not drawn), depths [M]."""
+    idx, x0, x1, y0, y1, ntx, _ = tile_rects(means2d, radii, width, height, tile)
+    dev = idx.device
     w = x1 - x0 + 1
     counts = w * (y1 - y0 + 1)
     total = int(counts.sum())
@@ -212,24 +223,45 @@ def rasterize(g: Gaussians, w2c: Tensor, K: Tensor, width: int, height: int, deg
               settings: RasterSettings = RasterSettings()) -> dict[str, Tensor]:
     """Render the Gaussians `g` into one camera (w2c [4, 4], K [3, 3]) with SH bands up to
     `degree`: colour [H, W, 3] (no background), depth (alpha-weighted) [H, W], transmittance
-    [H, W], and for densification means2d [M, 2], radii [M], ids [M] of the visible ones."""
-    with torch.no_grad():
-        z = g.means @ w2c[2, :3] + w2c[2, 3]
-        ids = torch.nonzero(z > settings.near_plane).squeeze(1)
+    [H, W], and for densification means2d [M, 2], radii [M], ids [M] of the visible ones.
+    The plain-PyTorch reference (any device, any float dtype)."""
+    return splat(g, w2c, K, width, height, degree, settings, project_gaussians, bin_tiles,
+                 lambda m, c, lo, col, d, binned, *rest: composite(m, c, lo, col, d, *binned,
+                                                                   *rest))
+
+
+def project_gaussians(g: Gaussians, ids: Tensor, w2c: Tensor, K: Tensor, width: int,
+                      height: int, degree: int, eps2d: float):
+    """The Gaussians `ids` [M] of `g` on screen: (means2d [M, 2], conics [M, 3], depths [M],
+    colours [M, 3] from the SH bands up to `degree` seen from the camera centre, lam_max [M],
+    ok [M]); `project` and `sh_colours` through autograd."""
     means = g.means[ids]
     covs = covariances(g.log_scales[ids], g.quats[ids])
-    means2d, conics, depths, lam_max, ok = project(means, covs, w2c, K, width, height,
-                                                   settings.eps2d)
-    log_opac = torch.nn.functional.logsigmoid(g.opacity_logits[ids])
+    means2d, conics, depths, lam_max, ok = project(means, covs, w2c, K, width, height, eps2d)
     centre = -w2c[:3, :3].T @ w2c[:3, 3]
     dirs = torch.nn.functional.normalize(means - centre, dim=-1)
     colours = sh_colours(torch.cat([g.sh_dc[ids], g.sh_rest[ids]], 1), dirs, degree)
+    return means2d, conics, depths, colours, lam_max, ok
+
+
+def splat(g: Gaussians, w2c: Tensor, K: Tensor, width: int, height: int, degree: int,
+          settings: RasterSettings, project_fn, bin_fn, composite_fn) -> dict[str, Tensor]:
+    """`rasterize` with its steps given: ``project_fn(g, ids, w2c, K, width, height, degree,
+    eps2d)`` (as `project_gaussians`), ``bin_fn(means2d, radii, depths, width, height, tile)``
+    and ``composite_fn(means2d, conics, log_opacities, colours, depths, binned, width,
+    height, tile, chunk)``: the reference's or `native`'s."""
+    with torch.no_grad():
+        z = g.means @ w2c[2, :3] + w2c[2, 3]
+        ids = torch.nonzero(z > settings.near_plane).squeeze(1)
+    means2d, conics, depths, colours, lam_max, ok = project_fn(
+        g, ids, w2c, K, width, height, degree, settings.eps2d)
+    log_opac = torch.nn.functional.logsigmoid(g.opacity_logits[ids])
     with torch.no_grad():
         opac = torch.exp(log_opac)
         radii = torch.where(ok & (opac >= ALPHA_MIN), screen_radii(lam_max, opac),
                             torch.zeros_like(lam_max))
-        tiles, gids = bin_tiles(means2d, radii, depths, width, height, settings.tile_size)
-    colour, depth, trans = composite(means2d, conics, log_opac, colours, depths, tiles, gids, width,
-                                     height, settings.tile_size, settings.chunk)
+        binned = bin_fn(means2d, radii, depths, width, height, settings.tile_size)
+    colour, depth, trans = composite_fn(means2d, conics, log_opac, colours, depths, binned,
+                                        width, height, settings.tile_size, settings.chunk)
     return {"colour": colour, "depth": depth, "transmittance": trans, "means2d": means2d,
             "radii": radii, "ids": ids}

@@ -60,7 +60,8 @@ class GaussiansRenderer(Renderer):
     spec = RendererSpec(
         name="gaussians",
         description="3-D Gaussian splatting (Kerbl et al. 2023) from pycolmap sparse points, "
-                    "plain-PyTorch tile rasteriser (gsplat on CUDA), per-image appearance",
+                    "compiled CPU tile rasteriser (plain-PyTorch reference; gsplat on CUDA), "
+                    "per-image appearance",
         config=GaussiansConfig, requires=("torch", "cv2", "pycolmap"), depth=True,
         appearance=True)
 
@@ -107,7 +108,7 @@ class GaussiansRenderer(Renderer):
         import torch
 
         from backends.gaussians import appearance
-        from backends.gaussians.gsplat_path import rasterizer
+        from backends.gaussians.gsplat_path import rasteriser_name, rasterizer
         from backends.gaussians.train import (TrainView, fit_scene, initial_gaussians,
                                               scene_extent)
         from backends.mesh.views import resize_view
@@ -136,7 +137,7 @@ class GaussiansRenderer(Renderer):
             views, g, cfg, extent, torch.tensor(bg, dtype=torch.float32, device=device),
             torch.Generator().manual_seed(seed), deadline, progress, raster_fn)
         info.update(init=init, extent=round(extent, 4), frames=len(group),
-                    rasteriser="gsplat" if raster_fn.__name__ == "rasterize_gsplat" else "torch",
+                    rasteriser=rasteriser_name(raster_fn),
                     device=str(device))
         return FittedScene(name, g, centres, [float(c) for c in bg], transforms,
                            np.stack([appearance.thumbnail(im) for im in images]),

@@ -41,7 +41,7 @@ def camera_tensors(cam: Camera) -> tuple[Tensor, Tensor]:
 
 
 def raster_settings(cfg: GaussiansConfig) -> RasterSettings:
-    return RasterSettings(cfg.tile_size, cfg.chunk, cfg.eps2d, cfg.near_plane)
+    return RasterSettings(cfg.tile_size, cfg.chunk, cfg.eps2d, cfg.near_plane, cfg.threads)
 
 
 def scene_extent(centres: np.ndarray) -> float:
