@@ -116,11 +116,16 @@ def test_native_sees_nothing_when_everything_is_behind_or_off_screen():
     assert torch.all(out["transmittance"] == 1)
 
 
-def test_native_threads_give_the_same_image():
+def test_native_threads_give_the_same_image_and_reproducible_gradients():
+    """Any thread count gives the same image; with two threads the gradients are the same
+    from run to run (each thread's tiles are fixed), so a fit is reproducible."""
     g = random_scene(2000, 8)
     one = native.rasterize_native(g, camera(8), K, W, H, 3, RasterSettings(threads=1))
     two = native.rasterize_native(g, camera(8), K, W, H, 3, RasterSettings(threads=2))
     assert torch.equal(one["colour"], two["colour"])
+    runs = [render_both(g, camera(8), 3, RasterSettings(threads=2), 8)[1][1] for _ in range(3)]
+    for k in runs[0]:
+        assert torch.equal(runs[0][k], runs[1][k]) and torch.equal(runs[0][k], runs[2][k]), k
 
 
 def test_a_library_that_cannot_be_built_falls_back_with_one_warning_line(tmp_path):

@@ -8,6 +8,7 @@ class is read by ``ugna renderers`` without loading the backend.
 """
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from typing import Literal
 
@@ -23,9 +24,11 @@ class GaussiansConfig:
     """Initialisation, optimisation, densification and rasterisation of one 3DGS fit."""
 
     # -- runtime ---------------------------------------------------------------------------
-    threads: int = 1
-    """CPU threads torch uses while fitting and rendering (1: the per-tile tensors are small;
-    the measurement is in RESULTS.md)."""
+    threads: int = 0
+    """CPU threads of the compiled rasteriser and of torch while fitting and rendering (0 =
+    every core this process may use; 2 beat 1 by 1.2x in training iterations/s on fern on a
+    2-core machine, RESULTS.md). With more than one thread a fit is still reproducible: each
+    thread's share of the tiles is fixed and their gradients are summed in a fixed order."""
     seed: int = 0
     """Seed of initialisation, view order and densification (same seed, same data: same fit)."""
     backend: RasterBackend = "auto"
@@ -61,8 +64,9 @@ class GaussiansConfig:
     """Optimisation steps, one training image each (the fit also stops at max_seconds)."""
     max_seconds: float = 540.0
     """Wall-clock cap of the fit in seconds (0 = none; with a cap a fit is not bit-reproducible)."""
-    train_max_size: int = 128
-    """Longest side (pixels) of the training images (downscaled, INTER_AREA)."""
+    train_max_size: int = 1024
+    """Longest side (pixels) of the training images: larger ones are downscaled (INTER_AREA),
+    smaller ones are used as stored (fern, fox, dino: native); 0 = always as stored."""
     lr_means: float = 1.6e-4
     """Initial learning rate of the means, times the scene extent (paper)."""
     lr_means_final: float = 1.6e-6
@@ -98,9 +102,9 @@ class GaussiansConfig:
     prune_extent: float = 0.1
     """Prune Gaussians larger than this fraction of the scene extent at every densification
     (the paper starts this after the first opacity reset; short fits may have none)."""
-    max_gaussians: int = 15000
-    """Densification stops adding Gaussians beyond this many per scene (bounds CPU time; the
-    fern A/B is in RESULTS.md)."""
+    max_gaussians: int = 50000
+    """Densification stops adding Gaussians beyond this many per scene (bounds CPU time: 5.9
+    training iterations/s on fern at 504x378 with 49k; RESULTS.md)."""
     # -- appearance ----------------------------------------------------------------------------
     appearance: bool = True
     """Learn a per-training-image affine colour transform (3x3 + bias) and reuse it at render."""
@@ -127,12 +131,13 @@ class GaussiansConfig:
 
     def __post_init__(self) -> None:
         checks = [
-            (self.threads >= 1, "threads must be >= 1"),
+            (self.threads >= 0, "threads must be >= 0 (0 = every core)"),
             (0 <= self.sh_degree <= 3, "sh_degree must be 0..3"),
             (self.iterations >= 1 and self.sh_increase_every >= 1, "iterations and "
              "sh_increase_every must be >= 1"),
             (self.max_seconds >= 0, "max_seconds must be >= 0 (0 = no cap)"),
-            (self.train_max_size >= 8, "train_max_size must be >= 8"),
+            (self.train_max_size == 0 or self.train_max_size >= 8,
+             "train_max_size must be 0 (as stored) or >= 8"),
             (self.densify_every >= 1, "densify_every must be >= 1"),
             (self.densify_from <= self.densify_until, "densify_from must be <= densify_until"),
             (0 < self.init_opacity < 1, "init_opacity must be in (0, 1)"),
@@ -148,3 +153,12 @@ class GaussiansConfig:
         ]
         for ok, message in checks:
             require(ok, message, type(self).__name__)
+
+    def cpu_threads(self) -> int:
+        """`threads`, with 0 resolved to the cores this process may use."""
+        if self.threads:
+            return self.threads
+        try:
+            return max(1, len(os.sched_getaffinity(0)))
+        except AttributeError:  # not Linux
+            return max(1, os.cpu_count() or 1)

@@ -90,7 +90,7 @@ class GaussiansRenderer(Renderer):
             raise UgnaError("gaussians: no frames to fit")
         cfg, total = self.config, sum(len(g) for g in groups.values())
         self._scenes, done = {}, 0
-        with torch_runtime(cfg.threads):
+        with torch_runtime(cfg.cpu_threads()):
             for k, (name, group) in enumerate(groups.items()):
                 deadline = None
                 if cfg.max_seconds:  # each scene gets its share of the remaining budget
@@ -184,7 +184,7 @@ class GaussiansRenderer(Renderer):
         cams = list(cameras)
         rgb = np.zeros((len(cams), cams[0].height, cams[0].width, 3), np.uint8)
         depth = np.zeros(rgb.shape[:3], np.float32)
-        with torch_runtime(self.config.threads), torch.no_grad():
+        with torch_runtime(self.config.cpu_threads()), torch.no_grad():
             for i, cam in enumerate(cams):
                 rgb[i], depth[i] = self._render_camera(self._scene_for(cam), cam, appearance)
         return RenderOutput(rgb=rgb, depth=depth)

@@ -41,7 +41,8 @@ def camera_tensors(cam: Camera) -> tuple[Tensor, Tensor]:
 
 
 def raster_settings(cfg: GaussiansConfig) -> RasterSettings:
-    return RasterSettings(cfg.tile_size, cfg.chunk, cfg.eps2d, cfg.near_plane, cfg.threads)
+    return RasterSettings(cfg.tile_size, cfg.chunk, cfg.eps2d, cfg.near_plane,
+                          cfg.cpu_threads())
 
 
 def scene_extent(centres: np.ndarray) -> float:
@@ -84,7 +85,9 @@ def _optimiser(g: Gaussians, cfg: GaussiansConfig, extent: float) -> torch.optim
            "opacity_logits": cfg.lr_opacity, "sh_dc": cfg.lr_sh_dc, "sh_rest": cfg.lr_sh_rest}
     groups = [{"params": [t.requires_grad_(True)], "lr": lrs[k], "name": k}
               for k, t in g.tensors().items()]
-    return torch.optim.Adam(groups, eps=1e-15)
+    # the fused kernel: one pass over each tensor (3.2 vs 14 ms a step for 49k Gaussians, SH
+    # degree 3, 2 threads; RESULTS.md)
+    return torch.optim.Adam(groups, eps=1e-15, fused=True)
 
 
 def fit_scene(views: list[TrainView], g: Gaussians, cfg: GaussiansConfig, extent: float,

@@ -82,14 +82,21 @@ struct FlushDenormals {
 #endif
 };
 
+// work(item, worker) for items 0..n-1 on `threads` threads: handed out as they free up, or
+// with `fixed`, worker w takes items w, w + threads, ... (so that what each worker sums, and
+// so the result, does not depend on timing).
 template <class F>
-void parallel_tiles(int n_tiles, int threads, F&& work) {
+void parallel_tiles(int n_tiles, int threads, F&& work, bool fixed = false) {
   std::atomic<int> next{0};
+  threads = std::max(1, std::min(threads, n_tiles));
   auto run = [&](int worker) {
     FlushDenormals ftz;
-    for (int t; (t = next.fetch_add(1)) < n_tiles;) work(t, worker);
+    if (fixed) {
+      for (int t = worker; t < n_tiles; t += threads) work(t, worker);
+    } else {
+      for (int t; (t = next.fetch_add(1)) < n_tiles;) work(t, worker);
+    }
   };
-  threads = std::max(1, std::min(threads, n_tiles));
   std::vector<std::thread> pool;
   for (int w = 1; w < threads; ++w) pool.emplace_back(run, w);
   run(0);
@@ -325,7 +332,7 @@ void ugna_gs_backward(int width, int height, int tile, int64_t m, const float* f
       out[4] += hsum(gc); out[5] += hsum(glo);
       out[6] += hsum(g0); out[7] += hsum(g1); out[8] += hsum(g2); out[9] += hsum(g3);
     }
-  });
+  }, /*fixed=*/true);
   for (int w = 1; w < threads; ++w) {
     const float* src = grads[w].data();
     for (int64_t i = 0; i < m * NF; ++i) g_feats[i] += src[i];
