@@ -2,7 +2,8 @@
 held-out PSNR after a wall-clock fit budget; with --compare, the rasterisers side by side.
 
     .venv/bin/python tools/bench_gaussians.py [--data DATA] [--preset quick] [--budget 60]
-        [--threads 2] [--set KEY=VALUE ...] [--max-test 16] [--out runs/bench-gaussians]
+        [--threads N] [--set KEY=VALUE ...] [--max-test 16] [--split test|val]
+        [--out runs/bench-gaussians]
         [--device auto|cpu|cuda|cuda:N] [--compare] [--fit DIR] [--steps 5]
 
 --compare measures, on the fitted Gaussians of the first scene (so a real capture's count
@@ -43,8 +44,8 @@ from ugna.render import (Appearance, create_renderer, fitted_info, load_fitted, 
                          save_fitted)
 
 
-def heldout(store: FrameStore, max_test: int) -> list:
-    frames = store.frames(split="test", synthetic=False)
+def heldout(store: FrameStore, max_test: int, split: str = "test") -> list:
+    frames = store.frames(split=split, synthetic=False)
     if max_test and len(frames) > max_test:
         frames = [frames[i] for i in np.linspace(0, len(frames) - 1, max_test).round().astype(int)]
     return frames
@@ -152,7 +153,10 @@ def main() -> None:
     ap.add_argument("--data", type=Path)
     ap.add_argument("--preset", default="quick")
     ap.add_argument("--budget", type=float, default=60.0, help="fit seconds (0 = the preset's)")
-    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--threads", type=int,
+                    help="the config's threads (default: the preset's; 0 = every core)")
+    ap.add_argument("--split", default="test",
+                    help="the held-out split scored (val: validation, for choosing defaults)")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--max-test", type=int, default=16)
     ap.add_argument("--out", type=Path, default=Path("runs/bench-gaussians"))
@@ -172,12 +176,15 @@ def main() -> None:
         data = args.out / "world"
         if not (data / "manifest.sqlite").exists():
             generate_world(data, preset="tiny", seed=0, progress=False).close()
-    overrides = {"threads": args.threads, **{k: yaml.safe_load(v) for k, v in
-                                             (s.split("=", 1) for s in args.set)}}
+    overrides = {k: yaml.safe_load(v) for k, v in (s.split("=", 1) for s in args.set)}
+    if args.threads is not None:
+        overrides["threads"] = args.threads
     if args.budget:
         overrides["max_seconds"] = args.budget
     with FrameStore.open(data) as store:
-        frames = heldout(store, args.max_test)
+        frames = heldout(store, args.max_test, args.split)
+        if not frames:
+            raise SystemExit(f"{data}: no real {args.split!r} frames to score")
         if args.fit:
             r = load_fitted(args.fit)
             r.to(device)
@@ -196,7 +203,7 @@ def main() -> None:
                                               "fit_seconds": fit_s})
             scenes = report.details["scenes"]
         doc = {"data": str(data), "preset": args.preset, "overrides": overrides,
-               "device": str(device), "cpu": cpu_identity()[0],
+               "device": str(device), "cpu": cpu_identity()[0], "split": args.split,
                "fit_seconds": None if fit_s is None else round(fit_s, 1),
                "iterations": sum(s["iterations"] for s in scenes.values()),
                "iterations_per_second": round(sum(s["iterations"] for s in scenes.values())
@@ -207,8 +214,8 @@ def main() -> None:
                "render_ms_224x224": round(render_ms(r, [f.camera for f in frames], 224, 224), 1),
                **held_out_psnr(r, store, frames)}
         if args.compare:
-            doc["compare"] = compare_rasterisers(r, frames[0].camera, r.config.train_max_size,
-                                                 args.threads, args.steps)
+            doc["compare"] = compare_rasterisers(r, frames[0].camera, r.config.train_max_size or 10 ** 9,
+                                                 r.config.cpu_threads(), args.steps)
             for row in doc["compare"]:
                 print(json.dumps(row))
     print(json.dumps(doc))

@@ -118,7 +118,7 @@ class GaussiansRenderer(Renderer):
         images = [store.image(f) for f in group]
         views = []
         for f, im in zip(group, images):
-            v = resize_view(f.camera, im, cfg.train_max_size)
+            v = resize_view(f.camera, im, cfg.train_max_size or max(im.shape[:2]))
             views.append(TrainView(v.camera, torch.from_numpy(v.rgb.astype(np.float32) / 255.0)))
         centres = np.array([f.camera.center for f in group])
         extent = scene_extent(centres)
