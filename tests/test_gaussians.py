@@ -36,14 +36,31 @@ def gaussians(means, scales, opacities, rgb, dtype=torch.float32) -> Gaussians:
                      torch.zeros(n, 0, 3, dtype=dtype))
 
 
-def render(g, settings=RasterSettings(eps2d=0.0), k=K, w=W, h=H):
-    return rasterize(g, torch.eye(4, dtype=g.means.dtype), k.to(g.means.dtype), w, h, 0, settings)
+def render(g, settings=RasterSettings(eps2d=0.0), k=K, w=W, h=H, fn=rasterize):
+    return fn(g, torch.eye(4, dtype=g.means.dtype), k.to(g.means.dtype), w, h, 0, settings)
 
 
-def test_one_isotropic_gaussian_head_on_is_the_analytic_footprint():
+def _native():
+    from backends.gaussians import native
+
+    if not native.available(warn=False):
+        pytest.skip("the compiled rasteriser cannot be built here")
+    return native.rasterize_native
+
+
+# the known answers hold for both CPU rasterisers: the reference and the compiled one
+both_rasterisers = pytest.mark.parametrize("which", ["torch", "native"])
+
+
+def rasteriser(which):
+    return rasterize if which == "torch" else _native()
+
+
+@both_rasterisers
+def test_one_isotropic_gaussian_head_on_is_the_analytic_footprint(which):
     """A sphere of std s at depth z projects to a 2-D Gaussian of std f s / z at the principal
     point, scaled by its opacity (cut below alpha 1/255, as in the paper)."""
-    out = render(gaussians([[0, 0, 2.0]], [0.05], [0.8], [[1, 1, 1]]))
+    out = render(gaussians([[0, 0, 2.0]], [0.05], [0.8], [[1, 1, 1]]), fn=rasteriser(which))
     sigma = F * 0.05 / 2.0
     ys, xs = torch.meshgrid(torch.arange(H) * 1.0, torch.arange(W) * 1.0, indexing="ij")
     r2 = (xs - (W - 1) / 2) ** 2 + (ys - (H - 1) / 2) ** 2
@@ -55,20 +72,23 @@ def test_one_isotropic_gaussian_head_on_is_the_analytic_footprint():
     assert torch.allclose(out["depth"], 2.0 * alpha, atol=1e-5)  # alpha-weighted depth
 
 
-def test_an_off_centre_gaussian_lands_where_the_camera_projects_it():
+@both_rasterisers
+def test_an_off_centre_gaussian_lands_where_the_camera_projects_it(which):
     """u = f x / z + cx = 50 * 0.17 + 31.5 = 40, v = 50 * -0.09 + 23.5 = 19."""
-    out = render(gaussians([[0.17, -0.09, 2.0]], [0.02], [0.9], [[1, 1, 1]]))
+    out = render(gaussians([[0.17, -0.09, 2.0]], [0.02], [0.9], [[1, 1, 1]]), fn=rasteriser(which))
     alpha = 1 - out["transmittance"]
     v, u = np.unravel_index(int(alpha.argmax()), alpha.shape)
     assert (u, v) == (40, 19)
 
 
-def test_two_gaussians_composite_front_to_back_whatever_their_order():
+@both_rasterisers
+def test_two_gaussians_composite_front_to_back_whatever_their_order(which):
     """At the shared centre: C = a1 c1 + (1 - a1) a2 c2, front (red, z=2) over back (green, z=4)."""
     means, scales = [[0, 0, 2.0], [0, 0, 4.0]], [0.1, 0.2]
     a = [0.6, 0.7]
-    front_first = render(gaussians(means, scales, a, [[1, 0, 0], [0, 1, 0]]))
-    back_first = render(gaussians(means[::-1], scales[::-1], a[::-1], [[0, 1, 0], [1, 0, 0]]))
+    front_first = render(gaussians(means, scales, a, [[1, 0, 0], [0, 1, 0]]), fn=rasteriser(which))
+    back_first = render(gaussians(means[::-1], scales[::-1], a[::-1], [[0, 1, 0], [1, 0, 0]]),
+                        fn=rasteriser(which))
     centre = [(H - 1) // 2, (W - 1) // 2]
     for out in (front_first, back_first):
         c = out["colour"][centre[0], centre[1]]
@@ -80,14 +100,15 @@ def test_two_gaussians_composite_front_to_back_whatever_their_order():
     assert torch.allclose(front_first["colour"], back_first["colour"], atol=1e-6)
 
 
-def test_compositing_in_passes_equals_one_pass():
+@both_rasterisers
+def test_compositing_in_passes_equals_one_pass(which):
     """A tile crowded with more Gaussians than one pass holds composites them all, in order."""
     rng = np.random.default_rng(0)
     n = 40
     g = gaussians(np.c_[rng.uniform(-0.2, 0.2, (n, 2)), rng.uniform(2, 5, n)],
                   rng.uniform(0.02, 0.1, n), rng.uniform(0.1, 0.6, n), rng.uniform(0, 1, (n, 3)))
-    one = render(g, RasterSettings(eps2d=0.3, chunk=64))
-    many = render(g, RasterSettings(eps2d=0.3, chunk=3))
+    one = render(g, RasterSettings(eps2d=0.3, chunk=64), fn=rasteriser(which))
+    many = render(g, RasterSettings(eps2d=0.3, chunk=3), fn=rasteriser(which))
     assert torch.allclose(one["colour"], many["colour"], atol=1e-5)
     assert torch.allclose(one["transmittance"], many["transmittance"], atol=1e-5)
 

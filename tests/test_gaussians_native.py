@@ -15,8 +15,8 @@ from backends.gaussians import native  # noqa: E402
 from backends.gaussians.model import Gaussians  # noqa: E402
 from backends.gaussians.raster import RasterSettings, rasterize  # noqa: E402
 
-pytestmark = pytest.mark.skipif(not native.available(warn=False),
-                                reason="the compiled rasteriser cannot be built here")
+needs_native = pytest.mark.skipif(not native.available(warn=False),
+                                  reason="the compiled rasteriser cannot be built here")
 W, H = 96, 72
 K = torch.tensor([[80.0, 0, 47.5], [0, 80.0, 35.5], [0, 0, 1]])
 
@@ -75,6 +75,14 @@ def assert_close_rel(a, b, rtol, what):
     assert err <= rtol * scale, f"{what}: max |diff| {err:.3g} > {rtol} x {scale:.3g}"
 
 
+def test_the_compiled_rasteriser_builds_where_there_is_a_compiler():
+    """With a C++ compiler on PATH a failed build is our bug, not the machine's: no skip."""
+    if native.compiler() is None:
+        pytest.skip("no C++ compiler here")
+    assert native.available(warn=False), native._load()[1]
+
+
+@needs_native
 @pytest.mark.parametrize("seed,degree,tile,chunk,opaque", [
     (0, 3, 8, 32, False),
     (1, 1, 8, 32, True),  # saturating tiles: the early stop at a pass boundary
@@ -105,6 +113,7 @@ def test_native_matches_the_reference_images_and_gradients(seed, degree, tile, c
     assert_close_rel(ref_m2, nat_m2, tol, "d loss / d means2d")
 
 
+@needs_native
 def test_native_sees_nothing_when_everything_is_behind_or_off_screen():
     g = random_scene(300, 5)
     g.means[:, 2] = -1.0 - g.means[:, 2].abs()
@@ -116,6 +125,7 @@ def test_native_sees_nothing_when_everything_is_behind_or_off_screen():
     assert torch.all(out["transmittance"] == 1)
 
 
+@needs_native
 def test_native_threads_give_the_same_image_and_reproducible_gradients():
     """Any thread count gives the same image; with two threads the gradients are the same
     from run to run (each thread's tiles are fixed), so a fit is reproducible."""
