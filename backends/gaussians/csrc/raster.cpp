@@ -408,6 +408,32 @@ struct Camera {
   }
 };
 
+// f(j) for j in 0..n-1, blocks of 1024 handed to `threads` threads.
+template <class F>
+void for_each_gaussian(int64_t n, int threads, F&& f) {
+  const int64_t per = 1024;
+  parallel_tiles(static_cast<int>((n + per - 1) / per), threads, [&](int blk, int) {
+    for (int64_t j = blk * per; j < std::min(n, (blk + 1) * per); ++j) f(j);
+  });
+}
+
+// Unit direction dir[3] from the camera centre to the mean m; returns their distance.
+float view_direction(const Camera& cam, const float* m, float* dir) {
+  float v[3];
+  for (int d = 0; d < 3; ++d) v[d] = m[d] - cam.centre[d];
+  const float len = std::max(std::sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]), 1e-12f);
+  for (int d = 0; d < 3; ++d) dir[d] = v[d] / len;
+  return len;
+}
+
+// Channel ch of Gaussian i's SH colour before the + 0.5 and the clamp, bands 0..nb-1.
+float sh_value(const float* basis, const float* sh_dc, const float* sh_rest, int64_t i,
+               int n_rest, int nb, int ch) {
+  float x = basis[0] * sh_dc[3 * i + ch];
+  for (int k = 1; k < nb; ++k) x += basis[k] * sh_rest[(i * n_rest + k - 1) * 3 + ch];
+  return x;
+}
+
 // Everything the forward of one Gaussian computes that its backward needs again.
 struct Projection {
   float p[3], z, tx, ty, J[2][3], M[2][3], qn[4], qlen, Rq[3][3], s[3], A[3][3], S[3][3];
@@ -472,31 +498,25 @@ void ugna_gs_project(int64_t n, const int64_t* ids, const float* means, const fl
                      float eps2d, float* means2d, float* conics, float* depths, float* colours,
                      float* lam_max, uint8_t* ok, int threads) {
   const Camera cam(w2c, K, width, height);
-  const int64_t per = 1024;
-  parallel_tiles(static_cast<int>((n + per - 1) / per), threads, [&](int blk, int) {
-    for (int64_t j = blk * per; j < std::min(n, (blk + 1) * per); ++j) {
-      const int64_t i = ids[j];
-      Projection P;
-      project_one(cam, means + 3 * i, log_scales + 3 * i, quats + 4 * i, eps2d, P);
-      conics[3 * j] = P.c / P.det; conics[3 * j + 1] = -P.b / P.det;
-      conics[3 * j + 2] = P.a / P.det;
-      const float mid = 0.5f * (P.a + P.c);
-      lam_max[j] = mid + std::sqrt(std::max(mid * mid - P.det, 0.1f));
-      ok[j] = P.ok;
-      means2d[2 * j] = cam.fx * P.p[0] / P.z + cam.cx;
-      means2d[2 * j + 1] = cam.fy * P.p[1] / P.z + cam.cy;
-      depths[j] = P.p[2];
-      float v[3], basis[16];
-      for (int d = 0; d < 3; ++d) v[d] = means[3 * i + d] - cam.centre[d];
-      const float len = std::max(std::sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]), 1e-12f);
-      sh_basis(degree, v[0] / len, v[1] / len, v[2] / len, basis, nullptr);
-      const int K = std::min((degree + 1) * (degree + 1), n_rest + 1);
-      for (int ch = 0; ch < 3; ++ch) {
-        float x = basis[0] * sh_dc[3 * i + ch];
-        for (int k = 1; k < K; ++k) x += basis[k] * sh_rest[(i * n_rest + k - 1) * 3 + ch];
-        colours[3 * j + ch] = std::max(x + 0.5f, 0.0f);
-      }
-    }
+  for_each_gaussian(n, threads, [&](int64_t j) {
+    const int64_t i = ids[j];
+    Projection P;
+    project_one(cam, means + 3 * i, log_scales + 3 * i, quats + 4 * i, eps2d, P);
+    conics[3 * j] = P.c / P.det; conics[3 * j + 1] = -P.b / P.det;
+    conics[3 * j + 2] = P.a / P.det;
+    const float mid = 0.5f * (P.a + P.c);
+    lam_max[j] = mid + std::sqrt(std::max(mid * mid - P.det, 0.1f));
+    ok[j] = P.ok;
+    means2d[2 * j] = cam.fx * P.p[0] / P.z + cam.cx;
+    means2d[2 * j + 1] = cam.fy * P.p[1] / P.z + cam.cy;
+    depths[j] = P.p[2];
+    float dir[3], basis[16];
+    view_direction(cam, means + 3 * i, dir);
+    sh_basis(degree, dir[0], dir[1], dir[2], basis, nullptr);
+    const int nb = std::min((degree + 1) * (degree + 1), n_rest + 1);
+    for (int ch = 0; ch < 3; ++ch)
+      colours[3 * j + ch] = std::max(sh_value(basis, sh_dc, sh_rest, i, n_rest, nb, ch) + 0.5f,
+                                     0.0f);
   });
 }
 
@@ -512,98 +532,92 @@ void ugna_gs_project_backward(int64_t n, const int64_t* ids, const float* means,
                               float* g_log_scales, float* g_quats, float* g_sh_dc,
                               float* g_sh_rest, int threads) {
   const Camera cam(w2c, K, width, height);
-  const int64_t per = 1024;
-  parallel_tiles(static_cast<int>((n + per - 1) / per), threads, [&](int blk, int) {
-    for (int64_t j = blk * per; j < std::min(n, (blk + 1) * per); ++j) {
-      const int64_t i = ids[j];
-      Projection P;
-      project_one(cam, means + 3 * i, log_scales + 3 * i, quats + 4 * i, eps2d, P);
-      float dp[3] = {0, 0, g_depths[j]}, dz = 0.0f;
-      // means2d = f p / z + c
-      dp[0] += cam.fx / P.z * g_means2d[2 * j];
-      dp[1] += cam.fy / P.z * g_means2d[2 * j + 1];
-      dz -= (cam.fx * P.p[0] * g_means2d[2 * j] + cam.fy * P.p[1] * g_means2d[2 * j + 1])
-            / (P.z * P.z);
-      // conic = (c, -b, a) / det
-      const float* dc = g_conics + 3 * j;
-      float da, db, dcc;
-      if (P.ok) {
-        const float s = (P.c * dc[0] - P.b * dc[1] + P.a * dc[2]) / (P.det * P.det);
-        da = dc[2] / P.det - s * P.c;
-        db = -dc[1] / P.det + 2.0f * s * P.b;
-        dcc = dc[0] / P.det - s * P.a;
-      } else {
-        da = dc[2]; db = -dc[1]; dcc = dc[0];
+  for_each_gaussian(n, threads, [&](int64_t j) {
+    const int64_t i = ids[j];
+    Projection P;
+    project_one(cam, means + 3 * i, log_scales + 3 * i, quats + 4 * i, eps2d, P);
+    float dp[3] = {0, 0, g_depths[j]}, dz = 0.0f;
+    // means2d = f p / z + c
+    dp[0] += cam.fx / P.z * g_means2d[2 * j];
+    dp[1] += cam.fy / P.z * g_means2d[2 * j + 1];
+    dz -= (cam.fx * P.p[0] * g_means2d[2 * j] + cam.fy * P.p[1] * g_means2d[2 * j + 1])
+          / (P.z * P.z);
+    // conic = (c, -b, a) / det
+    const float* dc = g_conics + 3 * j;
+    float da, db, dcc;
+    if (P.ok) {
+      const float s = (P.c * dc[0] - P.b * dc[1] + P.a * dc[2]) / (P.det * P.det);
+      da = dc[2] / P.det - s * P.c;
+      db = -dc[1] / P.det + 2.0f * s * P.b;
+      dcc = dc[0] / P.det - s * P.a;
+    } else {
+      da = dc[2]; db = -dc[1]; dcc = dc[0];
+    }
+    // cov2d = M Sigma M^T: G = dC + dC^T, dM = G M Sigma, dA = M^T G M A
+    const float G[2][2] = {{2 * da, db}, {db, 2 * dcc}};
+    float GM[2][3], dM[2][3], MtGM[3][3];
+    for (int r = 0; r < 2; ++r)
+      for (int q = 0; q < 3; ++q) GM[r][q] = G[r][0] * P.M[0][q] + G[r][1] * P.M[1][q];
+    for (int r = 0; r < 2; ++r)
+      for (int q = 0; q < 3; ++q)
+        dM[r][q] = GM[r][0] * P.S[0][q] + GM[r][1] * P.S[1][q] + GM[r][2] * P.S[2][q];
+    for (int r = 0; r < 3; ++r)
+      for (int q = 0; q < 3; ++q) MtGM[r][q] = P.M[0][r] * GM[0][q] + P.M[1][r] * GM[1][q];
+    float dA[3][3];
+    for (int r = 0; r < 3; ++r)
+      for (int q = 0; q < 3; ++q)
+        dA[r][q] = MtGM[r][0] * P.A[0][q] + MtGM[r][1] * P.A[1][q] + MtGM[r][2] * P.A[2][q];
+    // A = Rq diag(s)
+    float dR[3][3];
+    for (int q = 0; q < 3; ++q) {
+      float ds = 0.0f;
+      for (int r = 0; r < 3; ++r) { dR[r][q] = dA[r][q] * P.s[q]; ds += dA[r][q] * P.Rq[r][q]; }
+      g_log_scales[3 * i + q] = ds * P.s[q];
+    }
+    const float w = P.qn[0], x = P.qn[1], y = P.qn[2], zq = P.qn[3];
+    const float dqn[4] = {
+        2 * (-zq * dR[0][1] + y * dR[0][2] + zq * dR[1][0] - x * dR[1][2] - y * dR[2][0]
+             + x * dR[2][1]),
+        2 * (y * dR[0][1] + zq * dR[0][2] + y * dR[1][0] - 2 * x * dR[1][1] - w * dR[1][2]
+             + zq * dR[2][0] + w * dR[2][1] - 2 * x * dR[2][2]),
+        2 * (-2 * y * dR[0][0] + x * dR[0][1] + w * dR[0][2] + x * dR[1][0] + zq * dR[1][2]
+             - w * dR[2][0] + zq * dR[2][1] - 2 * y * dR[2][2]),
+        2 * (-2 * zq * dR[0][0] - w * dR[0][1] + x * dR[0][2] + w * dR[1][0]
+             - 2 * zq * dR[1][1] + y * dR[1][2] + x * dR[2][0] + y * dR[2][1])};
+    const float qdot = P.qn[0] * dqn[0] + P.qn[1] * dqn[1] + P.qn[2] * dqn[2] + P.qn[3] * dqn[3];
+    for (int r = 0; r < 4; ++r) g_quats[4 * i + r] = (dqn[r] - P.qn[r] * qdot) / P.qlen;
+    // M = J R (R the camera's): dJ = dM R^T
+    float dJ[2][3];
+    for (int r = 0; r < 2; ++r)
+      for (int q = 0; q < 3; ++q)
+        dJ[r][q] = dM[r][0] * cam.R[q][0] + dM[r][1] * cam.R[q][1] + dM[r][2] * cam.R[q][2];
+    const float z2 = P.z * P.z, z3 = z2 * P.z;
+    dz += -cam.fx / z2 * dJ[0][0] + 2 * cam.fx * P.tx / z3 * dJ[0][2]
+          - cam.fy / z2 * dJ[1][1] + 2 * cam.fy * P.ty / z3 * dJ[1][2];
+    const float dtx = -cam.fx / z2 * dJ[0][2], dty = -cam.fy / z2 * dJ[1][2];
+    if (P.clamp_x) dz += dtx * P.tx / P.z; else dp[0] += dtx;
+    if (P.clamp_y) dz += dty * P.ty / P.z; else dp[1] += dty;
+    if (P.p[2] >= 1e-6f) dp[2] += dz;
+    // colours: SH at dir = normalize(mean - camera centre), + 0.5, clamped at 0
+    float dir[3], basis[16], dbasis[16][3];
+    const float len = view_direction(cam, means + 3 * i, dir);
+    sh_basis(degree, dir[0], dir[1], dir[2], basis, dbasis);
+    const int Kb = std::min((degree + 1) * (degree + 1), n_rest + 1);
+    float ddir[3] = {0, 0, 0};
+    for (int ch = 0; ch < 3; ++ch) {
+      const float x0 = sh_value(basis, sh_dc, sh_rest, i, n_rest, Kb, ch);
+      const float g = x0 + 0.5f >= 0.0f ? g_colours[3 * j + ch] : 0.0f;
+      g_sh_dc[3 * i + ch] = basis[0] * g;
+      for (int k = 1; k < Kb; ++k) {
+        g_sh_rest[(i * n_rest + k - 1) * 3 + ch] = basis[k] * g;
+        const float coef = sh_rest[(i * n_rest + k - 1) * 3 + ch] * g;
+        for (int d = 0; d < 3; ++d) ddir[d] += dbasis[k][d] * coef;
       }
-      // cov2d = M Sigma M^T: G = dC + dC^T, dM = G M Sigma, dA = M^T G M A
-      const float G[2][2] = {{2 * da, db}, {db, 2 * dcc}};
-      float GM[2][3], dM[2][3], MtGM[3][3];
-      for (int r = 0; r < 2; ++r)
-        for (int q = 0; q < 3; ++q) GM[r][q] = G[r][0] * P.M[0][q] + G[r][1] * P.M[1][q];
-      for (int r = 0; r < 2; ++r)
-        for (int q = 0; q < 3; ++q)
-          dM[r][q] = GM[r][0] * P.S[0][q] + GM[r][1] * P.S[1][q] + GM[r][2] * P.S[2][q];
-      for (int r = 0; r < 3; ++r)
-        for (int q = 0; q < 3; ++q) MtGM[r][q] = P.M[0][r] * GM[0][q] + P.M[1][r] * GM[1][q];
-      float dA[3][3];
-      for (int r = 0; r < 3; ++r)
-        for (int q = 0; q < 3; ++q)
-          dA[r][q] = MtGM[r][0] * P.A[0][q] + MtGM[r][1] * P.A[1][q] + MtGM[r][2] * P.A[2][q];
-      // A = Rq diag(s)
-      float dR[3][3];
-      for (int q = 0; q < 3; ++q) {
-        float ds = 0.0f;
-        for (int r = 0; r < 3; ++r) { dR[r][q] = dA[r][q] * P.s[q]; ds += dA[r][q] * P.Rq[r][q]; }
-        g_log_scales[3 * i + q] = ds * P.s[q];
-      }
-      const float w = P.qn[0], x = P.qn[1], y = P.qn[2], zq = P.qn[3];
-      const float dqn[4] = {
-          2 * (-zq * dR[0][1] + y * dR[0][2] + zq * dR[1][0] - x * dR[1][2] - y * dR[2][0]
-               + x * dR[2][1]),
-          2 * (y * dR[0][1] + zq * dR[0][2] + y * dR[1][0] - 2 * x * dR[1][1] - w * dR[1][2]
-               + zq * dR[2][0] + w * dR[2][1] - 2 * x * dR[2][2]),
-          2 * (-2 * y * dR[0][0] + x * dR[0][1] + w * dR[0][2] + x * dR[1][0] + zq * dR[1][2]
-               - w * dR[2][0] + zq * dR[2][1] - 2 * y * dR[2][2]),
-          2 * (-2 * zq * dR[0][0] - w * dR[0][1] + x * dR[0][2] + w * dR[1][0]
-               - 2 * zq * dR[1][1] + y * dR[1][2] + x * dR[2][0] + y * dR[2][1])};
-      const float qdot = P.qn[0] * dqn[0] + P.qn[1] * dqn[1] + P.qn[2] * dqn[2] + P.qn[3] * dqn[3];
-      for (int r = 0; r < 4; ++r) g_quats[4 * i + r] = (dqn[r] - P.qn[r] * qdot) / P.qlen;
-      // M = J R (R the camera's): dJ = dM R^T
-      float dJ[2][3];
-      for (int r = 0; r < 2; ++r)
-        for (int q = 0; q < 3; ++q)
-          dJ[r][q] = dM[r][0] * cam.R[q][0] + dM[r][1] * cam.R[q][1] + dM[r][2] * cam.R[q][2];
-      const float z2 = P.z * P.z, z3 = z2 * P.z;
-      dz += -cam.fx / z2 * dJ[0][0] + 2 * cam.fx * P.tx / z3 * dJ[0][2]
-            - cam.fy / z2 * dJ[1][1] + 2 * cam.fy * P.ty / z3 * dJ[1][2];
-      const float dtx = -cam.fx / z2 * dJ[0][2], dty = -cam.fy / z2 * dJ[1][2];
-      if (P.clamp_x) dz += dtx * P.tx / P.z; else dp[0] += dtx;
-      if (P.clamp_y) dz += dty * P.ty / P.z; else dp[1] += dty;
-      if (P.p[2] >= 1e-6f) dp[2] += dz;
-      // colours: SH at dir = normalize(mean - camera centre), + 0.5, clamped at 0
-      float v[3], basis[16], dbasis[16][3];
-      for (int d = 0; d < 3; ++d) v[d] = means[3 * i + d] - cam.centre[d];
-      const float len = std::max(std::sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]), 1e-12f);
-      const float dir[3] = {v[0] / len, v[1] / len, v[2] / len};
-      sh_basis(degree, dir[0], dir[1], dir[2], basis, dbasis);
-      const int Kb = std::min((degree + 1) * (degree + 1), n_rest + 1);
-      float ddir[3] = {0, 0, 0};
-      for (int ch = 0; ch < 3; ++ch) {
-        float x0 = basis[0] * sh_dc[3 * i + ch];
-        for (int k = 1; k < Kb; ++k) x0 += basis[k] * sh_rest[(i * n_rest + k - 1) * 3 + ch];
-        const float g = x0 + 0.5f >= 0.0f ? g_colours[3 * j + ch] : 0.0f;
-        g_sh_dc[3 * i + ch] = basis[0] * g;
-        for (int k = 1; k < Kb; ++k) {
-          g_sh_rest[(i * n_rest + k - 1) * 3 + ch] = basis[k] * g;
-          const float coef = sh_rest[(i * n_rest + k - 1) * 3 + ch] * g;
-          for (int d = 0; d < 3; ++d) ddir[d] += dbasis[k][d] * coef;
-        }
-      }
-      const float dd = dir[0] * ddir[0] + dir[1] * ddir[1] + dir[2] * ddir[2];
-      for (int d = 0; d < 3; ++d) {
-        const float dv = (ddir[d] - dir[d] * dd) / len;
-        g_means[3 * i + d] = cam.R[0][d] * dp[0] + cam.R[1][d] * dp[1] + cam.R[2][d] * dp[2] + dv;
-      }
+    }
+    const float dd = dir[0] * ddir[0] + dir[1] * ddir[1] + dir[2] * ddir[2];
+    for (int d = 0; d < 3; ++d) {
+      const float dv = (ddir[d] - dir[d] * dd) / len;
+      g_means[3 * i + d] = cam.R[0][d] * dp[0] + cam.R[1][d] * dp[1] + cam.R[2][d] * dp[2] + dv;
     }
   });
 }
