@@ -1,10 +1,11 @@
 """`GaussiansConfig`: every knob of the `gaussians` backend, each default once on its field.
 
-The defaults are a **CPU default**: training images downscaled to a 128-pixel longest side, the
-paper's learning rates and L1 + D-SSIM loss, and its densification schedule compressed to a
-short fit (Kerbl et al. 2023 densify every 100 of 15 000 iterations and reset opacity every
-3 000; here the same steps over 3 000 iterations) under a wall-clock cap. No torch here: the
-class is read by ``ugna renderers`` without loading the backend.
+The defaults are a **CPU default**: training images at their stored size (longest side up to
+1024 px), the paper's learning rates and L1 + D-SSIM loss, and its densification schedule
+compressed to a short fit (Kerbl et al. 2023 densify every 100 of 15 000 iterations and reset
+opacity every 3 000; here the same steps over 3 000 iterations) under a wall-clock cap, with
+the compiled CPU rasteriser (`native`). No torch here: the class is read by ``ugna renderers``
+without loading the backend.
 """
 from __future__ import annotations
 

@@ -1,5 +1,6 @@
 # Presets of the `gaussians` renderer: overrides of GaussiansConfig (backends/gaussians/config.py).
-# `default` is the dataclass defaults (CPU: 128-px training images, 3000 iterations, 9-min cap).
+# `default` is the dataclass defaults (CPU: training images at their stored size up to 1024 px,
+# 3000 iterations, at most 100k Gaussians, 9-min cap, the compiled rasteriser).
 # `tiny`: 64-px training images, 150 iterations and SH degree 1, so that fitting the tiny
 # embedded world (~30 train frames, 2 scenes) takes seconds; no wall-clock cap, so a refit
 # reproduces the fit exactly (the conformance suite checks it).
