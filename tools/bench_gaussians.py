@@ -83,12 +83,11 @@ def compare_rasterisers(r, cam, train_size: int, threads: int, steps: int) -> li
     from backends.gaussians.model import Gaussians
     from backends.gaussians.raster import rasterize
     from backends.gaussians.train import _optimiser, camera_tensors, raster_settings
+    from backends.mesh.views import fit_size
     from backends.nerf.runtime import torch_runtime
 
     scene = next(iter(r._scenes.values()))
     g0, cfg = scene.gaussians, r.config
-    from backends.mesh.views import fit_size
-
     tw, th = fit_size(cam.width, cam.height, train_size)
     sizes = {"96x128": (128, 96), "224x224": (224, 224), "native": (cam.width, cam.height)}
     paths = [("torch", rasterize, 1), ("native", native.rasterize_native, 1)]

@@ -31,8 +31,6 @@ from backends.gaussians.raster import MAX_PASS_GROWTH, RasterSettings, splat, ti
 
 SOURCE = Path(__file__).with_name("csrc") / "raster.cpp"
 ABI_VERSION = 2
-NF = 10
-"""Features per Gaussian the library takes: u, v, a, b, c, log-opacity, r, g, b, depth."""
 BASE_FLAGS = ("-O3", "-std=c++17", "-fPIC", "-shared", "-pthread", "-fopenmp-simd",
               "-fno-math-errno")
 MAX_TILE = 32
@@ -235,7 +233,7 @@ def composite_native(means2d: Tensor, conics: Tensor, log_opacities: Tensor, col
     """`raster.composite` in C++ (same arguments, `binned` from `bin_tiles_native`): (colour
     [H, W, 3] without background, alpha-weighted depth [H, W], transmittance [H, W])."""
     feats = torch.cat([means2d, conics, log_opacities[:, None], colours, depths[:, None]], 1)
-    rgbd, trans = _Composite.apply(feats.float(), *binned, width, height, tile, chunk, threads)
+    rgbd, trans = _Composite.apply(feats, *binned, width, height, tile, chunk, threads)
     return rgbd[..., :3], rgbd[..., 3], trans
 
 
