@@ -114,6 +114,31 @@ def test_native_matches_the_reference_images_and_gradients(seed, degree, tile, c
 
 
 @needs_native
+@pytest.mark.parametrize("tile", [8, 16])
+def test_native_binning_is_the_reference_pairs_in_the_same_order(tile):
+    """Every (tile, Gaussian) pair the reference bins, in its order (tile, then depth, ties in
+    index order): Gaussians of radius 0, partly and wholly off-screen, and many equal
+    depths (the depth sort must be stable)."""
+    from backends.gaussians.raster import bin_tiles
+
+    gen = torch.Generator().manual_seed(tile)
+    n = 3000
+    means2d = torch.rand(n, 2, generator=gen) * torch.tensor([W + 60.0, H + 60.0]) - 30.0
+    radii = torch.rand(n, generator=gen) * 12.0
+    radii[::7] = 0.0
+    depths = 0.2 + torch.rand(n, generator=gen) * 10.0
+    depths[::3] = torch.randint(1, 40, (len(depths[::3]),), generator=gen).float() * 0.25  # ties
+    depths[1::3] = 1.0 + torch.rand(len(depths[1::3]), generator=gen) * 1e-4  # low bits differ
+    tiles, ids = bin_tiles(means2d, radii, depths, W, H, tile)
+    offsets, gids = native.bin_tiles_native(means2d, radii, depths, W, H, tile)
+    assert torch.equal(gids, ids)
+    counts = torch.bincount(tiles, minlength=len(offsets) - 1)
+    assert torch.equal(offsets, torch.cat([torch.zeros(1, dtype=torch.int64),
+                                           torch.cumsum(counts, 0)]))
+    assert int(torch.bincount(ids).max()) > 1  # one spanning several tiles is in each
+
+
+@needs_native
 def test_native_sees_nothing_when_everything_is_behind_or_off_screen():
     g = random_scene(300, 5)
     g.means[:, 2] = -1.0 - g.means[:, 2].abs()

@@ -1,8 +1,9 @@
 """The compiled CPU rasteriser (`csrc/raster.cpp`): build, load, and its autograd wrapper.
 
 `rasterize_native` computes what `raster.rasterize` (the plain-PyTorch reference) computes,
-with the binning and the compositing (forward and backward) in C++ threads across screen
-tiles; projection and SH colours stay in PyTorch (autograd). The library is plain C ABI
+with the projection and SH colours, the depth sort and tile binning, and the compositing
+(each forward and backward, as torch autograd Functions) in C++, the per-Gaussian and
+per-tile loops in threads. The library is plain C ABI
 loaded with ctypes: it needs a C++17 compiler (``$CXX``, else g++ / c++), no torch headers,
 and builds in seconds, once per source / flags / compiler, into ``$UGNA_NATIVE_DIR`` (else
 ``~/.cache/ugna-native``); `tools/setup.sh` builds it. Where it cannot be built or loaded
@@ -27,10 +28,10 @@ import torch
 from torch import Tensor
 
 from backends.gaussians.model import Gaussians
-from backends.gaussians.raster import MAX_PASS_GROWTH, RasterSettings, splat, tile_rects
+from backends.gaussians.raster import MAX_PASS_GROWTH, RasterSettings, splat
 
 SOURCE = Path(__file__).with_name("csrc") / "raster.cpp"
-ABI_VERSION = 2
+ABI_VERSION = 3
 BASE_FLAGS = ("-O3", "-std=c++17", "-fPIC", "-shared", "-pthread", "-fopenmp-simd",
               "-fno-math-errno")
 MAX_TILE = 32
@@ -103,6 +104,8 @@ def _load() -> tuple[ctypes.CDLL | None, str]:
         return None, f"stale library (ABI {lib.ugna_gs_abi_version()}, want {ABI_VERSION})"
     p, i, i64 = ctypes.c_void_p, ctypes.c_int, ctypes.c_int64
     lib.ugna_gs_bin.argtypes = [i64, p, p, i, i, p, p]
+    lib.ugna_gs_rects.argtypes = [i64, p, p, p, i, i, i, p, p, p]
+    lib.ugna_gs_rects.restype = i64
     lib.ugna_gs_forward.argtypes = [i, i, i, i, i, p, p, p, p, p, p, i]
     lib.ugna_gs_backward.argtypes = [i, i, i, i64, p, p, p, p, p, p, p, p, p, i]
     f = ctypes.c_float
@@ -135,14 +138,17 @@ def bin_tiles_native(means2d: Tensor, radii: Tensor, depths: Tensor, width: int,
     """(offsets [T + 1], Gaussian index [P]): tile t's Gaussians, front to back, are
     gids[offsets[t]:offsets[t + 1]] (the pairs `raster.bin_tiles` returns, as a CSR)."""
     lib = _load()[0]
-    idx, x0, x1, y0, y1, ntx, nty = tile_rects(means2d, radii, width, height, tile)
-    order = torch.argsort(depths[idx], stable=True)
-    rect = torch.stack([x0, x1, y0, y1], 1)[order].contiguous()
-    ids = idx[order].contiguous()
-    total = int(((x1 - x0 + 1) * (y1 - y0 + 1)).sum()) if len(idx) else 0
+    means2d, radii, depths = (x.detach().float().contiguous() for x in (means2d, radii, depths))
+    m = len(radii)
+    ntx, nty = -(-width // tile), -(-height // tile)
+    order = torch.empty(m, dtype=torch.int64)
+    rect = torch.empty(m, 4, dtype=torch.int64)
+    total = ctypes.c_int64(0)
+    n = lib.ugna_gs_rects(m, _ptr(means2d), _ptr(radii), _ptr(depths), width, height, tile,
+                          _ptr(order), _ptr(rect), ctypes.byref(total))
     offsets = torch.empty(ntx * nty + 1, dtype=torch.int64)
-    gids = torch.empty(total, dtype=torch.int64)
-    lib.ugna_gs_bin(len(ids), _ptr(ids), _ptr(rect), ntx * nty, ntx, _ptr(offsets), _ptr(gids))
+    gids = torch.empty(total.value, dtype=torch.int64)
+    lib.ugna_gs_bin(n, _ptr(order), _ptr(rect), ntx * nty, ntx, _ptr(offsets), _ptr(gids))
     return offsets, gids
 
 

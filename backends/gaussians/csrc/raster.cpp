@@ -110,16 +110,32 @@ struct Tiling {
   int count() const { return ntx * nty; }
 };
 
-// The Gaussians of one tile's range, structure of arrays, in depth order.
+// The Gaussians of one tile's range, structure of arrays, in depth order, with the half
+// extents (ex, ey, pixels) of the ellipse outside which a Gaussian's alpha is below
+// ALPHA_MIN: q(d) = d^T [[a, b], [b, c]] d <= s = 2 (log-opacity - log ALPHA_MIN) reaches
+// |dx| <= sqrt(s c / det), |dy| <= sqrt(s a / det). Widened by a relative and an absolute
+// margin far above float rounding, so that no pixel whose alpha the reference computes as
+// >= ALPHA_MIN is skipped; -1 = the Gaussian reaches no pixel; +inf = not bounded (a conic
+// that is not positive definite: every pixel is evaluated).
 struct TileGaussians {
-  std::vector<float> u, v, a, b, c, lo, col[4];
+  std::vector<float> u, v, a, b, c, lo, ex, ey, col[4];
   void load(const float* feats, const int64_t* gids, int64_t begin, int64_t n) {
-    for (auto* x : {&u, &v, &a, &b, &c, &lo}) x->resize(n);
+    for (auto* x : {&u, &v, &a, &b, &c, &lo, &ex, &ey}) x->resize(n);
     for (auto& x : col) x.resize(n);
     for (int64_t k = 0; k < n; ++k) {
       const float* f = feats + gids[begin + k] * NF;
       u[k] = f[0]; v[k] = f[1]; a[k] = f[2]; b[k] = f[3]; c[k] = f[4]; lo[k] = f[5];
       col[0][k] = f[6]; col[1][k] = f[7]; col[2][k] = f[8]; col[3][k] = f[9];
+      const double s = 2.0 * (static_cast<double>(f[5]) - LOG_ALPHA_MIN);
+      const double det = static_cast<double>(f[2]) * f[4] - static_cast<double>(f[3]) * f[3];
+      if (s < 0.0) {
+        ex[k] = ey[k] = -1.0f;
+      } else if (det > 0.0 && f[2] > 0.0f && f[4] > 0.0f) {
+        ex[k] = static_cast<float>(std::sqrt(s * f[4] / det) * 1.001 + 0.01);
+        ey[k] = static_cast<float>(std::sqrt(s * f[2] / det) * 1.001 + 0.01);
+      } else {
+        ex[k] = ey[k] = INFINITY;
+      }
     }
   }
 };
@@ -143,6 +159,30 @@ struct TilePixels {
     const int xx = x0 + p % g.tile, yy = y0 + p / g.tile;
     return xx < g.width && yy < g.height ? static_cast<int64_t>(yy) * g.width + xx : -1;
   }
+};
+
+// The vectors of a tile (rows of L pixels) that Gaussian k of G can reach: rows r0..r1,
+// vectors q0..q1 of each row (vector j = r * per_row + q). False when it reaches none.
+struct VecRange {
+  int r0, r1, q0, q1, per_row;
+  VecRange(const TileGaussians& G, int64_t k, const TilePixels& px, int tile) : per_row(tile / L) {
+    r0 = 0; r1 = tile - 1; q0 = 0; q1 = per_row - 1;
+    const float ex = G.ex[k], ey = G.ey[k];
+    if (ex < 0.0f) { r1 = -1; return; }
+    if (std::isinf(ey)) return;
+    const float t = static_cast<float>(tile);
+    const float ylo = clampf(G.v[k] - ey - px.y0, -1.0f, t);
+    const float yhi = clampf(G.v[k] + ey - px.y0, -1.0f, t);
+    const float xlo = clampf(G.u[k] - ex - px.x0, -1.0f, t);
+    const float xhi = clampf(G.u[k] + ex - px.x0, -1.0f, t);
+    r0 = std::max(0, static_cast<int>(std::ceil(ylo)));
+    r1 = std::min(tile - 1, static_cast<int>(std::floor(yhi)));
+    q0 = std::max(0, static_cast<int>(std::floor(xlo / L)));
+    q1 = std::min(per_row - 1, static_cast<int>(std::floor(xhi / L)));
+  }
+  // x clamped to [lo, hi]; NaN -> lo
+  static float clampf(float x, float lo, float hi) { return x >= lo ? (x <= hi ? x : hi) : lo; }
+  bool empty() const { return r0 > r1 || q0 > q1; }
 };
 
 // Whether any lane of a comparison's mask is set.
@@ -191,7 +231,7 @@ int64_t run_passes(int64_t n, int chunk, int growth, Pass&& pass, Saturated&& sa
 
 extern "C" {
 
-int ugna_gs_abi_version() { return 2; }
+int ugna_gs_abi_version() { return 3; }
 
 // Binning: `order` [M] are the drawn Gaussians' indices sorted front to back; rect [M, 4]
 // their tile rectangles (x0, x1, y0, y1, inclusive) in the same order. Writes offsets [T + 1]
@@ -212,6 +252,67 @@ void ugna_gs_bin(int64_t m, const int64_t* order, const int64_t* rect, int n_til
     for (int64_t y = r[2]; y <= r[3]; ++y)
       for (int64_t x = r[0]; x <= r[1]; ++x) gids[fill[y * ntx + x]++] = order[i];
   }
+}
+
+// The drawn Gaussians front to back and their tile rectangles (the reference's `tile_rects`
+// and its stable depth sort, `raster.bin_tiles`): of the m Gaussians (means2d [m, 2], radii
+// [m], depths [m]) those with radius > 0 whose disc reaches the image, sorted by depth
+// (stable: ties keep index order; an LSD radix sort on the floats' order-preserving bits).
+// Writes their indices to order [m'] and rect [m', 4] (x0, x1, y0, y1 inclusive), the number
+// of (tile, Gaussian) pairs to *pairs, and returns m'.
+int64_t ugna_gs_rects(int64_t m, const float* means2d, const float* radii, const float* depths,
+                      int width, int height, int tile, int64_t* order, int64_t* rect,
+                      int64_t* pairs) {
+  const int ntx = (width + tile - 1) / tile, nty = (height + tile - 1) / tile;
+  const float ft = static_cast<float>(tile);
+  std::vector<uint32_t> key, key2;
+  std::vector<int64_t> idx, idx2;
+  key.reserve(m);
+  idx.reserve(m);
+  for (int64_t i = 0; i < m; ++i) {
+    const float r = radii[i], u = means2d[2 * i], v = means2d[2 * i + 1];
+    if (!(r > 0.0f && u + r >= 0.0f && u - r <= static_cast<float>(width - 1)
+          && v + r >= 0.0f && v - r <= static_cast<float>(height - 1)))
+      continue;
+    uint32_t bits;
+    std::memcpy(&bits, depths + i, sizeof(bits));
+    key.push_back(bits & 0x80000000u ? ~bits : bits | 0x80000000u);
+    idx.push_back(i);
+  }
+  const size_t n = idx.size();
+  key2.resize(n);
+  idx2.resize(n);
+  for (int shift = 0; shift < 32; shift += 8) {
+    size_t count[257] = {0};
+    for (size_t i = 0; i < n; ++i) ++count[((key[i] >> shift) & 0xffu) + 1];
+    if (n > 0 && count[((key[0] >> shift) & 0xffu) + 1] == n) continue;  // one bucket: no-op
+    for (int b = 0; b < 256; ++b) count[b + 1] += count[b];
+    for (size_t i = 0; i < n; ++i) {
+      const size_t dst = count[(key[i] >> shift) & 0xffu]++;
+      key2[dst] = key[i];
+      idx2[dst] = idx[i];
+    }
+    key.swap(key2);
+    idx.swap(idx2);
+  }
+  auto cell = [ft](float x, int hi) {
+    const float q = std::floor(x / ft);
+    return static_cast<int64_t>(q < 0.0f ? 0.0f : (q > static_cast<float>(hi) ? hi : q));
+  };
+  int64_t total = 0;
+  for (size_t k = 0; k < n; ++k) {
+    const int64_t i = idx[k];
+    const float r = radii[i], u = means2d[2 * i], v = means2d[2 * i + 1];
+    int64_t* out = rect + 4 * k;
+    out[0] = cell(u - r, ntx - 1);
+    out[1] = cell(u + r, ntx - 1);
+    out[2] = cell(v - r, nty - 1);
+    out[3] = cell(v + r, nty - 1);
+    total += (out[1] - out[0] + 1) * (out[3] - out[2] + 1);
+    order[k] = i;
+  }
+  *pairs = total;
+  return static_cast<int64_t>(n);
 }
 
 // Forward compositing. out_rgbd [H, W, 4] (colour without background, alpha-weighted depth),
@@ -238,14 +339,17 @@ void ugna_gs_forward(int width, int height, int tile, int chunk, int growth, con
         for (int64_t k = s; k < e; ++k) {
           const float u = G.u[k], v = G.v[k], a = G.a[k], b = G.b[k], c = G.c[k], lo = G.lo[k];
           const float c0 = G.col[0][k], c1 = G.col[1][k], c2 = G.col[2][k], c3 = G.col[3][k];
-          for (int j = 0; j < nv; ++j) {
-            const vf la = log_alpha(px.x[j] - u, px.y[j] - v, a, b, c, lo);
-            if (!any(la >= LOG_ALPHA_MIN)) continue;  // all alphas 0: nothing changes
-            const Alpha al(la);
-            const vf w = T[j] * al.alpha;
-            acc[0][j] += w * c0; acc[1][j] += w * c1; acc[2][j] += w * c2; acc[3][j] += w * c3;
-            T[j] *= 1.0f - al.alpha;
-          }
+          const VecRange rg(G, k, px, tile);
+          for (int r = rg.r0; r <= rg.r1; ++r)
+            for (int j = r * rg.per_row + rg.q0; j <= r * rg.per_row + rg.q1; ++j) {
+              const vf la = log_alpha(px.x[j] - u, px.y[j] - v, a, b, c, lo);
+              if (!any(la >= LOG_ALPHA_MIN)) continue;  // all alphas 0: nothing changes
+              const Alpha al(la);
+              const vf w = T[j] * al.alpha;
+              acc[0][j] += w * c0; acc[1][j] += w * c1; acc[2][j] += w * c2;
+              acc[3][j] += w * c3;
+              T[j] *= 1.0f - al.alpha;
+            }
         }
       }, [&] {
         for (int j = 0; j < nv; ++j)
@@ -302,7 +406,9 @@ void ugna_gs_backward(int width, int height, int tile, int64_t m, const float* f
       const float u = G.u[k], v = G.v[k], a = G.a[k], b = G.b[k], c = G.c[k], lo = G.lo[k];
       const float f0 = G.col[0][k], f1 = G.col[1][k], f2 = G.col[2][k], f3 = G.col[3][k];
       vf gu{}, gv{}, ga{}, gb{}, gc{}, glo{}, g0{}, g1{}, g2{}, g3{};
-      for (int j = 0; j < nv; ++j) {
+      const VecRange rg(G, k, px, tile);
+      for (int r = rg.r0; r <= rg.r1; ++r)
+      for (int j = r * rg.per_row + rg.q0; j <= r * rg.per_row + rg.q1; ++j) {
         const vf dx = px.x[j] - u, dy = px.y[j] - v;
         const vf la = log_alpha(dx, dy, a, b, c, lo);
         if (!any(la >= LOG_ALPHA_MIN)) continue;  // all alphas 0: no gradient, T unchanged
