@@ -106,7 +106,7 @@ def _load() -> tuple[ctypes.CDLL | None, str]:
     lib.ugna_gs_bin.argtypes = [i64, p, p, i, i, p, p]
     lib.ugna_gs_rects.argtypes = [i64, p, p, p, i, i, i, p, p, p]
     lib.ugna_gs_rects.restype = i64
-    lib.ugna_gs_forward.argtypes = [i, i, i, i, i, p, p, p, p, p, p, i]
+    lib.ugna_gs_forward.argtypes = [i, i, i, i, i, i64, p, p, p, p, p, p, i]
     lib.ugna_gs_backward.argtypes = [i, i, i, i64, p, p, p, p, p, p, p, p, p, i]
     f = ctypes.c_float
     lib.ugna_gs_project.argtypes = [i64, p, p, p, p, p, p, i, i, p, p, i, i, f, p, p, p, p, p, p,
@@ -211,9 +211,9 @@ class _Composite(torch.autograd.Function):
         rgbd = torch.empty(height, width, 4)
         trans = torch.empty(height, width)
         n_done = torch.empty(n_tiles, dtype=torch.int64)
-        lib.ugna_gs_forward(width, height, tile, chunk, MAX_PASS_GROWTH, _ptr(feats),
-                            _ptr(offsets), _ptr(gids), _ptr(rgbd), _ptr(trans), _ptr(n_done),
-                            threads)
+        lib.ugna_gs_forward(width, height, tile, chunk, MAX_PASS_GROWTH, len(feats),
+                            _ptr(feats), _ptr(offsets), _ptr(gids), _ptr(rgbd), _ptr(trans),
+                            _ptr(n_done), threads)
         ctx.save_for_backward(feats, offsets, gids, n_done, rgbd, trans)
         ctx.shape = (width, height, tile, threads)
         return rgbd, trans

@@ -110,32 +110,44 @@ struct Tiling {
   int count() const { return ntx * nty; }
 };
 
-// The Gaussians of one tile's range, structure of arrays, in depth order, with the half
-// extents (ex, ey, pixels) of the ellipse outside which a Gaussian's alpha is below
-// ALPHA_MIN: q(d) = d^T [[a, b], [b, c]] d <= s = 2 (log-opacity - log ALPHA_MIN) reaches
-// |dx| <= sqrt(s c / det), |dy| <= sqrt(s a / det). Widened by a relative and an absolute
-// margin far above float rounding, so that no pixel whose alpha the reference computes as
-// >= ALPHA_MIN is skipped; -1 = the Gaussian reaches no pixel; +inf = not bounded (a conic
-// that is not positive definite: every pixel is evaluated).
+// Per Gaussian, the half extents (ex, ey, pixels) of the ellipse outside which its alpha is
+// below ALPHA_MIN: q(d) = d^T [[a, b], [b, c]] d <= s = 2 (log-opacity - log ALPHA_MIN)
+// reaches |dx| <= sqrt(s c / det), |dy| <= sqrt(s a / det). Widened by a relative and an
+// absolute margin far above float rounding, so that no pixel whose alpha the reference
+// computes as >= ALPHA_MIN is skipped; -1 = it reaches no pixel; +inf = not bounded (a conic
+// that is not positive definite: every pixel is evaluated). Writes ext [2 m] for the
+// Gaussians [i0, i1) of feats [m, 10].
+void alpha_extents(const float* feats, int64_t m, float* ext, int64_t i0, int64_t i1) {
+  for (int64_t i = i0; i < std::min(m, i1); ++i) {
+    const float* f = feats + i * NF;
+    const double s = 2.0 * (static_cast<double>(f[5]) - LOG_ALPHA_MIN);
+    const double det = static_cast<double>(f[2]) * f[4] - static_cast<double>(f[3]) * f[3];
+    float* e = ext + 2 * i;
+    if (s < 0.0) {
+      e[0] = e[1] = -1.0f;
+    } else if (det > 0.0 && f[2] > 0.0f && f[4] > 0.0f) {
+      e[0] = static_cast<float>(std::sqrt(s * f[4] / det) * 1.001 + 0.01);
+      e[1] = static_cast<float>(std::sqrt(s * f[2] / det) * 1.001 + 0.01);
+    } else {
+      e[0] = e[1] = INFINITY;
+    }
+  }
+}
+
+// The Gaussians of one tile's range, structure of arrays, in depth order, with their alpha
+// extents (`alpha_extents`).
 struct TileGaussians {
   std::vector<float> u, v, a, b, c, lo, ex, ey, col[4];
-  void load(const float* feats, const int64_t* gids, int64_t begin, int64_t n) {
+  void load(const float* feats, const float* ext, const int64_t* gids, int64_t begin,
+            int64_t n) {
     for (auto* x : {&u, &v, &a, &b, &c, &lo, &ex, &ey}) x->resize(n);
     for (auto& x : col) x.resize(n);
     for (int64_t k = 0; k < n; ++k) {
-      const float* f = feats + gids[begin + k] * NF;
+      const int64_t i = gids[begin + k];
+      const float* f = feats + i * NF;
       u[k] = f[0]; v[k] = f[1]; a[k] = f[2]; b[k] = f[3]; c[k] = f[4]; lo[k] = f[5];
       col[0][k] = f[6]; col[1][k] = f[7]; col[2][k] = f[8]; col[3][k] = f[9];
-      const double s = 2.0 * (static_cast<double>(f[5]) - LOG_ALPHA_MIN);
-      const double det = static_cast<double>(f[2]) * f[4] - static_cast<double>(f[3]) * f[3];
-      if (s < 0.0) {
-        ex[k] = ey[k] = -1.0f;
-      } else if (det > 0.0 && f[2] > 0.0f && f[4] > 0.0f) {
-        ex[k] = static_cast<float>(std::sqrt(s * f[4] / det) * 1.001 + 0.01);
-        ey[k] = static_cast<float>(std::sqrt(s * f[2] / det) * 1.001 + 0.01);
-      } else {
-        ex[k] = ey[k] = INFINITY;
-      }
+      ex[k] = ext[2 * i]; ey[k] = ext[2 * i + 1];
     }
   }
 };
@@ -315,13 +327,19 @@ int64_t ugna_gs_rects(int64_t m, const float* means2d, const float* radii, const
   return static_cast<int64_t>(n);
 }
 
-// Forward compositing. out_rgbd [H, W, 4] (colour without background, alpha-weighted depth),
+// Forward compositing of feats [m, 10]. out_rgbd [H, W, 4] (colour without background, alpha-weighted depth),
 // out_trans [H, W], n_done [T] (Gaussians each tile composited, for the backward pass).
-void ugna_gs_forward(int width, int height, int tile, int chunk, int growth, const float* feats,
+void ugna_gs_forward(int width, int height, int tile, int chunk, int growth, int64_t m,
+                     const float* feats,
                      const int64_t* offsets, const int64_t* gids, float* out_rgbd,
                      float* out_trans, int64_t* n_done, int threads) {
   const Tiling g(width, height, tile);
   std::vector<TileGaussians> scratch(std::max(1, threads));
+  std::vector<float> ext(2 * static_cast<size_t>(m));
+  constexpr int64_t per = 4096;
+  parallel_tiles(static_cast<int>((m + per - 1) / per), threads, [&](int blk, int) {
+    alpha_extents(feats, m, ext.data(), blk * per, (blk + 1) * per);
+  });
   parallel_tiles(g.count(), threads, [&](int t, int worker) {
     const TilePixels px(g, t);
     const int nv = px.nv;
@@ -334,7 +352,7 @@ void ugna_gs_forward(int width, int height, int tile, int chunk, int growth, con
     int64_t done = 0;
     if (n > 0) {
       TileGaussians& G = scratch[worker];
-      G.load(feats, gids, begin, n);
+      G.load(feats, ext.data(), gids, begin, n);
       done = run_passes(n, chunk, growth, [&](int64_t s, int64_t e) {
         for (int64_t k = s; k < e; ++k) {
           const float u = G.u[k], v = G.v[k], a = G.a[k], b = G.b[k], c = G.c[k], lo = G.lo[k];
@@ -381,6 +399,11 @@ void ugna_gs_backward(int width, int height, int tile, int64_t m, const float* f
   std::vector<std::vector<float>> grads(threads);
   for (int w = 1; w < threads; ++w) grads[w].assign(static_cast<size_t>(m) * NF, 0.0f);
   std::vector<TileGaussians> scratch(threads);
+  std::vector<float> ext(2 * static_cast<size_t>(m));
+  constexpr int64_t per = 4096;
+  parallel_tiles(static_cast<int>((m + per - 1) / per), threads, [&](int blk, int) {
+    alpha_extents(feats, m, ext.data(), blk * per, (blk + 1) * per);
+  });
   parallel_tiles(g.count(), threads, [&](int t, int worker) {
     const int64_t begin = offsets[t], n = n_done[t];
     if (n <= 0) return;
@@ -401,7 +424,7 @@ void ugna_gs_backward(int width, int height, int tile, int64_t m, const float* f
       T[j][i] = 1.0f;
     }
     TileGaussians& G = scratch[worker];
-    G.load(feats, gids, begin, n);
+    G.load(feats, ext.data(), gids, begin, n);
     for (int64_t k = 0; k < n; ++k) {
       const float u = G.u[k], v = G.v[k], a = G.a[k], b = G.b[k], c = G.c[k], lo = G.lo[k];
       const float f0 = G.col[0][k], f1 = G.col[1][k], f2 = G.col[2][k], f3 = G.col[3][k];
