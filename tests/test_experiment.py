@@ -7,7 +7,7 @@ import yaml
 
 from ugna.cli import main
 from ugna.errors import UgnaError
-from ugna.run.experiment import bootstrap_interval, load_spec
+from ugna.run.experiment import bootstrap_interval, hierarchical_interval, load_spec
 
 
 def _spec(tmp_path, renderer_dir, rows, **extra):
@@ -77,6 +77,29 @@ def test_bootstrap_interval_covers_the_mean_and_shrinks_with_more_queries():
     lo2, hi2 = bootstrap_interval(large, 2000)
     assert lo2 < large.mean() < hi2 and hi2 - lo2 < 5
     assert bootstrap_interval(np.full(30, 7.0), 100) == (7.0, 7.0)
+
+
+def test_hierarchical_interval_carries_the_seeds_variance():
+    """Seeds that disagree widen the interval beyond what resampling queries alone gives;
+    identical seeds give the query-only width; a row against itself straddles 0; a row
+    better on every query and seed lies above 0."""
+    rng = np.random.default_rng(1)
+    q = 400
+    agree = np.tile(rng.random(q) < 0.5, (3, 1)).astype(float)
+    disagree = np.stack([rng.random(q) < p for p in (0.2, 0.5, 0.8)]).astype(float)
+    lo_a, hi_a = hierarchical_interval(agree, resamples=2000)
+    lo_d, hi_d = hierarchical_interval(disagree, resamples=2000)
+    qlo, qhi = bootstrap_interval(agree[0] * 100, 2000)
+    assert abs((hi_a - lo_a) - (qhi - qlo)) < 2.0
+    assert hi_d - lo_d > 3 * (hi_a - lo_a)
+    assert lo_d < disagree.mean() * 100 < hi_d
+    lo, hi = hierarchical_interval(disagree, disagree, resamples=2000)
+    assert lo < 0 < hi
+    better = np.maximum(agree, (rng.random((3, q)) < 0.3).astype(float))
+    better[:, 0] = 1.0
+    agree[:, 0] = 0.0
+    lo, hi = hierarchical_interval(better, agree, resamples=2000)
+    assert 0 < lo < hi
 
 
 def test_parallel_cells_give_the_serial_numbers(tiny_world, tmp_path, capsys):

@@ -69,12 +69,13 @@ class GaussiansRenderer(Renderer):
         super().__init__(config)
         self._scenes: dict[str, FittedScene] = {}
         self._device = "cpu"
+        self._raster = None  # the rasterise function, chosen once per device (`_rasteriser`)
 
     def to(self, device) -> "GaussiansRenderer":
         """Fit and render on the torch `device` (the fitted Gaussians move there)."""
         from backends.gaussians.gsplat_path import rasterizer
 
-        rasterizer(self.config.backend, device)  # backend gsplat on a CPU: one clear error now
+        self._raster = rasterizer(self.config.backend, device)  # gsplat on a CPU: error now
         self._device = device
         for s in self._scenes.values():
             s.gaussians = _moved(s.gaussians, device)
@@ -189,16 +190,24 @@ class GaussiansRenderer(Renderer):
                 rgb[i], depth[i] = self._render_camera(self._scene_for(cam), cam, appearance)
         return RenderOutput(rgb=rgb, depth=depth)
 
+    def _rasteriser(self):
+        """The rasterise function of this config on this device (`gsplat_path.rasterizer`),
+        chosen at the first render and kept (the choice looks up packages and devices)."""
+        from backends.gaussians.gsplat_path import rasterizer
+
+        if self._raster is None:
+            self._raster = rasterizer(self.config.backend, self._device)
+        return self._raster
+
     def _render_camera(self, scene: FittedScene, cam: Camera, app: Appearance | None):
         import torch
 
         from backends.gaussians import appearance
-        from backends.gaussians.gsplat_path import rasterizer
         from backends.gaussians.train import camera_tensors, raster_settings
 
         cfg = self.config
         device = self._device
-        raster_fn = rasterizer(cfg.backend, device)
+        raster_fn = self._rasteriser()
         g = scene.gaussians  # on `device` (`to`)
         w2c, K = (t.to(device) for t in camera_tensors(cam))
         out = raster_fn(g, w2c, K, cam.width, cam.height, g.degree, raster_settings(cfg))

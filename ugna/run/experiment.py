@@ -256,6 +256,32 @@ def bootstrap_interval(values: np.ndarray, resamples: int, seed: int = 0,
     return float(np.percentile(means, tail)), float(np.percentile(means, 100 - tail))
 
 
+def hierarchical_interval(hits_a: np.ndarray, hits_b: np.ndarray | None = None,
+                          resamples: int = BOOTSTRAP, seed: int = 0,
+                          level: float = 0.95) -> tuple[float, float]:
+    """Percentile interval of mean R@1 (percent) carrying both sources of variance: each
+    resample draws as many seeds as there are (with replacement) and one resample of the test
+    queries (with replacement), shared by the drawn seeds because every seed is tested on the
+    same places (so identical seeds give the query-only interval). `hits_a` [seeds, queries]
+    holds one row's 0/1 R@1 hits; with `hits_b` (another row's, over the same queries, any
+    number of seeds) the interval is of the difference a - b: b's seeds drawn independently
+    of a's, the queries paired."""
+    rng = np.random.default_rng(seed)
+    hits_a = np.asarray(hits_a, dtype=float)
+    n_seeds, n_q = hits_a.shape
+    if hits_b is not None:
+        hits_b = np.asarray(hits_b, dtype=float)
+        n_seeds = max(n_seeds, len(hits_b))
+    q = rng.integers(0, n_q, size=(resamples, 1, n_q))
+    sa = rng.integers(0, len(hits_a), size=(resamples, n_seeds, 1))
+    stat = hits_a[sa, q].mean(axis=(1, 2))
+    if hits_b is not None:
+        sb = rng.integers(0, len(hits_b), size=(resamples, n_seeds, 1))
+        stat = stat - hits_b[sb, q].mean(axis=(1, 2))
+    tail = (1 - level) / 2 * 100
+    return float(np.percentile(stat, tail) * 100), float(np.percentile(stat, 100 - tail) * 100)
+
+
 def collect(out: Path, spec: dict, seeds: list[int], rows: list[dict]) -> list[dict]:
     """Per row: mean / std over seeds of test Recall@N per query group, and the runs' times."""
     table = []
