@@ -409,7 +409,6 @@ void ugna_gs_backward(int width, int height, int tile, int64_t m, const float* f
     if (n <= 0) return;
     float* G_out = worker == 0 ? g_feats : grads[worker].data();
     const TilePixels px(g, t);
-    const int nv = px.nv;
     alignas(64) vf T[MAX_VECS], acc[4][MAX_VECS], tot[4][MAX_VECS], dF[4][MAX_VECS],
         TdT[MAX_VECS];
     for (int p = 0; p < tile * tile; ++p) {
@@ -613,6 +612,136 @@ void project_one(const Camera& cam, const float* m, const float* ls, const float
   P.det = P.ok ? det : 1.0f;
 }
 
+
+// ---- the forward projection, eight Gaussians at a time (the same arithmetic as project_one,
+// sh_basis and sh_value, lane-wise; the backward pass recomputes with the scalar code) ----
+
+inline vf vsqrt(vf x) {
+#ifdef __AVX__
+  __m256 m;
+  std::memcpy(&m, &x, sizeof(m));
+  m = _mm256_sqrt_ps(m);
+  std::memcpy(&x, &m, sizeof(m));
+  return x;
+#else
+  for (int l = 0; l < L; ++l) x[l] = std::sqrt(x[l]);
+  return x;
+#endif
+}
+
+// exp(x) for any float x: exp_small's reduction holds while 2^n is a normal float, so x is
+// clamped to [-87, 88] (exp of a log-scale; beyond that the scalar expf is 0 or inf).
+inline vf exp_any(vf x) { return exp_small(vmin(vmax(x, splat(-87.0f)), splat(88.0f))); }
+
+inline vf select(vi mask, vf a, vf b) { return mask ? a : b; }
+
+// Gaussians ids[j0 .. j0 + cnt) (cnt <= L), written to the outputs' rows j0 .. j0 + cnt.
+void project_block(const Camera& cam, int64_t j0, int cnt, const int64_t* ids,
+                   const float* means, const float* log_scales, const float* quats,
+                   const float* sh_dc, const float* sh_rest, int n_rest, int degree, float eps2d,
+                   float* means2d, float* conics, float* depths, float* colours, float* lam_max,
+                   uint8_t* ok) {
+  int64_t id[L];
+  for (int l = 0; l < L; ++l) id[l] = ids[j0 + std::min(l, cnt - 1)];
+  vf m[3], ls[3], q[4];
+  for (int l = 0; l < L; ++l) {
+    for (int d = 0; d < 3; ++d) {
+      m[d][l] = means[3 * id[l] + d];
+      ls[d][l] = log_scales[3 * id[l] + d];
+    }
+    for (int d = 0; d < 4; ++d) q[d][l] = quats[4 * id[l] + d];
+  }
+  vf p[3];
+  for (int i = 0; i < 3; ++i)
+    p[i] = cam.R[i][0] * m[0] + cam.R[i][1] * m[1] + cam.R[i][2] * m[2] + cam.t[i];
+  const vf z = vmax(p[2], splat(1e-6f));
+  const vf rx = p[0] / z, ry = p[1] / z;
+  const vf tx = z * vmin(vmax(rx, splat(cam.lox)), splat(cam.hix));
+  const vf ty = z * vmin(vmax(ry, splat(cam.loy)), splat(cam.hiy));
+  const vf z2 = z * z;
+  const vf J00 = cam.fx / z, J02 = -cam.fx * tx / z2, J11 = cam.fy / z, J12 = -cam.fy * ty / z2;
+  vf M[2][3];
+  for (int j = 0; j < 3; ++j) {
+    M[0][j] = J00 * cam.R[0][j] + J02 * cam.R[2][j];
+    M[1][j] = J11 * cam.R[1][j] + J12 * cam.R[2][j];
+  }
+  const vf qlen = vmax(vsqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]),
+                       splat(1e-12f));
+  const vf w = q[0] / qlen, x = q[1] / qlen, y = q[2] / qlen, zq = q[3] / qlen;
+  const vf R[3][3] = {{1 - 2 * (y * y + zq * zq), 2 * (x * y - w * zq), 2 * (x * zq + w * y)},
+                      {2 * (x * y + w * zq), 1 - 2 * (x * x + zq * zq), 2 * (y * zq - w * x)},
+                      {2 * (x * zq - w * y), 2 * (y * zq + w * x), 1 - 2 * (x * x + y * y)}};
+  vf A[3][3];
+  for (int j = 0; j < 3; ++j) {
+    const vf sj = exp_any(ls[j]);
+    for (int i = 0; i < 3; ++i) A[i][j] = R[i][j] * sj;
+  }
+  vf S[3][3];
+  for (int i = 0; i < 3; ++i)
+    for (int j = i; j < 3; ++j)
+      S[i][j] = S[j][i] = A[i][0] * A[j][0] + A[i][1] * A[j][1] + A[i][2] * A[j][2];
+  vf MS[2][3];
+  for (int i = 0; i < 2; ++i)
+    for (int j = 0; j < 3; ++j)
+      MS[i][j] = M[i][0] * S[0][j] + M[i][1] * S[1][j] + M[i][2] * S[2][j];
+  const vf a = MS[0][0] * M[0][0] + MS[0][1] * M[0][1] + MS[0][2] * M[0][2] + eps2d;
+  const vf b = MS[0][0] * M[1][0] + MS[0][1] * M[1][1] + MS[0][2] * M[1][2];
+  const vf c = MS[1][0] * M[1][0] + MS[1][1] * M[1][1] + MS[1][2] * M[1][2] + eps2d;
+  const vf det0 = a * c - b * b;
+  const vi is_ok = det0 > 1e-12f;
+  const vf det = select(is_ok, det0, splat(1.0f));
+  const vf mid = 0.5f * (a + c);
+  const vf lam = mid + vsqrt(vmax(mid * mid - det, splat(0.1f)));
+  const vf u = cam.fx * p[0] / z + cam.cx, v = cam.fy * p[1] / z + cam.cy;
+  vf dir[3];
+  for (int d = 0; d < 3; ++d) dir[d] = m[d] - cam.centre[d];
+  const vf len = vmax(vsqrt(dir[0] * dir[0] + dir[1] * dir[1] + dir[2] * dir[2]),
+                      splat(1e-12f));
+  for (auto& d : dir) d = d / len;
+  // the SH basis of sh_basis, lane-wise
+  vf basis[16];
+  const vf dx = dir[0], dy = dir[1], dz = dir[2];
+  basis[0] = splat(SH_C0);
+  const int nb = std::min((degree + 1) * (degree + 1), n_rest + 1);
+  if (nb > 1) {
+    basis[1] = -SH_C1 * dy; basis[2] = SH_C1 * dz; basis[3] = -SH_C1 * dx;
+  }
+  if (nb > 4) {
+    const vf xx = dx * dx, yy = dy * dy, zz = dz * dz;
+    basis[4] = SH_C2[0] * dx * dy; basis[5] = SH_C2[1] * dy * dz;
+    basis[6] = SH_C2[2] * (2 * zz - xx - yy); basis[7] = SH_C2[3] * dx * dz;
+    basis[8] = SH_C2[4] * (xx - yy);
+    if (nb > 9) {
+      basis[9] = SH_C3[0] * dy * (3 * xx - yy); basis[10] = SH_C3[1] * dx * dy * dz;
+      basis[11] = SH_C3[2] * dy * (4 * zz - xx - yy);
+      basis[12] = SH_C3[3] * dz * (2 * zz - 3 * xx - 3 * yy);
+      basis[13] = SH_C3[4] * dx * (4 * zz - xx - yy); basis[14] = SH_C3[5] * dz * (xx - yy);
+      basis[15] = SH_C3[6] * dx * (xx - 3 * yy);
+    }
+  }
+  vf col[3];
+  for (int ch = 0; ch < 3; ++ch) {
+    vf coef;
+    for (int l = 0; l < L; ++l) coef[l] = sh_dc[3 * id[l] + ch];
+    vf acc = basis[0] * coef;
+    for (int k = 1; k < nb; ++k) {
+      for (int l = 0; l < L; ++l) coef[l] = sh_rest[(id[l] * n_rest + k - 1) * 3 + ch];
+      acc += basis[k] * coef;
+    }
+    col[ch] = vmax(acc + 0.5f, vf{});
+  }
+  for (int l = 0; l < cnt; ++l) {
+    const int64_t j = j0 + l;
+    conics[3 * j] = c[l] / det[l]; conics[3 * j + 1] = -b[l] / det[l];
+    conics[3 * j + 2] = a[l] / det[l];
+    lam_max[j] = lam[l];
+    ok[j] = is_ok[l] != 0;
+    means2d[2 * j] = u[l]; means2d[2 * j + 1] = v[l];
+    depths[j] = p[2][l];
+    for (int ch = 0; ch < 3; ++ch) colours[3 * j + ch] = col[ch][l];
+  }
+}
+
 }  // namespace
 
 extern "C" {
@@ -627,25 +756,12 @@ void ugna_gs_project(int64_t n, const int64_t* ids, const float* means, const fl
                      float eps2d, float* means2d, float* conics, float* depths, float* colours,
                      float* lam_max, uint8_t* ok, int threads) {
   const Camera cam(w2c, K, width, height);
-  for_each_gaussian(n, threads, [&](int64_t j) {
-    const int64_t i = ids[j];
-    Projection P;
-    project_one(cam, means + 3 * i, log_scales + 3 * i, quats + 4 * i, eps2d, P);
-    conics[3 * j] = P.c / P.det; conics[3 * j + 1] = -P.b / P.det;
-    conics[3 * j + 2] = P.a / P.det;
-    const float mid = 0.5f * (P.a + P.c);
-    lam_max[j] = mid + std::sqrt(std::max(mid * mid - P.det, 0.1f));
-    ok[j] = P.ok;
-    means2d[2 * j] = cam.fx * P.p[0] / P.z + cam.cx;
-    means2d[2 * j + 1] = cam.fy * P.p[1] / P.z + cam.cy;
-    depths[j] = P.p[2];
-    float dir[3], basis[16];
-    view_direction(cam, means + 3 * i, dir);
-    sh_basis(degree, dir[0], dir[1], dir[2], basis, nullptr);
-    const int nb = std::min((degree + 1) * (degree + 1), n_rest + 1);
-    for (int ch = 0; ch < 3; ++ch)
-      colours[3 * j + ch] = std::max(sh_value(basis, sh_dc, sh_rest, i, n_rest, nb, ch) + 0.5f,
-                                     0.0f);
+  const int64_t per = 1024;
+  parallel_tiles(static_cast<int>((n + per - 1) / per), threads, [&](int blk, int) {
+    for (int64_t j = blk * per; j < std::min(n, (blk + 1) * per); j += L)
+      project_block(cam, j, static_cast<int>(std::min<int64_t>(L, n - j)), ids, means,
+                    log_scales, quats, sh_dc, sh_rest, n_rest, degree, eps2d, means2d, conics,
+                    depths, colours, lam_max, ok);
   });
 }
 
