@@ -1,7 +1,8 @@
-// The compiled CPU rasteriser of the `gaussians` backend: tile binning, front-to-back alpha
-// compositing and its backward pass, multi-threaded across screen tiles.
+// The compiled CPU rasteriser of the `gaussians` backend: EWA projection with SH colour, depth
+// sort and tile binning, front-to-back alpha compositing, and the backward passes of the
+// projection and the compositing; multi-threaded across Gaussians and screen tiles.
 //
-// It computes exactly what backends/gaussians/raster.py `composite` computes (the reference):
+// It computes what backends/gaussians/raster.py computes (the reference, to float rounding):
 // the same binning order (tile, then depth), the same alpha (log-alpha clamped at
 // log 0.99, skipped below log 1/255) and the same early stop (a tile stops at the end of a
 // pass, passes of `chunk` Gaussians doubling up to `growth * chunk`, once all its pixels'
