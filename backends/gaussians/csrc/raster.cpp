@@ -138,12 +138,18 @@ void alpha_extents(const float* feats, int64_t m, float* ext, int64_t i0, int64_
 // The Gaussians of one tile's range, structure of arrays, in depth order, with their alpha
 // extents (`alpha_extents`).
 struct TileGaussians {
+  static constexpr int64_t PREFETCH = 16;
   std::vector<float> u, v, a, b, c, lo, ex, ey, col[4];
   void load(const float* feats, const float* ext, const int64_t* gids, int64_t begin,
             int64_t n) {
     for (auto* x : {&u, &v, &a, &b, &c, &lo, &ex, &ey}) x->resize(n);
     for (auto& x : col) x.resize(n);
     for (int64_t k = 0; k < n; ++k) {
+      if (k + PREFETCH < n) {  // the rows are scattered: fetch ahead
+        const int64_t ahead = gids[begin + k + PREFETCH];
+        __builtin_prefetch(feats + ahead * NF);
+        __builtin_prefetch(ext + 2 * ahead);
+      }
       const int64_t i = gids[begin + k];
       const float* f = feats + i * NF;
       u[k] = f[0]; v[k] = f[1]; a[k] = f[2]; b[k] = f[3]; c[k] = f[4]; lo[k] = f[5];
@@ -426,6 +432,7 @@ void ugna_gs_backward(int width, int height, int tile, int64_t m, const float* f
     TileGaussians& G = scratch[worker];
     G.load(feats, ext.data(), gids, begin, n);
     for (int64_t k = 0; k < n; ++k) {
+      if (k + 4 < n) __builtin_prefetch(G_out + gids[begin + k + 4] * NF, 1);  // scattered rows
       const float u = G.u[k], v = G.v[k], a = G.a[k], b = G.b[k], c = G.c[k], lo = G.lo[k];
       const float f0 = G.col[0][k], f1 = G.col[1][k], f2 = G.col[2][k], f3 = G.col[3][k];
       vf gu{}, gv{}, ga{}, gb{}, gc{}, glo{}, g0{}, g1{}, g2{}, g3{};
