@@ -52,6 +52,20 @@ inline float hsum(vf x) {
   return s;
 }
 
+// out[i] = hsum(v[i]) for eight vectors at once (a transpose by horizontal adds on AVX).
+inline void hsum8(const vf* v, float* out) {
+#ifdef __AVX__
+  __m256 x[8];
+  std::memcpy(x, v, sizeof(x));
+  const __m256 b0 = _mm256_hadd_ps(_mm256_hadd_ps(x[0], x[1]), _mm256_hadd_ps(x[2], x[3]));
+  const __m256 b1 = _mm256_hadd_ps(_mm256_hadd_ps(x[4], x[5]), _mm256_hadd_ps(x[6], x[7]));
+  _mm256_storeu_ps(out, _mm256_add_ps(_mm256_permute2f128_ps(b0, b1, 0x20),
+                                      _mm256_permute2f128_ps(b0, b1, 0x31)));
+#else
+  for (int i = 0; i < 8; ++i) out[i] = hsum(v[i]);
+#endif
+}
+
 // exp(x) for x in [log(1/255) - 1, log 0.99] (all the rasteriser needs): x = n ln2 + r,
 // |r| <= ln2 / 2, exp(r) by its degree-7 Taylor polynomial (relative error < 2e-8 there),
 // 2^n by building the float's exponent; n rounded by the 1.5 * 2^23 trick.
@@ -436,12 +450,14 @@ void ugna_gs_backward(int width, int height, int tile, int64_t m, const float* f
       const float u = G.u[k], v = G.v[k], a = G.a[k], b = G.b[k], c = G.c[k], lo = G.lo[k];
       const float f0 = G.col[0][k], f1 = G.col[1][k], f2 = G.col[2][k], f3 = G.col[3][k];
       vf gu{}, gv{}, ga{}, gb{}, gc{}, glo{}, g0{}, g1{}, g2{}, g3{};
+      bool touched = false;
       const VecRange rg(G, k, px, tile);
       for (int r = rg.r0; r <= rg.r1; ++r)
       for (int j = r * rg.per_row + rg.q0; j <= r * rg.per_row + rg.q1; ++j) {
         const vf dx = px.x[j] - u, dy = px.y[j] - v;
         const vf la = log_alpha(dx, dy, a, b, c, lo);
         if (!any(la >= LOG_ALPHA_MIN)) continue;  // all alphas 0: no gradient, T unchanged
+        touched = true;
         const Alpha al(la);
         const vf tp = T[j], w = tp * al.alpha;
         const vf a0 = acc[0][j] + w * f0, a1 = acc[1][j] + w * f1;
@@ -463,10 +479,13 @@ void ugna_gs_backward(int width, int height, int tile, int64_t m, const float* f
         gc -= 0.5f * dla * dy * dy;
         T[j] = tp * one_minus;
       }
+      if (!touched) continue;  // it reached no pixel of this tile: no gradient
+      const vf grad[8] = {gu, gv, ga, gb, gc, glo, g0, g1};
+      float sums[8];
+      hsum8(grad, sums);
       float* out = G_out + gids[begin + k] * NF;
-      out[0] += hsum(gu); out[1] += hsum(gv); out[2] += hsum(ga); out[3] += hsum(gb);
-      out[4] += hsum(gc); out[5] += hsum(glo);
-      out[6] += hsum(g0); out[7] += hsum(g1); out[8] += hsum(g2); out[9] += hsum(g3);
+      for (int f = 0; f < 8; ++f) out[f] += sums[f];
+      out[8] += hsum(g2); out[9] += hsum(g3);
     }
   }, /*fixed=*/true);
   for (int w = 1; w < threads; ++w) {
