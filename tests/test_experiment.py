@@ -47,8 +47,16 @@ def test_grid_runs_once_and_tabulates_mean_and_std(tiny_world, tmp_path, capsys)
     assert cmp["seeds"] == [0, 1] and cmp["queries"] == len(hits["regular"])
     assert cmp["difference"] == pytest.approx(100 * np.mean(hits["feldmann"] - hits["regular"]))
     assert cmp["ci95"][0] <= cmp["difference"] <= cmp["ci95"][1]
+    # the interval over seeds and queries adds the seeds' spread: no narrower (to MC noise)
+    lo, hi = cmp["ci95_seeds_queries"]
+    assert lo <= cmp["difference"] <= hi and hi - lo >= 0.9 * (cmp["ci95"][1] - cmp["ci95"][0])
+    per_seed = {row: [100 * np.mean(np.array(json.loads(
+        (out / row / f"seed{s}" / "eval-test.json").read_text())["per_query"]
+        ["first_positive_rank"]) == 1) for s in (0, 1)] for row in ("feldmann", "regular")}
+    assert cmp["seed_wins"] == sum(f > r for f, r in zip(per_seed["feldmann"], per_seed["regular"]))
     assert table[1]["all R@1"] - table[0]["all R@1"] == pytest.approx(cmp["difference"])
-    assert "feldmann - regular" in (out / "table.md").read_text()
+    md = (out / "table.md").read_text()
+    assert "feldmann - regular" in md and "(seeds + queries)" in md and "(queries only)" in md
     stamp = (out / "regular" / "seed0" / "eval-test.json").stat().st_mtime_ns
     assert main(["experiment", str(spec), "--out", str(out), "--data", str(tiny_world),
                  "--quiet", "--only", "regular"]) == 0  # finished runs are read, not redone

@@ -148,17 +148,23 @@ def compare_rasterisers(r, cam, train_size: int, threads: int, steps: int) -> li
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", type=Path)
-    ap.add_argument("--preset", default="quick")
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", type=Path,
+                    help="a frame store (default: the tiny embedded world, made in OUT/world)")
+    ap.add_argument("--preset", default="quick",
+                    help="preset of ugna/configs/renderers/gaussians.yaml (default: %(default)s)")
     ap.add_argument("--budget", type=float, default=60.0, help="fit seconds (0 = the preset's)")
     ap.add_argument("--threads", type=int,
                     help="the config's threads (default: the preset's; 0 = every core)")
     ap.add_argument("--split", default="test",
                     help="the held-out split scored (val: validation, for choosing defaults)")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    ap.add_argument("--max-test", type=int, default=16)
-    ap.add_argument("--out", type=Path, default=Path("runs/bench-gaussians"))
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override one GaussiansConfig field (repeatable)")
+    ap.add_argument("--max-test", type=int, default=16,
+                    help="held-out frames scored, evenly spread (default: %(default)s)")
+    ap.add_argument("--out", type=Path, default=Path("runs/bench-gaussians"),
+                    help="output folder: fit/, bench.json (default: %(default)s)")
     ap.add_argument("--device", default=DEFAULT_DEVICE,
                     help="torch device: auto | cpu | cuda | cuda:N (default: %(default)s)")
     ap.add_argument("--compare", action="store_true",

@@ -34,11 +34,12 @@ def write_table(out: Path, table: list[dict], title: str, seeds: list[int],
         lines.append("| " + " | ".join(cells) + " |")
     if comparisons:
         lines += ["", "Paired differences of test R@1 (all queries, percentage points), 95% bootstrap "
-                  "interval over test queries:", "",
-                  "| a - b | seeds | queries | difference | 95% interval |", "|---|---|---|---|---|"]
+                  "intervals resampling seeds and test queries, and test queries only:", "",
+                  "| a - b | seeds | queries | difference | 95% interval (seeds + queries) | "
+                  "95% interval (queries only) | a > b in seeds |", "|---|---|---|---|---|---|---|"]
         lines += [f"| {c['a']} - {c['b']} | {', '.join(map(str, c['seeds']))} | {c['queries']} | "
-                  f"{c['difference']:+.1f} | [{c['ci95'][0]:+.1f}, {c['ci95'][1]:+.1f}] |"
-                  for c in comparisons]
+                  f"{c['difference']:+.1f} | {_interval(c.get('ci95_seeds_queries'))} | "
+                  f"{_interval(c['ci95'])} | {_wins(c)} |" for c in comparisons]
     lines += ["", "![Recall@1](recall.png)", ""]
     atomic_write_bytes(out / "table.md", "\n".join(lines).encode())
     atomic_write_bytes(out / "table.json", (json.dumps(table, indent=2) + "\n").encode())
@@ -53,6 +54,14 @@ def write_table(out: Path, table: list[dict], title: str, seeds: list[int],
     atomic_write_bytes(out / "table.csv", buf.getvalue().encode())
     _plot(out / "recall.png", table, groups, title)
     _plot_validation(out / "val-curves.png", curves or {}, title)
+
+
+def _interval(ci) -> str:
+    return "" if ci is None else f"[{ci[0]:+.1f}, {ci[1]:+.1f}]"
+
+
+def _wins(c: dict) -> str:
+    return "" if "seed_wins" not in c else f"{c['seed_wins']} of {len(c['seeds'])}"
 
 
 def _plot_validation(path: Path, curves: dict[str, list[list[tuple[int, float]]]],

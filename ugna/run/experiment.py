@@ -21,7 +21,9 @@ sample standard deviation over seeds of test Recall@1/5 for every query group, a
 comparison ``[a, b]`` the paired difference of test Recall@1 (all queries), a - b: per test
 query, its R@1 hit averaged over the seeds both rows ran, minus the same for b; the mean over
 queries with a 95% percentile bootstrap interval over the test queries (`BOOTSTRAP` resamples,
-seeded), so an interval that excludes 0 says the rows differ on these test places.
+seeded), so an interval that excludes 0 says the rows differ on these test places; beside it
+the interval that resamples the seeds too (`hierarchical_interval`: an interval that excludes
+0 says the rows differ beyond the seed-to-seed spread as well) and the per-seed wins.
 """
 from __future__ import annotations
 
@@ -222,7 +224,10 @@ def validation_curves(out: Path, rows: list[dict]) -> dict[str, list[list[tuple[
 
 def paired_differences(out: Path, spec: dict, seeds: list[int]) -> list[dict]:
     """For each of the spec's comparisons [a, b] that both ran: the paired difference of test
-    R@1 (all queries, percentage points) with its 95% bootstrap interval over test queries."""
+    R@1 (all queries, percentage points) over the seeds both ran, with its 95% bootstrap
+    interval over test queries (``ci95``: the seeds' hits averaged first), the interval that
+    resamples seeds as well (``ci95_seeds_queries``, `hierarchical_interval`) and in how many
+    of those seeds a's R@1 beat b's (``seed_wins``)."""
     result = []
     for a, b in spec.get("comparisons", []):
         hits = {}
@@ -238,11 +243,15 @@ def paired_differences(out: Path, spec: dict, seeds: list[int]) -> list[dict]:
         if not common:
             continue
         names = sorted(set.intersection(*(set(hits[x][s]) for x in (a, b) for s in common)))
-        diff = np.array([np.mean([hits[a][s][n] for s in common]) -
-                         np.mean([hits[b][s][n] for s in common]) for n in names]) * 100
+        mats = {x: np.array([[hits[x][s][n] for n in names] for s in common], dtype=float)
+                for x in (a, b)}
+        diff = (mats[a].mean(0) - mats[b].mean(0)) * 100
         lo, hi = bootstrap_interval(diff, BOOTSTRAP, seed=0)
+        hlo, hhi = hierarchical_interval(mats[a], mats[b], BOOTSTRAP, seed=0)
+        wins = int((mats[a].mean(1) > mats[b].mean(1)).sum())
         result.append({"a": a, "b": b, "seeds": common, "queries": len(names),
-                       "difference": float(diff.mean()), "ci95": [lo, hi]})
+                       "difference": float(diff.mean()), "ci95": [lo, hi],
+                       "ci95_seeds_queries": [hlo, hhi], "seed_wins": wins})
     return result
 
 
