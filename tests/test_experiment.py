@@ -1,5 +1,6 @@
 """`ugna experiment`: a grid of runs, resumable, and its mean +- std table."""
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -131,3 +132,41 @@ def test_parallel_cells_give_the_serial_numbers(tiny_world, tmp_path, capsys):
                         for o in ("serial", "parallel"))
     strip = lambda t: [{k: v for k, v in e.items() if k != "minutes"} for e in t]  # noqa: E731
     assert strip(parallel) == strip(serial)
+
+
+SHIPPED = sorted((Path(__file__).resolve().parents[1] / "ugna" / "configs" / "experiments")
+                 .glob("*.yaml"))
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
+def test_every_shipped_spec_resolves_each_row(path):
+    """A typo in a shipped spec's overrides fails here, not hours into a grid."""
+    from ugna.run.experiment import row_config
+
+    spec = load_spec(path)
+    for row in spec["rows"]:
+        for seed in spec["seeds"]:
+            row_config(spec, row, int(seed), None, None)
+    assert path.stem.endswith("-tiny") or (path.parent / f"{path.stem}-tiny.yaml").is_file() \
+        or path.stem in ("claims", "paradigms")  # each paper table has its test-size twin
+
+
+def test_table3_tiny_runs_every_M(tiny_world, tmp_path, monkeypatch):
+    """The Table III grid at test size: M = 0 trains without synthetic views, every other row
+    samples its own M candidates per failure and adds views."""
+    monkeypatch.setenv("UGNA_CACHE", str(tmp_path / "cache"))
+    out = tmp_path / "t3"
+    assert main(["experiment", "table3-tiny", "--out", str(out), "--data", str(tiny_world),
+                 "--quiet"]) == 0
+    table = json.loads((out / "table.json").read_text())
+    assert [e["label"] for e in table] == ["M=0", "M=2", "M=4", "M=6"]
+    for label, m in (("m-2", 2), ("m-4", 4), ("m-6", 6)):
+        cfg = yaml.safe_load((out / label / "seed0" / "config.yaml").read_text())
+        assert cfg["synthesis"]["M"] == m
+        recs = [json.loads(x) for x in (out / label / "seed0" / "metrics.jsonl").read_text()
+                .splitlines() if x.strip()]
+        assert any(r.get("views_added", 0) > 0 for r in recs), label
+    recs = [json.loads(x) for x in (out / "m-0" / "seed0" / "metrics.jsonl").read_text()
+            .splitlines() if x.strip()]
+    assert not any(r.get("views_added", 0) for r in recs)
+    assert len(json.loads((out / "comparisons.json").read_text())) == 5
