@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ugna.errors import UgnaError
-from ugna.run.experiment import hierarchical_interval
+from ugna.run.experiment import hierarchical_interval, query_hits
 
 
 def test_hits(run: Path) -> dict[str, bool]:
@@ -27,11 +27,10 @@ def test_hits(run: Path) -> dict[str, bool]:
     path = run / "eval-test.json"
     if not path.is_file():
         raise UgnaError(f"{run}: no eval-test.json (the run did not finish)")
-    doc = json.loads(path.read_text())
-    if "per_query" not in doc:
+    hits = query_hits(json.loads(path.read_text()))
+    if hits is None:
         raise UgnaError(f"{path}: no per_query results (written by an older ugna)")
-    pq = doc["per_query"]
-    return dict(zip(pq["names"], (np.array(pq["first_positive_rank"]) == 1).tolist()))
+    return hits
 
 
 def training_signal(run: Path) -> str:

@@ -222,6 +222,15 @@ def validation_curves(out: Path, rows: list[dict]) -> dict[str, list[list[tuple[
     return curves
 
 
+def query_hits(eval_doc: dict) -> dict[str, bool] | None:
+    """Per test query name of an eval-test.json document: whether its first positive is at
+    rank 1 (None where the document has no per-query results: written by an older ugna)."""
+    pq = eval_doc.get("per_query")
+    if pq is None:
+        return None
+    return dict(zip(pq["names"], (np.array(pq["first_positive_rank"]) == 1).tolist()))
+
+
 def paired_differences(out: Path, spec: dict, seeds: list[int]) -> list[dict]:
     """For each of the spec's comparisons [a, b] that both ran: the paired difference of test
     R@1 (all queries, percentage points) over the seeds both ran, with its 95% bootstrap
@@ -235,9 +244,8 @@ def paired_differences(out: Path, spec: dict, seeds: list[int]) -> list[dict]:
             per_seed = {}
             for seed in seeds:
                 path = out / slug(label) / f"seed{seed}" / "eval-test.json"
-                if path.is_file() and "per_query" in (doc := json.loads(path.read_text())):
-                    pq = doc["per_query"]
-                    per_seed[seed] = dict(zip(pq["names"], np.array(pq["first_positive_rank"]) == 1))
+                if path.is_file() and (h := query_hits(json.loads(path.read_text()))):
+                    per_seed[seed] = h
             hits[label] = per_seed
         common = sorted(set(hits[a]) & set(hits[b]))
         if not common:

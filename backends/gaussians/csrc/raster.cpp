@@ -118,6 +118,14 @@ void parallel_tiles(int n_tiles, int threads, F&& work, bool fixed = false) {
   for (auto& th : pool) th.join();
 }
 
+// f(begin, end) over [0, n) in blocks of `per`, the blocks handed to `threads` threads.
+template <class F>
+void for_each_block(int64_t n, int64_t per, int threads, F&& f) {
+  parallel_tiles(static_cast<int>((n + per - 1) / per), threads, [&](int blk, int) {
+    f(blk * per, std::min(n, (blk + 1) * per));
+  });
+}
+
 struct Tiling {
   int width, height, tile, ntx, nty;
   Tiling(int w, int h, int t) : width(w), height(h), tile(t), ntx((w + t - 1) / t),
@@ -130,23 +138,27 @@ struct Tiling {
 // reaches |dx| <= sqrt(s c / det), |dy| <= sqrt(s a / det). Widened by a relative and an
 // absolute margin far above float rounding, so that no pixel whose alpha the reference
 // computes as >= ALPHA_MIN is skipped; -1 = it reaches no pixel; +inf = not bounded (a conic
-// that is not positive definite: every pixel is evaluated). Writes ext [2 m] for the
-// Gaussians [i0, i1) of feats [m, 10].
-void alpha_extents(const float* feats, int64_t m, float* ext, int64_t i0, int64_t i1) {
-  for (int64_t i = i0; i < std::min(m, i1); ++i) {
-    const float* f = feats + i * NF;
-    const double s = 2.0 * (static_cast<double>(f[5]) - LOG_ALPHA_MIN);
-    const double det = static_cast<double>(f[2]) * f[4] - static_cast<double>(f[3]) * f[3];
-    float* e = ext + 2 * i;
-    if (s < 0.0) {
-      e[0] = e[1] = -1.0f;
-    } else if (det > 0.0 && f[2] > 0.0f && f[4] > 0.0f) {
-      e[0] = static_cast<float>(std::sqrt(s * f[4] / det) * 1.001 + 0.01);
-      e[1] = static_cast<float>(std::sqrt(s * f[2] / det) * 1.001 + 0.01);
-    } else {
-      e[0] = e[1] = INFINITY;
+// that is not positive definite: every pixel is evaluated). Returns ext [2 m] for the
+// Gaussians of feats [m, 10], in `threads` threads.
+std::vector<float> alpha_extents(const float* feats, int64_t m, int threads) {
+  std::vector<float> ext(2 * static_cast<size_t>(m));
+  for_each_block(m, 4096, threads, [&](int64_t i0, int64_t i1) {
+    for (int64_t i = i0; i < i1; ++i) {
+      const float* f = feats + i * NF;
+      const double s = 2.0 * (static_cast<double>(f[5]) - LOG_ALPHA_MIN);
+      const double det = static_cast<double>(f[2]) * f[4] - static_cast<double>(f[3]) * f[3];
+      float* e = ext.data() + 2 * i;
+      if (s < 0.0) {
+        e[0] = e[1] = -1.0f;
+      } else if (det > 0.0 && f[2] > 0.0f && f[4] > 0.0f) {
+        e[0] = static_cast<float>(std::sqrt(s * f[4] / det) * 1.001 + 0.01);
+        e[1] = static_cast<float>(std::sqrt(s * f[2] / det) * 1.001 + 0.01);
+      } else {
+        e[0] = e[1] = INFINITY;
+      }
     }
-  }
+  });
+  return ext;
 }
 
 // The Gaussians of one tile's range, structure of arrays, in depth order, with their alpha
@@ -215,7 +227,6 @@ struct VecRange {
   }
   // x clamped to [lo, hi]; NaN -> lo
   static float clampf(float x, float lo, float hi) { return x >= lo ? (x <= hi ? x : hi) : lo; }
-  bool empty() const { return r0 > r1 || q0 > q1; }
 };
 
 // Whether any lane of a comparison's mask is set.
@@ -348,19 +359,15 @@ int64_t ugna_gs_rects(int64_t m, const float* means2d, const float* radii, const
   return static_cast<int64_t>(n);
 }
 
-// Forward compositing of feats [m, 10]. out_rgbd [H, W, 4] (colour without background, alpha-weighted depth),
-// out_trans [H, W], n_done [T] (Gaussians each tile composited, for the backward pass).
+// Forward compositing of feats [m, 10]. out_rgbd [H, W, 4] (colour without background,
+// alpha-weighted depth), out_trans [H, W], n_done [T] (Gaussians each tile composited, for
+// the backward pass).
 void ugna_gs_forward(int width, int height, int tile, int chunk, int growth, int64_t m,
-                     const float* feats,
-                     const int64_t* offsets, const int64_t* gids, float* out_rgbd,
-                     float* out_trans, int64_t* n_done, int threads) {
+                     const float* feats, const int64_t* offsets, const int64_t* gids,
+                     float* out_rgbd, float* out_trans, int64_t* n_done, int threads) {
   const Tiling g(width, height, tile);
   std::vector<TileGaussians> scratch(std::max(1, threads));
-  std::vector<float> ext(2 * static_cast<size_t>(m));
-  constexpr int64_t per = 4096;
-  parallel_tiles(static_cast<int>((m + per - 1) / per), threads, [&](int blk, int) {
-    alpha_extents(feats, m, ext.data(), blk * per, (blk + 1) * per);
-  });
+  const std::vector<float> ext = alpha_extents(feats, m, threads);
   parallel_tiles(g.count(), threads, [&](int t, int worker) {
     const TilePixels px(g, t);
     const int nv = px.nv;
@@ -420,11 +427,7 @@ void ugna_gs_backward(int width, int height, int tile, int64_t m, const float* f
   std::vector<std::vector<float>> grads(threads);
   for (int w = 1; w < threads; ++w) grads[w].assign(static_cast<size_t>(m) * NF, 0.0f);
   std::vector<TileGaussians> scratch(threads);
-  std::vector<float> ext(2 * static_cast<size_t>(m));
-  constexpr int64_t per = 4096;
-  parallel_tiles(static_cast<int>((m + per - 1) / per), threads, [&](int blk, int) {
-    alpha_extents(feats, m, ext.data(), blk * per, (blk + 1) * per);
-  });
+  const std::vector<float> ext = alpha_extents(feats, m, threads);
   parallel_tiles(g.count(), threads, [&](int t, int worker) {
     const int64_t begin = offsets[t], n = n_done[t];
     if (n <= 0) return;
@@ -566,9 +569,8 @@ struct Camera {
 // f(j) for j in 0..n-1, blocks of 1024 handed to `threads` threads.
 template <class F>
 void for_each_gaussian(int64_t n, int threads, F&& f) {
-  const int64_t per = 1024;
-  parallel_tiles(static_cast<int>((n + per - 1) / per), threads, [&](int blk, int) {
-    for (int64_t j = blk * per; j < std::min(n, (blk + 1) * per); ++j) f(j);
+  for_each_block(n, 1024, threads, [&](int64_t b, int64_t e) {
+    for (int64_t j = b; j < e; ++j) f(j);
   });
 }
 
@@ -783,10 +785,9 @@ void ugna_gs_project(int64_t n, const int64_t* ids, const float* means, const fl
                      float eps2d, float* means2d, float* conics, float* depths, float* colours,
                      float* lam_max, uint8_t* ok, int threads) {
   const Camera cam(w2c, K, width, height);
-  const int64_t per = 1024;
-  parallel_tiles(static_cast<int>((n + per - 1) / per), threads, [&](int blk, int) {
-    for (int64_t j = blk * per; j < std::min(n, (blk + 1) * per); j += L)
-      project_block(cam, j, static_cast<int>(std::min<int64_t>(L, n - j)), ids, means,
+  for_each_block(n, 1024, threads, [&](int64_t b, int64_t e) {
+    for (int64_t j = b; j < e; j += L)
+      project_block(cam, j, static_cast<int>(std::min<int64_t>(L, e - j)), ids, means,
                     log_scales, quats, sh_dc, sh_rest, n_rest, degree, eps2d, means2d, conics,
                     depths, colours, lam_max, ok);
   });
