@@ -59,6 +59,23 @@ def finished_run(tiny_world, tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="session")
+def tiny_cache(tmp_path_factory) -> Path:
+    """A renderer cache (``UGNA_CACHE``) for the session: the renderer conformance suite saves
+    its tiny fits of the tiny world where `ugna train` would look for them
+    (`tiny_fit_dir`), so later tests that train with those renderers copy it and skip the fits."""
+    return tmp_path_factory.mktemp("tiny-cache")
+
+
+def tiny_fit_dir(cache: Path, world: Path, name: str) -> Path:
+    """Where a run on `world` with renderer `name`'s tiny preset finds its fit under `cache`
+    (the layout of `ugna.run.pipeline.renderer_cache_dir`)."""
+    import hashlib
+
+    key = hashlib.sha256(str(Path(world).resolve()).encode()).hexdigest()[:12]
+    return Path(cache) / "renderers" / key / f"{name}-tiny"
+
+
+@pytest.fixture(scope="session")
 def tiny_store(tiny_world):
     """The tiny world's frame store, open for the session (read only)."""
     from ugna.data.store import FrameStore

@@ -66,7 +66,7 @@ def test_two_processes_write_one_run_directory_like_one_process(runs):
 
 def test_two_processes_match_one_within_the_stated_tolerance(runs):
     a, b = (records(r) for r in runs)
-    drop = ("time_s",)
+    drop = ("time_s", "render_s")
     assert {k: v for k, v in a[0].items() if k not in drop} == \
         {k: v for k, v in b[0].items() if k not in drop}  # same network, shared embedding
     for key in ("triplets", "active_queries", "queries", "database", "failing_queries"):

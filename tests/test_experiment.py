@@ -124,13 +124,16 @@ def test_parallel_cells_give_the_serial_numbers(tiny_world, tmp_path, capsys):
 
     def metrics(out, row):
         lines = (out / row / "seed0" / "metrics.jsonl").read_text().splitlines()
-        return [{k: v for k, v in json.loads(x).items() if k != "time_s"} for x in lines]
+        return [{k: v for k, v in json.loads(x).items()  # render costs: who found the cache
+                 if k not in ("time_s", "render_s", "rendered")}
+                for x in lines]
 
     for row in ("regular", "ours"):
         assert metrics(tmp_path / "parallel", row) == metrics(tmp_path / "serial", row)
     serial, parallel = (json.loads((tmp_path / o / "table.json").read_text())
                         for o in ("serial", "parallel"))
-    strip = lambda t: [{k: v for k, v in e.items() if k != "minutes"} for e in t]  # noqa: E731
+    timing = ("minutes", "render ms", "fit s")
+    strip = lambda t: [{k: v for k, v in e.items() if k not in timing} for e in t]  # noqa: E731
     assert strip(parallel) == strip(serial)
 
 

@@ -38,7 +38,7 @@ def renderer_dir(tmp_path_factory):
 
 def metrics(run_dir: Path) -> list[dict]:
     rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
-    return [{k: v for k, v in r.items() if k != "time_s"} for r in rows]
+    return [{k: v for k, v in r.items() if k not in ("time_s", "render_s")} for r in rows]
 
 
 def views(run_dir: Path) -> list:

@@ -4,11 +4,13 @@ its `tiny` preset, on a tiny embedded world. GL backends run here under the proc
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from conftest import tiny_fit_dir
 from ugna.data.store import FrameStore
 from ugna.metrics import psnr
 from ugna.render import (Appearance, availability, create_renderer, get_renderer, load_fitted,
@@ -42,14 +44,17 @@ def store(tiny_world):
 
 
 @pytest.fixture(scope="module", params=NAMES)
-def fitted(request, store, tmp_path_factory):
+def fitted(request, store, tiny_cache, tiny_world):
     name = request.param
     ok, why = availability(get_renderer(name))
     if not ok:
         pytest.skip(f"{name} cannot run here: {why}")
-    out = tmp_path_factory.mktemp(f"fit-{name}")
+    out = tiny_fit_dir(tiny_cache, tiny_world, name)  # later tests' runs reuse the fit
+    out.mkdir(parents=True)
+    t0 = time.perf_counter()
     r = _fit(name, store, out)
-    save_fitted(r, out, {"data": str(store.root), "preset": "tiny"})
+    save_fitted(r, out, {"data": str(store.root.resolve()), "preset": "tiny", "overrides": {},
+                         "fit_seconds": time.perf_counter() - t0})
     return name, r, out
 
 

@@ -26,7 +26,7 @@ def tiny_config(world, network="cricavpr", epochs=3):
 def metrics(run_dir: Path) -> list[dict]:
     """metrics.jsonl without the wall-clock field."""
     rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
-    return [{k: v for k, v in r.items() if k != "time_s"} for r in rows]
+    return [{k: v for k, v in r.items() if k not in ("time_s", "render_s")} for r in rows]
 
 
 def eval_results(run_dir: Path) -> dict:

@@ -2,7 +2,7 @@
 # Idempotent set-up: system libraries (apt, only when missing), a .venv, and the pinned
 # Python packages. Quick when everything is already there.
 #   tools/setup.sh            runtime
-#   tools/setup.sh --test     runtime + test tools
+#   tools/setup.sh --test     runtime + test tools (and chromium, for the report's browser test)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 extras=""
@@ -11,6 +11,8 @@ extras=""
 # libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1 libgl1: pyrender via EGL (Mesa llvmpipe)
 # libosmesa6: PYOPENGL_PLATFORM=osmesa;  libusb-1.0-0: `import open3d`
 apt_pkgs="libegl1 libegl-mesa0 libgl1-mesa-dri libgbm1 libgl1 libosmesa6 libusb-1.0-0"
+# chromium (tests only): `ugna report`'s HTML is opened headless in tests/test_report.py
+[ -n "$extras" ] && apt_pkgs="$apt_pkgs chromium"
 missing=""
 for p in $apt_pkgs; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing="$missing $p"

@@ -528,6 +528,41 @@ def _add_experiment_command(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_experiment)
 
 
+def _cmd_report(args: argparse.Namespace) -> None:
+    from ugna.run.report import write_report
+
+    if args.out is None and len(args.experiments) > 1:
+        raise UgnaError("several experiment folders: name the report folder with --out")
+    out = Path(args.out) if args.out else Path(args.experiments[0]) / "report"
+    path = write_report([Path(d) for d in args.experiments], out, data=args.data,
+                        progress=not args.quiet)
+    print(f"report: {path} (and report.md, the CSVs and PNGs in {out})")
+
+
+def _add_report_command(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("report", help="the paper's tables and figures from experiment folders",
+                       description="Write report.html (self-contained), report.md, a CSV per "
+                                   "table and PNG figures for one or several `ugna experiment` "
+                                   "folders: each experiment's table in the paper's layout (mean "
+                                   "+- std, n seeds, best bold, second underlined, thresholds "
+                                   "and dataset sizes), its pivot table (rows with group/column: "
+                                   "Tables I and V), the paired differences with intervals over "
+                                   "seeds + queries and over queries only, the PSNR-to-gain rank "
+                                   "correlation where the spec asks for it, and the figures: "
+                                   "Recall@N curves, validation curves, a qualitative retrieval "
+                                   "sheet, a rendering sheet of every backend and a top-down "
+                                   "map of the failing queries and the chosen candidates. Runs "
+                                   "not finished yet are left out.")
+    p.add_argument("experiments", nargs="+", metavar="EXPERIMENT_DIR",
+                   help="`ugna experiment --out` folders")
+    p.add_argument("--out", help="report folder (default: EXPERIMENT_DIR/report; required with "
+                   "several folders)")
+    p.add_argument("--data", help="the runs' dataset, where it has moved since they ran (its "
+                   "images make the sheets)")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.set_defaults(func=_cmd_report)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="ugna", description="Uncertainty-guided view synthesis for visual place recognition.")
@@ -538,6 +573,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_vpr_commands(sub)
     _add_ue_commands(sub)
     _add_experiment_command(sub)
+    _add_report_command(sub)
     return parser
 
 

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ugna.data.imageio import atomic_write_bytes
+from ugna.report.figures import plot_validation
 
 
 def write_table(out: Path, table: list[dict], title: str, seeds: list[int],
@@ -53,7 +54,7 @@ def write_table(out: Path, table: list[dict], title: str, seeds: list[int],
     w.writerows(table)
     atomic_write_bytes(out / "table.csv", buf.getvalue().encode())
     _plot(out / "recall.png", table, groups, title)
-    _plot_validation(out / "val-curves.png", curves or {}, title)
+    plot_validation(out / "val-curves.png", curves or {}, title)
 
 
 def _interval(ci) -> str:
@@ -62,32 +63,6 @@ def _interval(ci) -> str:
 
 def _wins(c: dict) -> str:
     return "" if "seed_wins" not in c else f"{c['seed_wins']} of {len(c['seeds'])}"
-
-
-def _plot_validation(path: Path, curves: dict[str, list[list[tuple[int, float]]]],
-                     title: str) -> None:
-    """Validation Recall@1 per epoch of every run (one colour per row, one line per seed), so a
-    reader sees whether the schedule let each row converge."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    if not any(curves.values()):
-        return
-    fig, ax = plt.subplots(figsize=(7.0, 4.0))
-    for i, (label, runs) in enumerate(curves.items()):
-        for k, pts in enumerate(r for r in runs if r):
-            x, y = zip(*pts)
-            ax.plot(x, y, color=f"C{i % 10}", lw=1, alpha=0.8, label=label if k == 0 else None)
-    ax.set_xlabel("epoch")
-    ax.set_ylabel("validation Recall@1 (%)")
-    ax.set_title(title, fontsize=9)
-    ax.legend(fontsize=7, ncol=2)
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
 
 
 def _plot(path: Path, table: list[dict], groups: list[str], title: str) -> None:

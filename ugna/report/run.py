@@ -6,9 +6,10 @@ from ugna.report.tables import markdown_table
 
 
 def run_report(name: str, cfg, result: dict, info: dict, history: list[dict],
-               thresholds: str) -> str:
+               thresholds: str, quality: dict | None = None) -> str:
     """A short Markdown report of a finished run `name` (`cfg`: its RunConfig; `result`: its
-    test evaluation; `info`: run-info.json; `history`: metrics.jsonl's records)."""
+    test evaluation; `info`: run-info.json; `history`: metrics.jsonl's records; `quality`:
+    views-quality.json, for a run that synthesised views)."""
     rows = [{"group": g, "queries": v["queries"],
              **{f"R@{n}": v["recall"][str(n)] for n in RECALL_NS}, "chance R@1": v["chance"]["1"]}
             for g, v in result["groups"].items()]
@@ -38,6 +39,7 @@ def run_report(name: str, cfg, result: dict, info: dict, history: list[dict],
         f"## Test Recall@N ({thresholds}, "
         f"{result['database']} database frames)", "",
         markdown_table(rows), "", "![Recall@N](recall-test.png)", "",
+        *quality_lines(quality),
         "## Epochs", "",
         "triplets: (query, positive, negative) triplets trained; failing: queries whose top-1 "
         "was not a positive when the epoch was mined; pos. own session / shift / turn: of the "
@@ -57,3 +59,30 @@ def _world_text(info: dict) -> str:
     sizes = info.get("world_sizes") or [n]
     return (f"{n} (DistributedDataParallel, rank 0 the writer)"
             + (f"; invocations ran with {', '.join(map(str, sizes))}" if len(set(sizes)) > 1 else ""))
+
+
+def quality_lines(quality: dict | None) -> list[str]:
+    """The report's section on the synthetic views (`ugna.synthesis.quality`), if any."""
+    if not quality:
+        return []
+    ms = quality.get("render_ms_per_view")
+    lines = ["## Synthetic views", "",
+             f"Renderer {quality['renderer']} ({quality['renderer_preset']}): fit "
+             f"{_num(quality.get('renderer_fit_s'), '.0f')} s; this run rendered "
+             f"{quality.get('rendered', 0)} views, {_num(ms, '.1f')} ms each.", ""]
+    rows = [{"views": kind, "scored": q["views"], "in store": q["of"],
+             "PSNR median dB": q["psnr_median"], "PSNR mean dB": q["psnr_mean"],
+             "sharpness (1 = oracle)": q["sharpness_median"],
+             "turned > 25 deg": q.get("turned_gt_25deg")}
+            for kind in ("base", "added") if (q := quality.get(kind))]
+    if rows:
+        lines += ["Against the oracle's render of the same pose in the same appearance (base: "
+                  "the renders at the training poses; added: the paradigm's views left at the "
+                  "end):", "", markdown_table(rows), ""]
+    elif quality.get("quality"):
+        lines += [quality["quality"], ""]
+    return lines
+
+
+def _num(v, fmt: str) -> str:
+    return "?" if v is None else format(v, fmt)

@@ -33,11 +33,19 @@ from pathlib import Path
 
 import numpy as np
 
+from ugna.data.imageio import atomic_write_bytes
 from ugna.errors import UgnaError
 from ugna.presets import load_yaml, preset_path
 from ugna.report.experiment import write_table
 
-SPEC_KEYS = {"network", "size", "preset", "seeds", "base", "rows", "title", "comparisons"}
+SPEC_KEYS = {"network", "size", "preset", "seeds", "base", "rows", "title", "comparisons",
+             "correlation"}
+SPEC_FILE = "spec.json"
+"""The spec an experiment folder was last run with (with its ``name``), for `ugna report`."""
+ROW_KEYS = {"label", "network", "size", "group", "column"}
+"""Row keys that are not RunConfig overrides: the row's label, its VPR network and size preset
+(default: the spec's), and where the report's pivot table puts it (``group``: its line,
+``column``: its column; e.g. Table I's paradigm x network, Table V's renderer x variant)."""
 BOOTSTRAP = 10_000
 """Bootstrap resamples of the test queries for a paired difference's interval."""
 
@@ -63,6 +71,21 @@ def load_spec(path: str | Path) -> dict:
     labels = [r.get("label") if isinstance(r, dict) else None for r in rows]
     if any(not isinstance(lb, str) or not lb for lb in labels) or len(set(labels)) != len(labels):
         raise UgnaError(f"{path}: every row needs a unique string 'label'")
+    for r in rows:
+        for key in ("group", "column", "network", "size"):
+            if key in r and (not isinstance(r[key], str) or not r[key]):
+                raise UgnaError(f"{path}: row {r['label']!r}: {key!r} must be a non-empty string")
+    if any("group" in r for r in rows) != all("group" in r and "column" in r for r in rows):
+        raise UgnaError(f"{path}: give every row both 'group' and 'column', or none of them")
+    cells = [(r["group"], r["column"]) for r in rows if "group" in r]
+    if len(set(cells)) != len(cells):
+        raise UgnaError(f"{path}: two rows share a (group, column) cell of the pivot table")
+    corr = spec.get("correlation")
+    if corr is not None and not (isinstance(corr, dict) and set(corr) == {"baseline", "column"}
+                                 and corr["baseline"] in labels
+                                 and any(r.get("column") == corr["column"] for r in rows)):
+        raise UgnaError(f"{path}: 'correlation' must be {{baseline: ROW LABEL, column: a rows' "
+                        f"column}}; got {corr!r}")
     spec.setdefault("seeds", [0])
     spec.setdefault("base", {})
     comparisons = spec.setdefault("comparisons", [])
@@ -106,6 +129,10 @@ def run_experiment(spec: str | Path, out: str | Path, seeds: list[int] | None = 
         for row in rows:
             row_config(spec, row, seed, data, renderer, device)
     with hold(Path(out), "experiment directory", create=True):
+        old = Path(out) / SPEC_FILE  # seeds run by earlier commands into `out` stay reported
+        done = json.loads(old.read_text()).get("seeds", []) if old.is_file() else []
+        record = {**spec, "name": path.stem, "seeds": sorted({*map(int, done), *seeds})}
+        atomic_write_bytes(Path(out) / SPEC_FILE, (json.dumps(record, indent=2) + "\n").encode())
         return _run_rows(spec, path, Path(out), seeds, rows, data, progress, renderer, jobs,
                          device)
 
@@ -115,11 +142,12 @@ def row_config(spec: dict, row: dict, seed: int, data: str | None, renderer: str
     """The RunConfig of one row x seed (the spec's base, the row's overrides, the options)."""
     from ugna.run.config import resolve_config
 
-    overrides = {k: v for k, v in row.items() if k != "label"}
+    overrides = {k: v for k, v in row.items() if k not in ROW_KEYS}
     extra = {"seed": seed, **({"data": data} if data else {}),
              **({"synthesis": {"renderer": renderer}} if renderer else {}),
              **({"train": {"device": device}} if device else {})}
-    return resolve_config(spec.get("network", "mixvpr"), spec.get("size", "default"),
+    return resolve_config(row.get("network", spec.get("network", "mixvpr")),
+                          row.get("size", spec.get("size", "default")),
                           spec.get("preset", "default"), _merge(_merge(spec["base"], overrides), extra))
 
 
@@ -182,7 +210,9 @@ def _run_parallel(cells: list, jobs: int, progress: bool, on_done) -> None:
 
     from ugna.run.config import load_run_config
     from ugna.run.loop import resolve_data
-    from ugna.run.pipeline import needs_renderer, prepare_synthesis, renderer_cache_dir
+    from ugna.data.store import FrameStore
+    from ugna.run.pipeline import (needs_renderer, prepare_synthesis, quality_oracle,
+                                   renderer_cache_dir)
 
     prepared = set()
     resolved = []
@@ -191,6 +221,8 @@ def _run_parallel(cells: list, jobs: int, progress: bool, on_done) -> None:
         if needs_renderer(full) and renderer_cache_dir(full) not in prepared:
             prepare_synthesis(full, progress)  # fits once (or loads a finished fit)
             prepared.add(renderer_cache_dir(full))
+            with FrameStore.open(full.data) as store:
+                quality_oracle(full, store)  # the views' scorer, also fitted once, here
         resolved.append((label, seed, run_dir, full if cfg is not None else None))
     failed = []
     with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
@@ -318,5 +350,43 @@ def collect(out: Path, spec: dict, seeds: list[int], rows: list[dict]) -> list[d
                     entry[f"{group} R@{n} values"] = vals.tolist()
             entry["minutes"] = float(np.mean([r["train_seconds"] for r in results]) / 60)
             entry["thresholds"] = results[0]["thresholds"]["text"]
+            entry["database"] = results[0]["database"]
+            entry["queries"] = results[0]["groups"]["all"]["queries"]
+            entry.update(synthesis_summary(out / slug(row["label"]), seeds))
+        for key in ("group", "column"):
+            if key in row:
+                entry[key] = row[key]
         table.append(entry)
     return table
+
+
+QUALITY_COLUMNS = {"base PSNR": ("base", "psnr_median"), "added PSNR": ("added", "psnr_median"),
+                   "base sharpness": ("base", "sharpness_median"),
+                   "added sharpness": ("added", "sharpness_median")}
+"""Table columns from each run's views-quality.json: median PSNR (dB) against the oracle and
+median sharpness (1 = the oracle's) of the training-pose renders and of the added views."""
+
+
+def synthesis_summary(row_dir: Path, seeds: list[int]) -> dict:
+    """Of one row's finished runs that synthesised: the renderer, the mean over seeds of the
+    `QUALITY_COLUMNS`, the fit seconds and the render milliseconds per view (nothing for a
+    row that renders nothing)."""
+    docs = []
+    for seed in seeds:
+        path = row_dir / f"seed{seed}" / "views-quality.json"
+        if path.is_file() and (row_dir / f"seed{seed}" / "eval-test.json").is_file():
+            docs.append(json.loads(path.read_text()))
+    if not docs:
+        return {}
+    out = {"renderer": docs[0]["renderer"]}
+    for name, (kind, key) in QUALITY_COLUMNS.items():
+        vals = [d[kind][key] for d in docs if kind in d]
+        if vals:
+            out[name] = float(np.mean(vals))
+    fits = [d["renderer_fit_s"] for d in docs if d.get("renderer_fit_s") is not None]
+    if fits:
+        out["fit s"] = float(max(fits))  # one fit shared by the seeds
+    ms = [d["render_ms_per_view"] for d in docs if d.get("render_ms_per_view") is not None]
+    if ms:
+        out["render ms"] = float(np.mean(ms))
+    return out

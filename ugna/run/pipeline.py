@@ -26,11 +26,13 @@ import hashlib
 import json
 import os
 import time
+from dataclasses import replace
 from pathlib import Path
 
 from ugna.distributed import (World, destroy_process_group, init_process_group,
                               launch_local)
 from ugna.errors import UgnaError
+from ugna.render import Renderer
 from ugna.synthesis.paradigms import Synthesis, paradigm_class
 from ugna.synthesis.views import RunStore, SyntheticViews
 from ugna.run.config import RunConfig, load_run_config
@@ -39,6 +41,7 @@ from ugna.run.loop import (check_new_run_dir, check_run_inputs, main_lock, resol
 
 REPORT = "report.md"
 RUN_INFO = "run-info.json"
+VIEWS_QUALITY = "views-quality.json"
 
 
 def needs_renderer(cfg: RunConfig) -> bool:
@@ -139,7 +142,7 @@ def train(cfg: RunConfig, out: str | Path, progress: bool = True, nproc: int = 1
             paradigm = paradigm_class(cfg.paradigm)(synthesis)
             result = start_run(cfg, out, paradigm, progress,
                                open_store=_run_store_opener(info, world), world=world)
-            return _finish(out, cfg, result, time.perf_counter() - t0, world)
+            return _finish(out, cfg, result, time.perf_counter() - t0, world, synthesis)
 
 
 def resume(run_dir: str | Path, progress: bool = True, nproc: int | None = None,
@@ -161,7 +164,7 @@ def resume(run_dir: str | Path, progress: bool = True, nproc: int | None = None,
         paradigm = paradigm_class(cfg.paradigm)(synthesis)
         result = resume_run(run_dir, paradigm, progress,
                             open_store=_run_store_opener(info, world), world=world)
-        return _finish(run_dir, cfg, result, time.perf_counter() - t0, world)
+        return _finish(run_dir, cfg, result, time.perf_counter() - t0, world, synthesis)
 
 
 def recorded_world_size(run_dir: Path) -> int:
@@ -220,9 +223,56 @@ def _write_info(run_dir: Path, info: dict) -> dict:
     return merged
 
 
+def quality_oracle(cfg: RunConfig, store) -> Renderer | None:
+    """The oracle that scores a run's views (`synthesis_record`): fitted once per dataset into
+    the renderer cache (its default preset), None where the dataset is not an embedded world."""
+    from ugna.render import fit_or_load
+
+    oracle_cfg = replace(cfg, synthesis=replace(cfg.synthesis, renderer="oracle",
+                                                renderer_preset="default", renderer_dir=""))
+    try:
+        return fit_or_load("oracle", store, renderer_cache_dir(oracle_cfg), "default",
+                           refit=False, progress=False, device="cpu")[0]
+    except UgnaError:  # no world/ folder: nothing to score against
+        return None
+
+
+def synthesis_record(run_dir: Path, cfg: RunConfig, history: list[dict], info: dict,
+                     synthesis: Synthesis | None = None) -> dict | None:
+    """``RUN_DIR/views-quality.json`` of a run that synthesised views (None for one that did
+    not): the renderer, its fit seconds, what rendering cost the run (``render_ms_per_view``
+    over every view it rendered, from metrics.jsonl) and, on a dataset the oracle can draw
+    (the embedded world), `views_quality` of the views its store holds."""
+    from ugna.data.imageio import atomic_write_bytes
+    from ugna.data.store import FrameStore
+    from ugna.synthesis.quality import views_quality
+    from ugna.synthesis.views import VIEWS_DIR
+
+    views_dir = run_dir / VIEWS_DIR
+    if not needs_renderer(cfg) or not views_dir.is_dir():
+        return None
+    rendered = sum(r.get("rendered", 0) for r in history)
+    seconds = sum(r.get("render_s", 0.0) for r in history)
+    record = {"renderer": cfg.synthesis.renderer, "renderer_preset": cfg.synthesis.renderer_preset,
+              "renderer_fit_s": info.get("renderer_fit_s"), "rendered": rendered,
+              "render_ms_per_view": round(1000 * seconds / rendered, 2) if rendered else None}
+    with FrameStore.open(cfg.data) as store, FrameStore.open(views_dir) as views:
+        if cfg.synthesis.renderer == "oracle" and synthesis is not None and synthesis.renderer:
+            oracle = synthesis.renderer
+        else:
+            oracle = quality_oracle(cfg, store)
+        if oracle is None:
+            record["quality"] = "not scored: the oracle draws only embedded-world datasets"
+        else:
+            record.update(views_quality(views, store, oracle))
+    atomic_write_bytes(run_dir / VIEWS_QUALITY, (json.dumps(record, indent=2) + "\n").encode())
+    return record
+
+
 def _finish(run_dir: Path, cfg: RunConfig, result: dict, seconds: float,
-            world: World | None = None) -> dict:
-    """Rank 0: the invocation's wall time into run-info.json, and report.md."""
+            world: World | None = None, synthesis: Synthesis | None = None) -> dict:
+    """Rank 0: the invocation's wall time into run-info.json, views-quality.json
+    (`synthesis_record`) and report.md."""
     if world is not None and not world.is_main:
         return result
     from ugna.data.imageio import atomic_write_bytes
@@ -231,8 +281,9 @@ def _finish(run_dir: Path, cfg: RunConfig, result: dict, seconds: float,
 
     info = _write_info(run_dir, {"wall_s_last_invocation": seconds})
     history = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    quality = synthesis_record(run_dir, cfg, history, info, synthesis)
     text = run_report(run_dir.name, cfg, result, info, history,
-                      short_thresholds(result["thresholds"]))
+                      short_thresholds(result["thresholds"]), quality)
     atomic_write_bytes(run_dir / REPORT, text.encode())
     return result
 

@@ -36,6 +36,7 @@ epoch's renders are split into one block per rank and gathered, and rank 0 alone
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
@@ -90,6 +91,7 @@ class Paradigm(EpochHooks):
         self.synthesis = synthesis or Synthesis()
         self.epoch = 0
         self._organisation: Organisation | None = None
+        self._rendered = [0, 0.0]  # views rendered and their seconds since the last record
 
     def organisation(self, ctx: TrainContext) -> Organisation:
         """The run's data organisation over the dataset's real training frames."""
@@ -140,6 +142,9 @@ class Paradigm(EpochHooks):
             views.discard(ctx.world.broadcast(old), ctx.images)  # ids may be reused: forget
             requests = self.synthesise(ctx, epoch, record)
             record["views_added"] = len(self._add(ctx, requests))
+        if self._rendered[0]:
+            record["rendered"], record["render_s"] = self._rendered[0], round(self._rendered[1], 3)
+            self._rendered = [0, 0.0]
         self.epoch = epoch
 
     def state_dict(self) -> dict:
@@ -170,10 +175,16 @@ class Paradigm(EpochHooks):
         return _views(ctx).add(list(zip(requests, images)))
 
     def _render(self, ctx: TrainContext, requests: list[ViewRequest]) -> list[np.ndarray]:
-        """Renders of `requests` at the network size, one block per rank, gathered in order."""
+        """Renders of `requests` at the network size, one block per rank, gathered in order;
+        their count and wall seconds go to the next epoch record (``rendered``, ``render_s``:
+        what the run paid for rendering; cached training-pose renders cost nothing)."""
         size = tuple(ctx.cfg.model.image_size)
-        return ctx.world.map_blocks(
+        t0 = time.perf_counter()
+        images = ctx.world.map_blocks(
             requests, lambda part: render_views(self.renderer(), ctx.store, part, size))
+        self._rendered[0] += len(requests)
+        self._rendered[1] += time.perf_counter() - t0
+        return images
 
     def _render_base(self, ctx: TrainContext) -> None:
         """Renders at every real training pose (the ugna organisations' database), each in the

@@ -171,17 +171,20 @@ def evaluate_split(model: VPRModel, store: FrameStore, split: str, eval_batch: i
     report = recall_report(ranked, pos, query_groups(store.meta, queries), len(database))
     return {"split": split, "thresholds": thresholds_dict(th), "eval_batch": eval_batch,
             "batch_dependent": model.batch_dependent, "database": len(database),
-            "groups": report, "per_query": per_query(queries, ranked, pos)}
+            "groups": report, "per_query": per_query(queries, ranked, pos, database)}
 
 
-def per_query(queries: list[Frame], ranked: np.ndarray, pos: list[np.ndarray]) -> dict:
-    """Each query's name and the rank (1-based) of its first positive among the top
-    `CURVE_MAX_N` (0 = none there): what paired comparisons of two runs need."""
+def per_query(queries: list[Frame], ranked: np.ndarray, pos: list[np.ndarray],
+              database: list[Frame]) -> dict:
+    """Each query's name, the rank (1-based) of its first positive among the top
+    `CURVE_MAX_N` (0 = none there) and the name of its top-1 database frame: what paired
+    comparisons of two runs and the qualitative retrieval sheet need."""
     ranks = []
     for row, p in zip(ranked, pos):
         hit = np.flatnonzero(np.isin(row, p))
         ranks.append(int(hit[0]) + 1 if hit.size else 0)
-    return {"names": [q.name for q in queries], "first_positive_rank": ranks}
+    return {"names": [q.name for q in queries], "first_positive_rank": ranks,
+            "top1": [database[int(row[0])].name for row in ranked]}
 
 
 def thresholds_dict(th: Thresholds) -> dict:
