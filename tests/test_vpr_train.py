@@ -183,3 +183,39 @@ def test_importing_the_vpr_config_loads_no_torch():
     code = "import sys, ugna.vpr, ugna.vpr.config, ugna.cli; print('torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
     assert out.stdout.strip() == "False", out.stderr
+
+
+def test_weight_average_is_what_is_evaluated_and_training_goes_on_from_the_trained_weights(
+        tiny_world, tmp_path):
+    """`train.average`: the best checkpoint holds the epoch-end moving average (known answer:
+    a 2-epoch run with decay d averages w0, w1, w2 as d^2 w0 + d(1-d) w1 + (1-d) w2, integer
+    buffers the latest), while last.pt's model holds the trained weights, not the average."""
+    import torch
+
+    from ugna.run.loop import update_average
+    from ugna.vpr.checkpoint import checkpoint_path, load_checkpoint
+
+    w = [{"a": torch.tensor([float(i)]), "n": torch.tensor(i)} for i in (1, 2, 4)]
+    avg = None
+    for x in w:
+        avg = update_average(avg, x, 0.5)
+    assert avg["a"].item() == pytest.approx(0.25 * 1 + 0.25 * 2 + 0.5 * 4) and avg["n"].item() == 4
+
+    cfg = resolve_config("mixvpr", "tiny", overrides={
+        "data": str(tiny_world), "paradigm": "regular",
+        "train": {"epochs": 2, "average": 0.5, "patience": 5}})
+    out = tmp_path / "avg"
+    start_run(cfg, out, Regular(), progress=False)
+    last = load_checkpoint(checkpoint_path(out, "last"))
+    best = load_checkpoint(checkpoint_path(out, "best"))
+    key = next(k for k, v in last["model"].items() if v.is_floating_point() and v.numel() > 8)
+    trained, average = last["model"][key], last["average"][key]
+    assert not torch.allclose(trained, average)  # the model trains on, unaveraged
+    if best["epoch"] == 2:
+        assert torch.equal(best["model"][key], average)
+    plain = tmp_path / "plain"
+    start_run(resolve_config("mixvpr", "tiny", overrides={
+        "data": str(tiny_world), "paradigm": "regular", "train": {"epochs": 2, "patience": 5}}),
+        plain, Regular(), progress=False)
+    # the trained weights do not depend on averaging (it only changes what is evaluated)
+    assert torch.equal(load_checkpoint(checkpoint_path(plain, "last"))["model"][key], trained)

@@ -114,6 +114,8 @@ class LoopState:
     """float16 loss scaling on CUDA (`ugna.devices.grad_scaler`); None elsewhere."""
     epoch: int = 0
     history: list[dict] = field(default_factory=list)
+    average: dict | None = None
+    """The network's weight average (`TrainConfig.average`; None when off or not begun)."""
     finished: bool = False
     stop_reason: str = ""
     """epochs | early_stop | time_limit, once finished."""
@@ -208,6 +210,7 @@ def save_last(ctx: TrainContext, hooks: EpochHooks, state: LoopState) -> None:
                     history=state.history, hooks=hooks.state_dict(), finished=state.finished,
                     stop_reason=state.stop_reason,
                     rng=rng_state(ctx.shuffle, ctx.rng),
+                    **({"average": state.average} if state.average is not None else {}),
                     **({"scaler": state.scaler.state_dict()} if state.scaler else {}),
                     **({"rank_torch_rng": ranks} if ranks else {}))
 
@@ -220,6 +223,7 @@ def load_last(ctx: TrainContext, hooks: EpochHooks, state: LoopState) -> None:
     state.early.load_state_dict(ckpt["early"])
     state.epoch, state.history = int(ckpt["epoch"]), list(ckpt["history"])
     state.finished, state.stop_reason = bool(ckpt["finished"]), str(ckpt["stop_reason"])
+    state.average = ckpt.get("average")
     if state.scaler is not None and ckpt.get("scaler"):
         state.scaler.load_state_dict(ckpt["scaler"])
     hooks.load_state_dict(ckpt["hooks"])
@@ -247,10 +251,11 @@ def end_of_epoch(ctx: TrainContext, hooks: EpochHooks, state: LoopState, record:
 
     `t0`: ``time.perf_counter()`` at the start of the epoch (for the record's ``time_s``).
     """
-    record.update(validate(ctx))
-    if state.early.update(record["val_recall@1"], state.epoch) and ctx.world.is_main:
-        save_checkpoint(checkpoint_path(ctx.run_dir, "best"), epoch=state.epoch,
-                        model=ctx.model.state_dict(), val=record)
+    with evaluated_weights(ctx, state) as weights:
+        record.update(validate(ctx))
+        if state.early.update(record["val_recall@1"], state.epoch) and ctx.world.is_main:
+            save_checkpoint(checkpoint_path(ctx.run_dir, "best"), epoch=state.epoch,
+                            model=weights, val=record)
     record["best_val_recall@1"] = state.early.best
     if state.epoch > 0:
         with warnings.catch_warnings():  # an epoch without triplets made no optimiser step
@@ -265,6 +270,33 @@ def end_of_epoch(ctx: TrainContext, hooks: EpochHooks, state: LoopState, record:
         write_metrics(ctx.run_dir, state.history)
     save_last(ctx, hooks, state)
     ctx.world.barrier()  # nobody reads the next epoch's store before rank 0 has written it
+
+
+@contextmanager
+def evaluated_weights(ctx: TrainContext, state: LoopState) -> Iterator[dict]:
+    """The block runs with the weights that are evaluated in the model - the trained ones, or
+    with `TrainConfig.average` their average, updated here with this epoch's weights - and
+    yields them (a state dict); the trained weights are back in the model afterwards."""
+    decay = ctx.cfg.train.average
+    if decay <= 0:
+        yield ctx.model.state_dict()
+        return
+    trained = {k: v.detach().clone() for k, v in ctx.model.state_dict().items()}
+    state.average = update_average(state.average, trained, decay)
+    ctx.model.load_state_dict(state.average)
+    try:
+        yield state.average
+    finally:
+        ctx.model.load_state_dict(trained)
+
+
+def update_average(average: dict | None, weights: dict, decay: float) -> dict:
+    """avg <- decay x avg + (1 - decay) x weights for floating tensors (integer ones, such as
+    BatchNorm's batch counts, take the latest value); the first call copies `weights`."""
+    if average is None:
+        return {k: v.clone() for k, v in weights.items()}
+    return {k: (decay * average[k] + (1 - decay) * v) if v.is_floating_point() else v.clone()
+            for k, v in weights.items()}
 
 
 def stop_reason(cfg: RunConfig, state: LoopState) -> str:

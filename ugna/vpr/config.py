@@ -151,6 +151,12 @@ class TrainConfig:
     """ExponentialLR decay per epoch."""
     patience: int = 10
     """Stop after this many epochs without a validation Recall@1 gain."""
+    average: float = 0.0
+    """Weight averaging: evaluate an exponential moving average of the network taken at each
+    epoch's end (avg <- average x avg + (1 - average) x weights, BatchNorm statistics too;
+    0 = evaluate the weights as trained). Validation, early stopping, the best checkpoint and
+    the test use the average; training, mining, failure finding and the UE use the trained
+    weights."""
     queries_per_epoch: int = 0
     """Train on a random subset of this many queries each epoch (0 = all)."""
     eval_batch: int = 32
@@ -172,7 +178,7 @@ class TrainConfig:
         "epochs": Range(1), "batch_queries": Range(1), "negatives": Range(1), "margin": Range(),
         "lr": Range(0, low_open=True), "weight_decay": Range(0),
         "lr_gamma": Range(0, 1, low_open=True),
-        "patience": Range(1), "queries_per_epoch": Range(0), "eval_batch": Range(1),
+        "patience": Range(1), "average": Range(0, 1, high_open=True), "queries_per_epoch": Range(0), "eval_batch": Range(1),
         "num_threads": Range(1, 256), "rank_threads": Range(0, 256), "time_limit_min": Range(0)}
 
     def validate(self) -> None:
