@@ -6,32 +6,43 @@ from pathlib import Path
 import numpy as np
 
 
-def image_sheet(columns: dict[str, list[np.ndarray]], out: Path, title: str = "") -> Path:
-    """A grid: one column per entry of `columns` (e.g. ground truth, each backend), one row per view."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+def image_sheet(columns: dict[str, list], out: Path, title: str = "") -> Path:
+    """A grid: one column per entry of `columns` (e.g. the real image, each backend), one row
+    per view. An entry is an image [H, W, 3] or (image, PSNR dB or None): the PSNR is written
+    on the image (the paper's Fig. 5, `ugna report`'s rendering sheet)."""
+    plt = _pyplot()
     names = list(columns)
     rows = max(len(v) for v in columns.values())
-    h, w = next(iter(columns.values()))[0].shape[:2]
-    fig, axes = plt.subplots(rows, len(names), figsize=(2.2 * len(names) * w / h, 2.2 * rows),
+    first = next(iter(columns.values()))[0]
+    h, w = (first[0] if isinstance(first, tuple) else first).shape[:2]
+    fig, axes = plt.subplots(rows, len(names), figsize=(2.0 * len(names) * w / h, 2.0 * rows + 0.3),
                              squeeze=False)
     for j, name in enumerate(names):
         for i in range(rows):
             ax = axes[i][j]
             ax.axis("off")
             if i < len(columns[name]):
-                ax.imshow(columns[name][i])
+                img, value = (columns[name][i] if isinstance(columns[name][i], tuple)
+                              else (columns[name][i], None))
+                ax.imshow(img)
+                if value is not None:
+                    ax.text(0.02, 0.04, f"{value:.1f} dB", transform=ax.transAxes, fontsize=7,
+                            color="white", bbox={"facecolor": "black", "alpha": 0.6, "pad": 1})
             if i == 0:
                 ax.set_title(name, fontsize=9)
+    return _save(fig, out, title)
+
+
+def _save(fig, path: Path, title: str = "") -> Path:
+    """Title, tight layout, PNG at 100 dpi, figure closed."""
+    import matplotlib.pyplot as plt
+
     if title:
-        fig.suptitle(title, fontsize=10)
+        fig.suptitle(title, fontsize=9)
     fig.tight_layout()
-    fig.savefig(out, dpi=100)
+    fig.savefig(path, dpi=100)
     plt.close(fig)
-    return Path(out)
+    return Path(path)
 
 
 def plot_recall(result: dict, path: Path) -> Path:
@@ -112,47 +123,12 @@ def retrieval_sheet(queries: list[np.ndarray], columns: dict[str, list[tuple[np.
                 side.set_linewidth(3)
             if i == 0:
                 ax.set_title(name, fontsize=7)
-    if title:
-        fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, path, title)
 
 
 def _hit(item: tuple[np.ndarray, bool]) -> tuple[np.ndarray, str]:
     img, correct = item
     return img, "#1a9e3a" if correct else "#d62728"
-
-
-def rendering_sheet(columns: dict[str, list[tuple[np.ndarray, float | None]]], path: Path,
-                    title: str = "") -> Path:
-    """The paper's Fig. 5: the same places (one line each) as the real image and as every
-    backend draws them, each render captioned with its PSNR against the real image."""
-    plt = _pyplot()
-    names = list(columns)
-    rows = max(len(v) for v in columns.values())
-    h, w = next(iter(columns.values()))[0][0].shape[:2]
-    fig, axes = plt.subplots(rows, len(names), squeeze=False,
-                             figsize=(1.9 * len(names) * w / h, 1.9 * rows + 0.4))
-    for j, name in enumerate(names):
-        for i in range(rows):
-            ax = axes[i][j]
-            ax.axis("off")
-            if i < len(columns[name]):
-                img, value = columns[name][i]
-                ax.imshow(img)
-                if value is not None:
-                    ax.text(0.02, 0.04, f"{value:.1f} dB", transform=ax.transAxes, fontsize=7,
-                            color="white", bbox={"facecolor": "black", "alpha": 0.6, "pad": 1})
-            if i == 0:
-                ax.set_title(name, fontsize=8)
-    if title:
-        fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return Path(path)
 
 
 def pose_map(scenes: dict[str, dict[str, np.ndarray]], path: Path, title: str = "") -> Path:

@@ -278,7 +278,7 @@ def rendering_figure(out: Path, spec: dict, data: str | None, path: Path,
     from ugna.data.files import read_json_object
     from ugna.metrics import psnr
     from ugna.render import Appearance, load_fitted
-    from ugna.report.figures import rendering_sheet
+    from ugna.report.figures import image_sheet
 
     dirs: dict[str, Path] = {}
     any_run = None
@@ -320,7 +320,7 @@ def rendering_figure(out: Path, spec: dict, data: str | None, path: Path,
                 print(f"rendering sheet: {name} drawn", flush=True)
     if len(cols) < 2:
         return None, notes
-    return Figure(rendering_sheet(cols, path, spec.get("title", "")),
+    return Figure(image_sheet(cols, path, spec.get("title", "")),
                   f"Rendering (paper Fig. 5): {SHEET_PLACES} test places as the real image and "
                   "as each backend the rows used draws them, in the place's own appearance, "
                   "with PSNR against the real image."), notes

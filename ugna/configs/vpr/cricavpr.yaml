@@ -17,3 +17,4 @@ paper:  # the published encoder (d_model 768, 16 heads, FFN 2048, 2 layers) at 2
     trunk: {arch: resnet50, stage: layer3}
     image_size: [224, 224]
     cricavpr: {d_model: 768, heads: 16, ffn: 2048}
+  train: {margin: 0.1}  # the paper's triplet margin (from pretrained weights)

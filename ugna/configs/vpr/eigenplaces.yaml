@@ -15,3 +15,4 @@ paper:  # ResNet-50 to layer4 (2048 ch) -> GeM -> FC 512, at the paper's 224x224
   model:
     trunk: {arch: resnet50, stage: layer4}
     image_size: [224, 224]
+  train: {margin: 0.1}  # the paper's triplet margin (from pretrained weights)

@@ -16,3 +16,4 @@ paper:  # MixVPR's published trunk: ResNet-50 cut after layer3 (1024 ch), the pa
   model:
     trunk: {arch: resnet50, stage: layer3}
     image_size: [224, 224]
+  train: {margin: 0.1}  # the paper's triplet margin (from pretrained weights)
