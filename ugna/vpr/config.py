@@ -141,11 +141,12 @@ class TrainConfig:
     """Training queries per optimiser step (the paper: 8)."""
     negatives: int = 10
     """Hardest negatives per query that violate the margin (the paper: 10)."""
-    margin: float = 0.3
+    margin: float = 0.2
     """Triplet margin on L2 distances between descriptors. The paper's 0.1 (the `paper`
     presets) fine-tunes ImageNet weights; trained from scratch on a small capture, 0.1 lets
     the hinge go silent after about three epochs (almost no triplet violates it), so the
-    network ends where its first few dozen steps left it and the seed decides the result."""
+    network ends where its first few dozen steps left it and the seed decides the result.
+    0.2 was chosen on a held-out world (RESULTS.md, "Runs a user can trust")."""
     lr: float = 3e-4
     """Adam learning rate (the paper's 1e-5 assumes ImageNet weights; this trains from scratch)."""
     weight_decay: float = 1e-3
