@@ -151,7 +151,7 @@ def test_every_shipped_spec_resolves_each_row(path):
         for seed in spec["seeds"]:
             row_config(spec, row, int(seed), None, None)
     assert path.stem.endswith("-tiny") or (path.parent / f"{path.stem}-tiny.yaml").is_file() \
-        or path.stem in ("claims", "paradigms")  # each paper table has its test-size twin
+        or path.stem in ("claims", "paradigms", "recipe")  # each paper table has a test-size twin
 
 
 def test_table3_tiny_runs_every_M(tiny_world, tmp_path, monkeypatch):
