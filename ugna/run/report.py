@@ -83,8 +83,8 @@ def main_table(name: str, spec: dict, table: list[dict]) -> Table:
         cells.append(Cell(f"{e['minutes']:.1f}" if "minutes" in e else ""))
         rows.append(cells)
     notes = [f"Test Recall@N (%), mean ± sample std over the seeds that finished (of "
-             f"{', '.join(map(str, spec.get('seeds', [])))}); **bold** the best, underlined the "
-             "second per column."]
+             f"{', '.join(map(str, spec.get('seeds', [])))}); the best in bold, the "
+             "second underlined per column."]
     if done:
         notes.append(f"{done[0]['thresholds']}; test database {done[0].get('database', '?')} "
                      f"frames, {done[0].get('queries', '?')} queries.")
