@@ -505,10 +505,13 @@ def _add_experiment_command(sub: argparse._SubParsersAction) -> None:
                                    "one by name, or a YAML file) into OUT/ROW/seedK (finished runs are "
                                    "reused, killed ones resumed) and write OUT/table.md/.json/"
                                    ".csv and recall.png: test Recall@1/5, mean +- std over seeds, "
-                                   "and the spec's paired comparisons with 95% bootstrap "
-                                   "intervals over test queries (comparisons.json).")
-    p.add_argument("spec", help="experiment spec: a shipped name (claims, paradigms; "
-                   "ugna/configs/experiments/) or the path of a YAML file")
+                                   "the views' PSNR / sharpness against the oracle, fit s and "
+                                   "render ms of rows that synthesise, and the spec's paired "
+                                   "comparisons with 95% bootstrap intervals over seeds + test "
+                                   "queries and over test queries only (comparisons.json); "
+                                   "OUT/spec.json records the spec for `ugna report OUT`.")
+    p.add_argument("spec", help="experiment spec: a shipped name (claims, paradigms, table1-5, "
+                   "recipe; ugna/configs/experiments/) or the path of a YAML file")
     p.add_argument("--out", required=True, help="experiment directory (created or continued)")
     p.add_argument("--seeds", type=int, nargs="+", help="seeds to run (default: the spec's)")
     p.add_argument("--only", nargs="+", metavar="LABEL", help="run only these rows")
