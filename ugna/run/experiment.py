@@ -263,6 +263,17 @@ def query_hits(eval_doc: dict) -> dict[str, bool] | None:
     return dict(zip(pq["names"], (np.array(pq["first_positive_rank"]) == 1).tolist()))
 
 
+def row_hits(out: Path, label: str, seeds: list[int]) -> dict[int, dict[str, bool]]:
+    """Seed -> `query_hits` of one row's finished runs (seeds without per-query results are
+    left out)."""
+    hits = {}
+    for seed in seeds:
+        path = out / slug(label) / f"seed{seed}" / "eval-test.json"
+        if path.is_file() and (h := query_hits(json.loads(path.read_text()))):
+            hits[seed] = h
+    return hits
+
+
 def paired_differences(out: Path, spec: dict, seeds: list[int]) -> list[dict]:
     """For each of the spec's comparisons [a, b] that both ran: the paired difference of test
     R@1 (all queries, percentage points) over the seeds both ran, with its 95% bootstrap
@@ -271,14 +282,7 @@ def paired_differences(out: Path, spec: dict, seeds: list[int]) -> list[dict]:
     of those seeds a's R@1 beat b's (``seed_wins``)."""
     result = []
     for a, b in spec.get("comparisons", []):
-        hits = {}
-        for label in (a, b):
-            per_seed = {}
-            for seed in seeds:
-                path = out / slug(label) / f"seed{seed}" / "eval-test.json"
-                if path.is_file() and (h := query_hits(json.loads(path.read_text()))):
-                    per_seed[seed] = h
-            hits[label] = per_seed
+        hits = {label: row_hits(out, label, seeds) for label in (a, b)}
         common = sorted(set(hits[a]) & set(hits[b]))
         if not common:
             continue

@@ -39,7 +39,7 @@ from ugna.errors import UgnaError
 from ugna.report.html import Figure, Section, page_html, page_markdown
 from ugna.report.tables import Cell, Table, mark_best, table_csv
 from ugna.run.experiment import (BOOTSTRAP, QUALITY_COLUMNS, SPEC_FILE, collect,
-                                 paired_differences, query_hits, slug, validation_curves)
+                                 paired_differences, row_hits, slug, validation_curves)
 
 SHEET_QUERIES = 5
 """Queries on the qualitative retrieval sheet."""
@@ -139,15 +139,6 @@ def _interval(ci) -> str:
     return "" if ci is None else f"[{ci[0]:+.1f}, {ci[1]:+.1f}]"
 
 
-def _row_hits(out: Path, label: str, seeds: list[int]) -> dict[int, dict[str, bool]]:
-    hits = {}
-    for seed in seeds:
-        path = out / slug(label) / f"seed{seed}" / "eval-test.json"
-        if path.is_file() and (h := query_hits(json.loads(path.read_text()))):
-            hits[seed] = h
-    return hits
-
-
 def psnr_gain_correlation(out: Path, spec: dict, table: list[dict],
                           resamples: int = 2000, seed: int = 0) -> dict | None:
     """Spearman's rank correlation, across the groups (renderers) whose ``column`` row has
@@ -163,10 +154,10 @@ def psnr_gain_correlation(out: Path, spec: dict, table: list[dict],
         return None
     by_label = {e["label"]: e for e in table}
     rows = [e for e in table if e.get("column") == how["column"] and "base PSNR" in e and e["runs"]]
-    base = _row_hits(out, how["baseline"], spec.get("seeds", []))
+    base = row_hits(out, how["baseline"], spec.get("seeds", []))
     if len(rows) < 3 or not base or how["baseline"] not in by_label:
         return None
-    hits = {e["label"]: _row_hits(out, e["label"], spec.get("seeds", [])) for e in rows}
+    hits = {e["label"]: row_hits(out, e["label"], spec.get("seeds", [])) for e in rows}
     names = sorted(set.intersection(*(set(h) for hh in [base, *hits.values()]
                                       for h in hh.values())))
     mat = {k: np.array([[h[n] for n in names] for h in hh.values()], float)
