@@ -1,6 +1,7 @@
 """Image files: strict decoding (corrupt bytes are an error, not a grey picture) and atomic writes."""
 from __future__ import annotations
 
+import errno
 import io
 import os
 import tempfile
@@ -12,7 +13,7 @@ from typing import BinaryIO, Iterator
 import numpy as np
 from PIL import Image, UnidentifiedImageError
 
-from ugna.errors import DataError
+from ugna.errors import DataError, UgnaError
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 TMP_PREFIX = ".tmp-"
@@ -80,13 +81,29 @@ def _umask() -> int:
     return mask
 
 
+FULL_DISK = (errno.ENOSPC, errno.EDQUOT)
+
+
+def disk_full_error(path: str | Path) -> UgnaError:
+    """The one-line error for a write to `path` that found its file system full."""
+    return UgnaError(f"{path}: no space left on the device (writing it failed; nothing "
+                     "half-written is kept): free some space and run the command again "
+                     "(`ugna train --resume RUN_DIR` continues a run from its last checkpoint)")
+
+
 @contextmanager
 def atomic_open(path: str | Path) -> Iterator[BinaryIO]:
     """A binary file that appears at `path` whole or not at all: written to a temp file beside
-    it, fsynced, then renamed over it when the block ends (removed if the block raises)."""
+    it, fsynced, then renamed over it when the block ends (removed if the block raises). A full
+    file system is one `UgnaError` naming `path` (`disk_full_error`)."""
     p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=TMP_PREFIX, dir=p.parent)
+    try:
+        p.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=TMP_PREFIX, dir=p.parent)
+    except OSError as e:
+        if e.errno in FULL_DISK:
+            raise disk_full_error(p) from None
+        raise
     try:
         os.fchmod(fd, 0o666 & ~_umask())  # mkstemp makes 0600; give what open() would
         with os.fdopen(fd, "wb") as f:
@@ -94,9 +111,11 @@ def atomic_open(path: str | Path) -> Iterator[BinaryIO]:
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, p)
-    except BaseException:
+    except BaseException as e:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(e, OSError) and e.errno in FULL_DISK:
+            raise disk_full_error(p) from None
         raise
 
 

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from ugna.data.files import load_torch
-from ugna.data.imageio import atomic_open
+from ugna.data.imageio import atomic_write_bytes
 from ugna.errors import UgnaError
 
 FORMAT = "ugna-vpr-checkpoint"
@@ -31,9 +31,14 @@ def checkpoint_path(run_dir: Path, name: str) -> Path:
 
 
 def atomic_save(obj: dict, path: Path) -> None:
-    """torch.save to `path` atomically (`ugna.data.imageio.atomic_open`)."""
-    with atomic_open(path) as f:
-        torch.save(obj, f)
+    """torch.save to `path` atomically (`ugna.data.imageio.atomic_write_bytes`). Serialised in
+    memory first: torch's own writer turns a full disk into an opaque RuntimeError, a plain
+    write into the one-line error naming the file."""
+    import io
+
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    atomic_write_bytes(path, buf.getvalue())
 
 
 def save_checkpoint(path: Path, **content) -> None:
