@@ -14,6 +14,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
+import numpy as np
+
 from backends import gl_system_check
 from ugna.cameras import Camera
 from ugna.errors import UgnaError
@@ -33,7 +35,7 @@ class OracleRenderer(Renderer):
         name="oracle",
         description="ground-truth meshes of the embedded world (upper bound of synthesis quality)",
         config=OracleConfig, requires=("pyrender", "trimesh"), system_check=gl_system_check,
-        depth=True, appearance=True)
+        depth=True, appearance=True, confidence=True, exact=True)
 
     def __init__(self, config: OracleConfig | None = None):
         super().__init__(config)
@@ -65,6 +67,10 @@ class OracleRenderer(Renderer):
             session = appearance.session
         rgb, depth = self._world.render(list(cameras), session=session)
         return RenderOutput(rgb=rgb, depth=depth)
+
+    def confidence(self, cameras: Sequence[Camera]) -> np.ndarray:
+        """1 everywhere: the ground truth draws every view exactly."""
+        return np.ones(len(cameras))
 
     def save(self, path: Path) -> None:
         dst = Path(path) / WORLD

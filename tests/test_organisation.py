@@ -10,6 +10,7 @@ import pytest
 from ugna.cameras import Camera, intrinsics_matrix, look_at
 from ugna.data.frame import Frame
 from ugna.data.positives import PairRule, Thresholds, excluded, positives
+from ugna.render import Renderer, RendererSpec
 from ugna.synthesis.organisation import (ORGANISATIONS, UgnaOrganisation, create_organisation,
                                          nearest_other_session)
 from ugna.vpr.mining import top1_failures
@@ -112,14 +113,41 @@ class PlantedUncertainty:
     (its camera centre's x), and every candidate list it was asked about is recorded."""
 
     def __init__(self):
-        self.seen = []
+        self.seen, self.scenes = [], []
 
     def score(self, cameras, scene):
         self.seen.append(list(cameras))
+        self.scenes.append(scene)
         return [float(c.center[0]) for c in cameras]
 
 
-def ugna_context(tiny_world, tmp_path, selection):
+class PlantedConfidence(Renderer):
+    """Stands in for a backend's confidence: a known function of the candidate's pose (of its
+    camera centre, in [0, 1], varying over a metre); it renders nothing (synthesise never
+    renders)."""
+
+    spec = RendererSpec(name="planted", description="known confidences", config=dict,
+                        confidence=True)
+
+    def confidence(self, cameras):
+        return np.array([0.5 + 0.5 * np.sin(1.7 * c.center[0] + 2.3 * c.center[1])
+                         for c in cameras])
+
+    def fit(self, frames, store, workdir, progress=True):
+        raise NotImplementedError
+
+    def render(self, cameras, appearance=None):
+        raise NotImplementedError
+
+    def save(self, path):
+        raise NotImplementedError
+
+    @classmethod
+    def load(cls, path):
+        raise NotImplementedError
+
+
+def ugna_context(tiny_world, tmp_path, selection, renderer=None):
     from ugna.synthesis.paradigms import Synthesis, Ugna
     from ugna.synthesis.views import RunStore, SyntheticViews
     from ugna.run.config import resolve_config
@@ -133,29 +161,50 @@ def ugna_context(tiny_world, tmp_path, selection):
     base = FrameStore.open(tiny_world)
     store = RunStore(base, SyntheticViews(tmp_path, base.meta))
     ctx = make_context(cfg, tmp_path, store, progress=False)
-    return Ugna(Synthesis()), ctx
+    return Ugna(Synthesis(renderer=renderer)), ctx
 
 
-@pytest.mark.parametrize("selection", ["ue", "random"])
+@pytest.mark.parametrize("selection", ["ue", "random", "ue-confidence", "confidence"])
 def test_ugna_renders_exactly_the_top_k_planted_uncertainties_in_order(tiny_world, tmp_path,
                                                                        selection):
-    paradigm, ctx = ugna_context(tiny_world, tmp_path, selection)
+    from ugna.synthesis.selection import confidence_weighted, pose_confidence
+
+    planted_conf = PlantedConfidence()
+    paradigm, ctx = ugna_context(tiny_world, tmp_path, selection, planted_conf)
     planted = PlantedUncertainty()
     paradigm._ue = planted  # the trained UE is replaced by known uncertainties
     try:
         record = {}
         requests = paradigm.synthesise(ctx, 1, record)
+        train = ctx.store.frames(split="train", synthetic=False)
     finally:
         ctx.store.close()
     assert len(requests) == 4 * 3 and "failures" in record
     groups = [requests[i:i + 3] for i in range(0, len(requests), 3)]
-    if selection == "ue":
+    if selection in ("ue", "ue-confidence"):
         assert len(planted.seen) == 4 and all(len(c) == 7 for c in planted.seen)
-        for cands, got in zip(planted.seen, groups):
+        for cands, scene, got in zip(planted.seen, planted.scenes, groups):
             x = np.array([c.center[0] for c in cands])
-            want = [cands[i] for i in np.argsort(-x, kind="stable")[:3]]
-            assert [r.camera.center.tolist() for r in got] == [c.center.tolist() for c in want]
-            assert [r.provenance.uncertainty for r in got] == sorted(x, reverse=True)[:3]
+            # the backend's own confidence times the pose prior (`candidate_confidence`)
+            conf = planted_conf.confidence(cands) * pose_confidence(
+                cands, [f.camera for f in train if f.scene == scene])
+            score = x if selection == "ue" else confidence_weighted(x, conf, 1.0)
+            top = np.argsort(-score, kind="stable")[:3]
+            assert [r.camera.center.tolist() for r in got] == [cands[i].center.tolist() for i in top]
+            assert [r.provenance.uncertainty for r in got] == [x[i] for i in top]
+            assert [r.provenance.extra["confidence"] for r in got] == [round(conf[i], 4) for i in top]
+        if selection == "ue-confidence":  # the rule changed the UE's choice somewhere
+            picked = [[next(i for i, c in enumerate(cands)
+                            if c.center.tolist() == r.camera.center.tolist()) for r in got]
+                      for cands, got in zip(planted.seen, groups)]
+            ue_top = [np.argsort(-np.array([c.center[0] for c in cands]), kind="stable")[:3].tolist()
+                      for cands in planted.seen]
+            assert picked != ue_top
+    elif selection == "confidence":  # the planted confidence's top K, no UE asked
+        assert planted.seen == [] and all(r.provenance.uncertainty is None for r in requests)
+        conf = [r.provenance.extra["confidence"] for r in requests]
+        assert all(conf[i] >= conf[i + 1] for g in range(4) for i in range(3 * g, 3 * g + 2))
+        assert "mean_confidence" in record and "mean_uncertainty" not in record
     else:
         assert planted.seen == [] and all(r.provenance.uncertainty is None for r in requests)
         # K of M at random: not the planted top 3 of each failure's candidates
@@ -163,11 +212,12 @@ def test_ugna_renders_exactly_the_top_k_planted_uncertainties_in_order(tiny_worl
 
 
 def test_random_selection_differs_from_the_top_k():
-    from ugna.synthesis.paradigms import select_candidates
+    from ugna.synthesis.selection import select_candidates
 
     u = np.array([0.1, 0.9, 0.3, 0.8, 0.2, 0.7, 0.05])
-    assert select_candidates(u, 3, np.random.default_rng(0), 7).tolist() == [1, 3, 5]
-    draws = [tuple(select_candidates(None, 3, np.random.default_rng(s), 7)) for s in range(20)]
+    assert select_candidates("ue", u, None, 3, np.random.default_rng(0), 7).tolist() == [1, 3, 5]
+    draws = [tuple(select_candidates("random", None, None, 3, np.random.default_rng(s), 7))
+             for s in range(20)]
     assert len(set(draws)) > 5 and draws.count((1, 3, 5)) < 3  # K of M at random, not the top K
     assert all(list(d) == sorted(d) and len(set(d)) == 3 for d in draws)
 

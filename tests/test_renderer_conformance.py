@@ -297,6 +297,77 @@ def test_nerf_depth_at_novel_poses_meets_the_common_bound(fitted, novel, store, 
     assert _novel_depth_error(r, store, novel) < DEPTH_BOUND
 
 
+CONFIDENCE_CANDIDATES = 120
+"""Candidate poses (as the ugna paradigm draws them, around 12 training frames) the declared
+confidence is checked on."""
+CONFIDENCE_RHO = 0.2
+"""Least Spearman correlation of the confidence selection uses for a backend (the pose prior
+times its own, or the pose prior alone for one that declares none) with the PSNR of its
+renders against the world's truth over the candidates. Measured here on these tiny fits
+(2026-12-22, AMD EPYC AVX2): gaussians 0.39, mesh 0.51, points 0.40 (pose x own); nerf-h 0.48,
+nerf-o 0.62 (pose; `tools/bench_confidence.py --preset tiny` on other candidate draws)."""
+
+
+@pytest.fixture(scope="module")
+def candidates(store):
+    """CONFIDENCE_CANDIDATES candidate cameras at 64x48 around training frames spread over the
+    world, each with its source frame and the world's true image in that frame's session."""
+    from ugna.data.positives import Thresholds
+    from ugna.data.synth import load_world
+    from ugna.synthesis.candidates import sample_candidates
+    from ugna.synthesis.config import CandidateConfig
+
+    rng = np.random.default_rng(0)
+    train = store.frames(split="train", synthetic=False)
+    centres = {s: np.stack([f.camera.center for f in train if f.scene == s])
+               for s in {f.scene for f in train}}
+    pos = Thresholds.from_meta(store.meta).pos_dist
+    per = CONFIDENCE_CANDIDATES // 12
+    out = []
+    with load_world(store.root) as world:
+        for i in np.linspace(0, len(train) - 1, 12).round().astype(int):
+            f = train[int(i)]
+            for pose in sample_candidates(f.camera.c2w, per, CandidateConfig(), pos,
+                                          centres[f.scene], rng):
+                cam = f.camera.with_pose(pose).scaled(64, 48)
+                out.append((f, cam, world.render([cam], session=f.session)[0][0]))
+    return out
+
+
+def test_confidence_ranks_candidates_by_render_quality(fitted, candidates, store):
+    """The confidence selection weighs a backend's candidates with (`candidate_confidence`:
+    its own where it declares `RendererSpec.confidence`, else the pose fallback) ranks them as
+    its renders there score against the truth (Spearman >= CONFIDENCE_RHO; the oracle: 1
+    everywhere). A declared one is [B] in [0, 1] and the same on a second call; calling an
+    undeclared one is one clear error."""
+    from scipy.stats import spearmanr
+
+    from ugna.errors import UgnaError
+    from ugna.synthesis.selection import candidate_confidence
+
+    name, r, _ = fitted
+    cams = [c for _, c, _ in candidates]
+    train = store.frames(split="train", synthetic=False)
+    if r.spec.confidence:
+        c = np.asarray(r.confidence(cams))
+        assert c.shape == (len(cams),) and np.all((c >= 0) & (c <= 1)), (name, c.shape)
+        assert np.array_equal(c, r.confidence(cams))
+    else:
+        with pytest.raises(UgnaError, match="declares no confidence"):
+            r.confidence(cams[:1])
+    c = np.concatenate([candidate_confidence(r, [cam], [g.camera for g in train
+                                                        if g.scene == f.scene])
+                        for f, cam, _ in candidates])
+    if name == "oracle":
+        assert np.all(c == 1.0)
+        return
+    quality = [psnr(r.render([cam], Appearance(image=store.image(f), session=f.session)).rgb[0],
+                    truth) for f, cam, truth in candidates]
+    rho = float(spearmanr(c, quality)[0]) if np.ptp(c) > 0 else 0.0
+    print(f"{name}: confidence {c.mean():.3f} +- {c.std():.3f}, Spearman with PSNR {rho:.3f}")
+    assert rho >= CONFIDENCE_RHO, (name, rho)
+
+
 @pytest.mark.skipif(GL_ONLY, reason="this is the OSMesa re-run itself")
 def test_gl_backends_under_osmesa():
     """Re-run this suite for the GL backends with PYOPENGL_PLATFORM=osmesa in a fresh process."""

@@ -378,3 +378,61 @@ def test_importing_ugna_ue_loads_no_torch():
 
     code = "import sys, ugna.ue; assert 'torch' not in sys.modules, 'torch imported'"
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+UE_RANK_CANDIDATES = 120
+"""Candidates (as the ugna paradigm draws them, around 12 training frames) of the ranking test."""
+UE_RANK_RHO = 0.25
+"""Least Spearman correlation of the trained UE's uncertainty with the error of its predicted
+descriptor against the rendered view's: measured 0.46 (AMD EPYC, AVX2, 2026-12-22), and -0.04
+with the same uncertainties shuffled over the candidates."""
+
+
+def ue_ranking(trained, tiny, shuffle: bool = False) -> float:
+    """Spearman correlation, over UE_RANK_CANDIDATES candidates around training frames, of the
+    trained UE's uncertainty (randomly permuted when `shuffle`) with the squared error of its mu
+    against the logits of the VPR descriptor of the world's true render at the candidate."""
+    from scipy.stats import spearmanr
+
+    from ugna.data.positives import Thresholds
+    from ugna.data.synth import load_world
+    from ugna.synthesis.candidates import sample_candidates
+    from ugna.synthesis.config import CandidateConfig
+    from ugna.vpr.data import resize_image, to_tensor
+
+    model, _ = trained
+    vpr, store, frames, _ = tiny
+    rng = np.random.default_rng(0)
+    size = tuple(vpr.cfg.image_size)
+    pos = Thresholds.from_meta(store.meta).pos_dist
+    unc, err = [], []
+    vpr.eval()
+    with load_world(store.root) as world:
+        for i in np.linspace(0, len(frames) - 1, 12).round().astype(int):
+            f = frames[int(i)]
+            centres = np.stack([g.camera.center for g in frames if g.scene == f.scene])
+            poses = sample_candidates(f.camera.c2w, UE_RANK_CANDIDATES // 12, CandidateConfig(),
+                                      pos, centres, rng)
+            cams = [f.camera.with_pose(p).scaled(size[1], size[0]) for p in poses]
+            mu, _ = model.predict(cams, f.scene)
+            unc.append(model.score(cams, f.scene))
+            rgb = world.render(cams, session=f.session)[0]
+            with torch.inference_mode():
+                d = vpr(torch.stack([to_tensor(resize_image(im, size)) for im in rgb]))
+            y = logit(to_unit_interval(d.float(), model.cfg.eps)).double().numpy()
+            err.append(((mu - y) ** 2).mean(1))
+    unc, err = np.concatenate(unc), np.concatenate(err)
+    if shuffle:
+        unc = np.random.default_rng(1).permutation(unc)
+    return float(spearmanr(unc, err)[0])
+
+
+def test_uncertainty_ranks_candidates_by_the_error_of_their_predicted_descriptor(trained, tiny):
+    """What the selection relies on: over candidates drawn as training draws them, the more
+    uncertain the UE is of a candidate, the further its predicted descriptor is from the VPR
+    descriptor of the true view there (the world's render); the same uncertainties shuffled
+    over the candidates fail the same bound."""
+    rho = ue_ranking(trained, tiny)
+    shuffled = ue_ranking(trained, tiny, shuffle=True)
+    print(f"Spearman(uncertainty, descriptor error) {rho:.3f}; shuffled {shuffled:.3f}")
+    assert rho >= UE_RANK_RHO > shuffled, (rho, shuffled)

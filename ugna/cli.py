@@ -106,17 +106,18 @@ def _cmd_renderers(args: argparse.Namespace) -> None:
     names = renderer_names()
     if not names:
         raise UgnaError("no renderers registered (reinstall with tools/setup.sh)")
-    print(f"{'name':<10} {'available':<10} {'depth':<6} {'appear.':<8} description")
+    print(f"{'name':<10} {'available':<10} {'depth':<6} {'appear.':<8} {'conf.':<6} description")
     for name in names:
         try:
             cls = get_renderer(name)
         except Exception as e:  # a broken third-party plugin must not hide the others
-            print(f"{name:<10} {'no':<10} {'':<6} {'':<8} failed to load: {e}")
+            print(f"{name:<10} {'no':<10} {'':<6} {'':<8} {'':<6} failed to load: {e}")
             continue
         ok, why = availability(cls)
         sp = cls.spec
         print(f"{name:<10} {'yes' if ok else 'no':<10} {'yes' if sp.depth else 'no':<6} "
-              f"{'yes' if sp.appearance else 'no':<8} {sp.description}")
+              f"{'yes' if sp.appearance else 'no':<8} {'yes' if sp.confidence else 'no':<6} "
+              f"{sp.description}")
         if not ok:
             print(f"{'':<10} -> {why}")
             continue
@@ -257,8 +258,8 @@ _TRAIN_OPTIONS = {  # CLI option -> RunConfig key (dotted); help and default com
     "renderer": "synthesis.renderer", "renderer_preset": "synthesis.renderer_preset",
     "renderer_dir": "synthesis.renderer_dir", "organisation": "synthesis.organisation",
     "M": "synthesis.M", "K": "synthesis.K", "failures": "synthesis.failures",
-    "selection": "synthesis.selection", "retain": "synthesis.retain",
-    "ue_epoch": "synthesis.ue_epoch",
+    "selection": "synthesis.selection", "confidence_weight": "synthesis.confidence_weight",
+    "retain": "synthesis.retain", "ue_epoch": "synthesis.ue_epoch",
 }
 
 
@@ -374,6 +375,8 @@ def _add_vpr_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--K", type=int, help=h("synthesis.K"))
     p.add_argument("--failures", type=int, help=h("synthesis.failures"))
     p.add_argument("--selection", choices=SELECTIONS, help=h("synthesis.selection"))
+    p.add_argument("--confidence-weight", type=float, metavar="W",
+                   help=h("synthesis.confidence_weight"))
     p.add_argument("--retain", action=argparse.BooleanOptionalAction, default=None,
                    help=h("synthesis.retain"))
     p.add_argument("--ue-epoch", type=int, help=h("synthesis.ue_epoch"))
@@ -580,6 +583,16 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _disk_full(e: BaseException) -> bool:
+    """Whether `e` says the file system is full (an OSError's errno; SQLite's own message)."""
+    import errno
+    import sqlite3
+
+    if isinstance(e, OSError):
+        return e.errno in (errno.ENOSPC, errno.EDQUOT)
+    return isinstance(e, sqlite3.OperationalError) and "disk is full" in str(e)
+
+
 def main(argv: list[str] | None = None) -> int:
     # Before torch loads OpenMP: idle threads sleep instead of spinning. On a shared 2-core
     # machine spinning threads made 2-thread convolutions ~2.5x slower than 1 thread.
@@ -589,6 +602,14 @@ def main(argv: list[str] | None = None) -> int:
         args.func(args)
     except UgnaError as e:
         print(f"ugna: error: {' '.join(str(e).split())}", file=sys.stderr)  # always one line
+        return 2
+    except Exception as e:  # a full disk met outside our writers (a manifest, a library's file)
+        if not _disk_full(e):
+            raise
+        from ugna.data.imageio import disk_full_error
+
+        where = getattr(e, "filename", None) or "a file"
+        print(f"ugna: error: {' '.join(str(disk_full_error(where)).split())}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("ugna: interrupted", file=sys.stderr)

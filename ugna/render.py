@@ -30,7 +30,10 @@ class RendererSpec:
 
     `requires`: Python modules that must be importable; `system_check`: an optional callable
     returning (ok, reason) for non-Python needs (e.g. an off-screen GL platform).
-    `depth` / `appearance`: declared capabilities, checked by the conformance suite.
+    `depth` / `appearance` / `confidence`: declared capabilities, checked by the conformance
+    suite (`confidence`: the backend implements `Renderer.confidence`). `exact`: it draws
+    every camera as the scene truly looks (the oracle), so nothing about a view lowers the
+    confidence selection gives it.
     """
 
     name: str
@@ -40,6 +43,8 @@ class RendererSpec:
     system_check: Callable[[], tuple[bool, str]] | None = None
     depth: bool = False
     appearance: bool = False
+    confidence: bool = False
+    exact: bool = False
 
 
 @dataclass(frozen=True)
@@ -109,12 +114,62 @@ class Renderer(ABC):
         """Rebuild a fitted renderer from `save`'s directory without fitting again (on the
         CPU; `to` moves it)."""
 
+    def confidence(self, cameras: Sequence[Camera]) -> np.ndarray:
+        """How well this backend can draw each camera's view, [B] float64 in [0, 1] (1: as
+        well as anything it draws), without rendering it: a cheap look at its own geometry
+        (a backend declaring ``RendererSpec.confidence`` implements it; most use
+        `footprint_coverage`). Selection (`ugna.synthesis.selection.candidate_confidence`)
+        multiplies it with the candidate's nearness to a training camera in position and
+        viewing direction, which alone stands in for backends without one."""
+        raise UgnaError(f"renderer {self.spec.name!r} declares no confidence "
+                        "(RendererSpec.confidence)")
+
     def to(self, device) -> "Renderer":
         """Fit and render on the torch `device` from now on (a ``torch.device`` that
         `ugna.devices.resolve_device` gave); returns self. Backends that run no torch
         (OpenGL, numpy) keep this no-op: they render CPU numpy images either way, as every
         backend returns them."""
         return self
+
+
+CONFIDENCE_GRID = (12, 16)
+"""Rows x columns of image cells `footprint_coverage` counts (a low-resolution view)."""
+CONFIDENCE_POINTS = 8192
+"""Most geometry points a backend hands `footprint_coverage` per scene (an even subsample)."""
+
+
+def footprint_coverage(cameras: Sequence[Camera], points: np.ndarray,
+                       weights: np.ndarray | None = None, min_weight: float = 1.0,
+                       grid: tuple[int, int] = CONFIDENCE_GRID) -> np.ndarray:
+    """Share of each camera's image, [B] in [0, 1], that a backend's geometry covers: the
+    image split into `grid` cells, a cell covered where the `points` [N, 3] (world; with
+    `weights` [N], e.g. opacities, default 1) projecting into it in front of the camera sum to
+    at least `min_weight`. A view turned towards what no training camera reconstructed covers
+    little; one inside the reconstruction covers all. Projection only: no occlusion, no
+    render (microseconds per camera for a few thousand points)."""
+    pts = np.asarray(points, np.float64).reshape(-1, 3)
+    w = np.ones(len(pts)) if weights is None else np.asarray(weights, np.float64).reshape(-1)
+    rows, cols = grid
+    out = np.zeros(len(cameras))
+    if not len(pts):
+        return out
+    for i, cam in enumerate(cameras):
+        uv, z = cam.project(pts)
+        ok = (z > 0) & np.isfinite(uv).all(1)
+        u = np.floor(uv[ok, 0] / cam.width * cols)
+        v = np.floor(uv[ok, 1] / cam.height * rows)
+        inside = (u >= 0) & (u < cols) & (v >= 0) & (v < rows)
+        cell = (v[inside] * cols + u[inside]).astype(np.int64)
+        mass = np.bincount(cell, w[ok][inside], minlength=rows * cols)
+        out[i] = float(np.mean(mass >= min_weight))
+    return out
+
+
+def even_subsample(n: int, most: int = CONFIDENCE_POINTS) -> np.ndarray:
+    """Indices of at most `most` of `n` items, evenly spread (deterministic)."""
+    if n <= most:
+        return np.arange(n)
+    return np.linspace(0, n - 1, most).round().astype(np.int64)
 
 
 # -- registry ----------------------------------------------------------------------------------

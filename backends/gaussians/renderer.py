@@ -63,7 +63,7 @@ class GaussiansRenderer(Renderer):
                     "compiled CPU tile rasteriser (plain-PyTorch reference; gsplat on CUDA), "
                     "per-image appearance",
         config=GaussiansConfig, requires=("torch", "cv2", "pycolmap"), depth=True,
-        appearance=True)
+        appearance=True, confidence=True)
 
     def __init__(self, config: GaussiansConfig | None = None):
         super().__init__(config)
@@ -189,6 +189,27 @@ class GaussiansRenderer(Renderer):
             for i, cam in enumerate(cams):
                 rgb[i], depth[i] = self._render_camera(self._scene_for(cam), cam, appearance)
         return RenderOutput(rgb=rgb, depth=depth)
+
+    def confidence(self, cameras: Sequence[Camera]) -> np.ndarray:
+        """`footprint_coverage` of each camera's scene's Gaussian centres weighted by their
+        opacity (an even subsample, its weights scaled up to the whole): a cell is covered by
+        at least one opaque Gaussian's worth of opacity."""
+        from ugna.render import even_subsample, footprint_coverage
+
+        if not self._scenes:
+            raise UgnaError("gaussians: confidence called before fit or load")
+        cams = list(cameras)
+        out = np.zeros(len(cams))
+        by_scene: dict[str, list[int]] = {}
+        for i, cam in enumerate(cams):
+            by_scene.setdefault(self._scene_for(cam).name, []).append(i)
+        for name, idx in by_scene.items():
+            g = self._scenes[name].gaussians
+            keep = even_subsample(g.n)
+            alpha = g.opacities().detach().cpu().numpy()[keep] * (g.n / len(keep))
+            out[idx] = footprint_coverage([cams[i] for i in idx],
+                                          g.means.detach().cpu().numpy()[keep], alpha)
+        return out
 
     def _rasteriser(self):
         """The rasterise function of this config on this device (`gsplat_path.rasterizer`),

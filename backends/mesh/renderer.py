@@ -288,6 +288,17 @@ class _Reconstructed(Renderer):
         out = [self._render_blended(c, appearance) for c in cams]
         return RenderOutput(np.stack([o[0] for o in out]), np.stack([o[1] for o in out]))
 
+    def confidence(self, cameras: Sequence[Camera]) -> np.ndarray:
+        """`footprint_coverage` of the drawn geometry (mesh vertices or fused points, an even
+        subsample): where a view looks at what the training frames did not reconstruct, the
+        render shows holes or the background."""
+        from ugna.render import even_subsample, footprint_coverage
+
+        if self.dense is None:
+            raise UgnaError(f"{self.spec.name}: confidence called before fit or load")
+        pos = self._geometry()[0]
+        return footprint_coverage(list(cameras), pos[even_subsample(len(pos))])
+
     def _render_blended(self, cam: Camera,
                         appearance: Appearance | None) -> tuple[np.ndarray, np.ndarray]:
         """One camera with `colour: blend`: the geometry's depth, the training images
@@ -373,7 +384,7 @@ class MeshRenderer(_Reconstructed):
         description="pycolmap known-pose SfM + OpenCV multi-view depth fused by open3d into a "
                     "vertex-coloured mesh, drawn with pyrender",
         config=MeshConfig, requires=REQUIRES, system_check=gl_system_check, depth=True,
-        appearance=True)
+        appearance=True, confidence=True)
 
     def _geometry(self):
         return self.dense.vertices, self.dense.vertex_rgb, self.dense.faces
@@ -387,7 +398,7 @@ class PointsRenderer(_Reconstructed):
         description="the mesh backend's fused coloured point cloud, drawn as pyrender point "
                     "splats",
         config=PointsConfig, requires=REQUIRES, system_check=gl_system_check, depth=True,
-        appearance=True)
+        appearance=True, confidence=True)
 
     def _geometry(self):
         return self.dense.points, self.dense.point_rgb, None

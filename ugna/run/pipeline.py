@@ -62,7 +62,8 @@ def renderer_cache_dir(cfg: RunConfig) -> Path:
 
 
 def prepare_synthesis(cfg: RunConfig, progress: bool = True) -> tuple[Synthesis, dict]:
-    """Fit or load the renderer the run needs (none for regular/yu with regular organisation)."""
+    """Fit or load the renderer the run needs (none for regular/yu with regular organisation),
+    and on an embedded world the oracle that scores its views (`quality_oracle`)."""
     if not needs_renderer(cfg):
         return Synthesis(), {}
     from ugna.data.store import FrameStore
@@ -76,7 +77,8 @@ def prepare_synthesis(cfg: RunConfig, progress: bool = True) -> tuple[Synthesis,
         renderer, fit_s = fit_or_load(cfg.synthesis.renderer, store, out,
                                       cfg.synthesis.renderer_preset, refit=False, progress=progress,
                                       device=cfg.train.device)
-    return (Synthesis(renderer, cfg.synthesis.renderer, out),
+        oracle = renderer if cfg.synthesis.renderer == "oracle" else quality_oracle(cfg, store)
+    return (Synthesis(renderer, cfg.synthesis.renderer, out, oracle=oracle),
             {"renderer_dir": str(out), "renderer_fit_s": fit_s})
 
 
@@ -257,10 +259,8 @@ def synthesis_record(run_dir: Path, cfg: RunConfig, history: list[dict], info: d
               "renderer_fit_s": info.get("renderer_fit_s"), "rendered": rendered,
               "render_ms_per_view": round(1000 * seconds / rendered, 2) if rendered else None}
     with FrameStore.open(cfg.data) as store, FrameStore.open(views_dir) as views:
-        if cfg.synthesis.renderer == "oracle" and synthesis is not None and synthesis.renderer:
-            oracle = synthesis.renderer
-        else:
-            oracle = quality_oracle(cfg, store)
+        oracle = (synthesis.oracle if synthesis is not None and synthesis.oracle is not None
+                  else quality_oracle(cfg, store))
         if oracle is None:
             record["quality"] = "not scored: the oracle draws only embedded-world datasets"
         else:

@@ -16,8 +16,8 @@ ParadigmName = Literal["regular", "yu", "zhou", "chen", "feldmann", "ugna"]
 """The training paradigms (`ugna.synthesis.paradigms.PARADIGMS` is checked against it)."""
 OrganisationName = Literal["auto", "regular", "ugna", "ugna-literal"]
 """auto plus the data organisations (`ugna.synthesis.organisation.ORGANISATIONS`)."""
-Selection = Literal["ue", "random"]
-"""How K of a failure's M candidates are chosen."""
+Selection = Literal["ue", "random", "ue-confidence", "confidence"]
+"""How K of a failure's M candidates are chosen (`ugna.synthesis.selection`)."""
 PARADIGM_NAMES: tuple[str, ...] = get_args(ParadigmName)
 ORGANISATION_NAMES: tuple[str, ...] = get_args(OrganisationName)
 SELECTIONS: tuple[str, ...] = get_args(Selection)
@@ -83,7 +83,11 @@ class SynthesisConfig:
     """Most uncertain candidates rendered per failure (the paper: 3)."""
     selection: Selection = "ue"
     """ue (rank the M candidates by the UE network's uncertainty) | random (the paper's
-    'without UE' ablation: K of the M at random)."""
+    'without UE' ablation: K of the M at random) | ue-confidence (the uncertainty weighted by
+    the renderer's confidence that it draws the view well) | confidence (the renderer's
+    confidence alone, no UE network); `ugna.synthesis.selection` states the rules."""
+    confidence_weight: float = 1.0
+    """ue-confidence: the exponent of the renderer's confidence in the score (0 = ue)."""
     retain: bool = False
     """Keep earlier epochs' synthetic views (the paper's Table II: not keeping them is as good)."""
     ue_epoch: int = 1
@@ -91,7 +95,8 @@ class SynthesisConfig:
     that moment (cached in RUN_DIR/ue; the first failures are handled after the same epoch)."""
     candidates: CandidateConfig = field(default_factory=CandidateConfig)
     """How candidate poses are drawn around a failure."""
-    RANGES: ClassVar[dict[str, Range]] = {k: Range(1) for k in ("failures", "M", "K", "ue_epoch")}
+    RANGES: ClassVar[dict[str, Range]] = {**{k: Range(1) for k in ("failures", "M", "K", "ue_epoch")},
+                                          "confidence_weight": Range(0)}
 
     def validate(self) -> None:
         _check(self.failures >= 1 and self.M >= 1 and self.K >= 1,
@@ -99,6 +104,7 @@ class SynthesisConfig:
         _check(self.K <= self.M, f"synthesis.K={self.K} exceeds synthesis.M={self.M}: cannot "
                "select more candidates than are sampled")
         _check(self.ue_epoch >= 1, "synthesis.ue_epoch must be >= 1")
+        _check(self.confidence_weight >= 0, "synthesis.confidence_weight must be >= 0")
         self.candidates.validate()
 
     @property

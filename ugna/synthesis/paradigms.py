@@ -14,7 +14,8 @@ feldmann      random renders each epoch, retained to the end (NeRFmentation)
 ugna          after each epoch: the training queries the network fails on -> M candidate poses
               around each -> the UE network ranks them without rendering -> the top K are
               rendered with the failing query's appearance (`selection: random` = the paper's
-              "without UE" ablation; `retain` keeps earlier epochs' views)
+              "without UE" ablation; ue-confidence / confidence weigh in the renderer's
+              confidence, `ugna.synthesis.selection`; `retain` keeps earlier epochs' views)
 ============  ================================================================================
 
 "Same budget" is read as: every synthesis event adds the same number of views (`budget`), and
@@ -48,6 +49,7 @@ from ugna.data.frame import Frame, Provenance
 from ugna.errors import UgnaError
 from ugna.render import Renderer
 from ugna.synthesis.organisation import BASE_PREFIX, Organisation, create_organisation
+from ugna.synthesis.selection import candidate_confidence, select_candidates
 from ugna.vpr.hooks import EpochHooks, TrainContext, TrainingSets
 from ugna.vpr.mining import shared_failures
 from ugna.synthesis.views import RunStore, ViewRequest, camera_at, render_views
@@ -56,12 +58,15 @@ from ugna.synthesis.views import RunStore, ViewRequest, camera_at, render_views
 @dataclass
 class Synthesis:
     """What a synthesising paradigm is given: the fitted renderer, its name and directory
-    (None for paradigms that render nothing), and the UE network's directory (ugna)."""
+    (None for paradigms that render nothing), the UE network's directory (ugna) and, on an
+    embedded world, the oracle that scores each added view (its PSNR goes into the view's
+    provenance and the epoch's record)."""
 
     renderer: Renderer | None = None
     renderer_name: str = ""
     renderer_dir: Path | None = None
     ue_dir: Path | None = None
+    oracle: Renderer | None = None
 
 
 class Paradigm(EpochHooks):
@@ -141,7 +146,11 @@ class Paradigm(EpochHooks):
                         or (not self._keeps(ctx) and (f.provenance.epoch or 0) < epoch - 1))]
             views.discard(ctx.world.broadcast(old), ctx.images)  # ids may be reused: forget
             requests = self.synthesise(ctx, epoch, record)
-            record["views_added"] = len(self._add(ctx, requests))
+            added = self._add(ctx, requests)
+            record["views_added"] = len(added)
+            scored = [f.provenance.extra["psnr"] for f in added if "psnr" in f.provenance.extra]
+            if scored:
+                record["views_psnr_median"] = round(float(np.median(scored)), 2)
         if self._rendered[0]:
             record["rendered"], record["render_s"] = self._rendered[0], round(self._rendered[1], 3)
             self._rendered = [0, 0.0]
@@ -172,6 +181,12 @@ class Paradigm(EpochHooks):
         if not requests:
             return []
         images = self._render(ctx, requests)
+        if self.synthesis.oracle is not None and ctx.world.is_main:
+            from ugna.synthesis.quality import oracle_psnr
+
+            for r, img in zip(requests, images):
+                r.provenance.extra["psnr"] = round(oracle_psnr(
+                    self.synthesis.oracle, img, r.camera, r.appearance_of, ctx.store), 2)
         return _views(ctx).add(list(zip(requests, images)))
 
     def _render(self, ctx: TrainContext, requests: list[ViewRequest]) -> list[np.ndarray]:
@@ -349,25 +364,35 @@ class Ugna(Paradigm):
         failing = find_failures(ctx, sets)
         record["failures"] = len(failing)
         chosen = choose_failures(failing, len(sets.queries), s.failures, ctx.rng)
-        scorer = self.scorer(ctx) if s.selection == "ue" else None
-        centres = _scene_centres(ctx.store.frames(split="train", synthetic=False))
+        scorer = self.scorer(ctx) if s.selection in ("ue", "ue-confidence") else None
+        real = ctx.store.frames(split="train", synthetic=False)
+        centres = _scene_centres(real)
+        train_cams = _scene_cameras(real)
         size = tuple(ctx.cfg.model.image_size)
-        out, scores = [], []
+        out, scores, confs = [], [], []
         for j, qi in enumerate(chosen):
             q = sets.queries[qi]
             poses = sample_candidates(q.camera.c2w, s.M, s.candidates, ctx.thresholds.pos_dist,
                                       centres[q.scene], ctx.rng)
+            cams = [camera_at(q.camera, p, size) for p in poses]
             u = (None if scorer is None else
-                 np.asarray(scorer.score([camera_at(q.camera, p, size) for p in poses], q.scene),
-                            np.float64))
-            for rank, c in enumerate(select_candidates(u, s.K, ctx.rng, s.M)):
-                unc = None if u is None else float(u[c])
+                 np.asarray(scorer.score(cams, q.scene), np.float64))
+            c = candidate_confidence(self.synthesis.renderer, cams, train_cams[q.scene])
+            picked = select_candidates(s.selection, u, c, s.K, ctx.rng, s.M,
+                                       s.confidence_weight)
+            for rank, i in enumerate(picked):
+                unc = None if u is None else float(u[i])
                 if unc is not None:
                     scores.append(unc)
-                out.append(self._request(ctx, f"e{epoch:03d}/{j:04d}-{rank}-{_stem(q)}", poses[c],
-                                         q, epoch, unc, "ugna-" + s.selection))
+                confs.append(float(c[i]))
+                req = self._request(ctx, f"e{epoch:03d}/{j:04d}-{rank}-{_stem(q)}", poses[i],
+                                    q, epoch, unc, "ugna-" + s.selection)
+                req.provenance.extra["confidence"] = round(float(c[i]), 4)
+                out.append(req)
         if scores:
             record["mean_uncertainty"] = float(np.mean(scores))
+        if confs:
+            record["mean_confidence"] = round(float(np.mean(confs)), 4)
         return out
 
     def scorer(self, ctx: TrainContext):
@@ -418,16 +443,6 @@ def find_failures(ctx: TrainContext, sets: TrainingSets) -> list[int]:
     return shared_failures(q, db, pos, excl, ctx.world)
 
 
-def select_candidates(uncertainty: np.ndarray | None, k: int, rng: np.random.Generator,
-                      m: int) -> np.ndarray:
-    """Indices of the K candidates to render, of M: the most uncertain first (ties: the
-    earlier candidate), or - without uncertainties (the 'without UE' ablation) - K at random,
-    in index order."""
-    if uncertainty is not None:
-        return np.argsort(-np.asarray(uncertainty, np.float64), kind="stable")[:k]
-    return np.sort(rng.choice(m, size=k, replace=False))
-
-
 def choose_failures(failing: list[int], n_queries: int, n: int,
                     rng: np.random.Generator) -> list[int]:
     """Exactly `n` query indices: a random subset of the failures if there are more, all of
@@ -464,6 +479,13 @@ def _scene_centres(frames: list[Frame]) -> dict[str, np.ndarray]:
     for f in frames:
         out.setdefault(f.scene, []).append(f.camera.center)
     return {k: np.asarray(v) for k, v in out.items()}
+
+
+def _scene_cameras(frames: list[Frame]) -> dict:
+    out: dict[str, list] = {}
+    for f in frames:
+        out.setdefault(f.scene, []).append(f.camera)
+    return out
 
 
 def _stem(frame: Frame) -> str:

@@ -47,6 +47,13 @@ def _spread(items: list, n: int) -> list:
     return [items[i] for i in np.linspace(0, len(items) - 1, n).round().astype(int)]
 
 
+def oracle_psnr(oracle: Renderer, image: np.ndarray, camera, source, store) -> float:
+    """PSNR (dB, at most `PSNR_CAP`) of `image` against `oracle`'s render of `camera` in the
+    appearance of the real frame `source` of `store`."""
+    app = Appearance(image=store.image(source), session=source.session)
+    return min(psnr(image, oracle.render([camera], app).rgb[0]), PSNR_CAP)
+
+
 def views_quality(views: FrameStore, dataset: FrameStore, oracle: Renderer,
                   max_views: int = MAX_VIEWS) -> dict:
     """``{"base": {...}, "added": {...}}`` (a group is absent when the store has none of it)

@@ -24,6 +24,18 @@ rows:
   - {label: margin 0.3 average 0.8, paradigm: regular, train: {margin: 0.3, average: 0.8}}
   - {label: margin 0.5, paradigm: regular, train: {margin: 0.5}}
   - {label: margin 1.0, paradigm: regular, train: {margin: 1.0}}
+  # ours (oracle, the claims' synthesis settings) at the default and the largest margin: does
+  # its lead over regular hold when regular's training signal no longer dies by epoch 3?
+  - {label: ours margin 0.2, paradigm: ugna, train: {margin: 0.2}, ue: {epochs: 5, threads: 1},
+     synthesis: {renderer: oracle, renderer_preset: default, organisation: ugna, failures: 20,
+                 K: 3, M: 20}}
+  - {label: ours margin 1.0, paradigm: ugna, train: {margin: 1.0}, ue: {epochs: 5, threads: 1},
+     synthesis: {renderer: oracle, renderer_preset: default, organisation: ugna, failures: 20,
+                 K: 3, M: 20}}
 comparisons:
   - [margin 0.2, margin 0.1]
   - [margin 0.3, margin 0.1]
+  - [margin 1.0, margin 0.2]
+  - [ours margin 0.2, margin 0.2]
+  - [ours margin 1.0, margin 1.0]
+  - [ours margin 1.0, ours margin 0.2]
