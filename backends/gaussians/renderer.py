@@ -194,6 +194,8 @@ class GaussiansRenderer(Renderer):
         """`footprint_coverage` of each camera's scene's Gaussian centres weighted by their
         opacity (an even subsample, its weights scaled up to the whole): a cell is covered by
         at least one opaque Gaussian's worth of opacity."""
+        import torch
+
         from ugna.render import even_subsample, footprint_coverage
 
         if not self._scenes:
@@ -205,10 +207,12 @@ class GaussiansRenderer(Renderer):
             by_scene.setdefault(self._scene_for(cam).name, []).append(i)
         for name, idx in by_scene.items():
             g = self._scenes[name].gaussians
-            keep = even_subsample(g.n)
-            alpha = g.opacities().detach().cpu().numpy()[keep] * (g.n / len(keep))
-            out[idx] = footprint_coverage([cams[i] for i in idx],
-                                          g.means.detach().cpu().numpy()[keep], alpha)
+            keep = torch.from_numpy(even_subsample(g.n)).to(g.means.device)
+            with torch.no_grad():  # only the subsample leaves the device
+                means = g.means[keep].float().cpu().numpy()
+                alpha = torch.sigmoid(g.opacity_logits[keep]).float().cpu().numpy()
+            out[idx] = footprint_coverage([cams[i] for i in idx], means,
+                                          alpha * (g.n / len(keep)))
         return out
 
     def _rasteriser(self):
