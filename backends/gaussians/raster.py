@@ -38,17 +38,6 @@ class RasterSettings:
     """Worker threads of the compiled rasteriser (`native`; the reference uses torch's)."""
 
 
-@dataclass(frozen=True)
-class Projected:
-    """The visible Gaussians on screen (index `ids` into the model)."""
-
-    ids: Tensor  # [M] int64 model index
-    means2d: Tensor  # [M, 2] pixels
-    conics: Tensor  # [M, 3] inverse 2-D covariance (a, b, c) of [[a, b], [b, c]]
-    depths: Tensor  # [M] camera z
-    lam_max: Tensor  # [M] largest eigenvalue of the 2-D covariance, pixels^2
-
-
 def project(means: Tensor, covs: Tensor, w2c: Tensor, K: Tensor, width: int, height: int,
             eps2d: float = 0.3) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
     """EWA splatting of world Gaussians (means [N, 3], covariances [N, 3, 3]) into a pinhole

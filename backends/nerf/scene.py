@@ -50,12 +50,6 @@ class SceneFrame:
         """World points [..., 3] -> unit coordinates [..., 3]."""
         return (np.asarray(points, np.float64) - self.centre) * self.scale
 
-    def pose_to_unit(self, c2w: np.ndarray) -> np.ndarray:
-        """Camera-to-world [4, 4] -> the same pose in unit coordinates (rotation unchanged)."""
-        out = np.array(c2w, dtype=np.float64)
-        out[:3, 3] = self.to_unit(out[:3, 3])
-        return out
-
     def to_dict(self) -> dict:
         return {"centre": self.centre.tolist(), "scale": self.scale, "near": self.near,
                 "far": self.far, "box_min": self.box_min.tolist(),

@@ -25,7 +25,7 @@ import yaml
 from ugna.data.imageio import atomic_write_bytes
 from ugna.errors import UgnaError
 from ugna.presets import (Range, apply_overrides, build_config, component_preset,
-                          component_presets, config_to_plain, load_yaml, preset_path)
+                          config_to_plain, load_yaml, preset_path)
 from ugna.synthesis.config import ParadigmName, SynthesisConfig
 from ugna.ue.config import UEConfig
 from ugna.vpr.config import NETWORKS, ModelConfig, TrainConfig
@@ -60,11 +60,6 @@ class RunConfig:
         if org == "auto":
             return "ugna" if self.paradigm == "ugna" else "regular"
         return org
-
-
-def network_presets(network: str) -> list[str]:
-    """Preset names in ``configs/vpr/<network>.yaml``."""
-    return component_presets("vpr", network)
 
 
 def resolve_config(network: str, size: str = "default", preset: str = "default",

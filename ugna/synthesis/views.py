@@ -9,8 +9,9 @@ keys are ``(synthetic, id)`` so ids of the two stores never collide in the image
 
 Epoch bookkeeping: a view made by the paradigm's ``after_epoch(e)`` hook carries ``epoch=e``
 (views made before training carry 0). A run killed while rendering resumes from the
-checkpoint of epoch ``c``; `SyntheticViews.discard_after(c)` first removes the views of any
-later epoch, so the resumed run renders them again from the same seeded state.
+checkpoint of epoch ``c``: the paradigm never trains on views of a later epoch
+(`Paradigm._in_use`) and its next ``after_epoch`` removes them before it renders that epoch's
+views again from the same seeded state.
 
 A distributed run has one writer: rank 0 opens the views as their store's writer; every other
 rank opens them with ``writer=False`` and reads what rank 0 adds (its `add` and `discard`
@@ -70,12 +71,6 @@ class SyntheticViews:
         if cache is not None:
             cache.forget(frames)
         return self.store.remove(frames) if self.writer else len(frames)
-
-    def discard_after(self, epoch: int) -> int:
-        """Remove views made after `epoch` (a killed run's unfinished work)."""
-        late = [f for f in self.store.frames()
-                if f.provenance is not None and (f.provenance.epoch or 0) > epoch]
-        return self.store.remove(late) if late and self.writer else 0
 
     def close(self) -> None:
         self.store.close()
