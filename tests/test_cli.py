@@ -80,7 +80,11 @@ def test_fit_set_overrides_the_renderer_config_and_names_a_bad_field(tmp_path, t
 def test_fit_render_psnr_with_the_oracle(tmp_path, tiny_world):
     ugna("fit", tmp_path / "oracle", "--renderer", "oracle", "--data", tiny_world, "--quiet")
     ugna("render", tmp_path / "oracle", tmp_path / "png", "--data", tiny_world, "--depth", "--quiet")
-    assert len(list((tmp_path / "png").glob("*.depth.png"))) > 0
+    from ugna.data.store import FrameStore
+
+    with FrameStore.open(tiny_world) as store:  # one RGB and one depth PNG per test frame
+        n_test = len(store.frames(split="test", synthetic=False))
+    assert len(list((tmp_path / "png").glob("*.depth.png"))) == n_test > 0
     out = ugna("psnr", tmp_path / "report", "--renderers", "oracle", "--data", tiny_world,
                "--max-frames", "4", "--quiet").stdout
     rep = json.loads((tmp_path / "report" / "report.json").read_text())

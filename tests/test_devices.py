@@ -148,7 +148,9 @@ def test_vpr_and_ue_on_an_explicit_cpu_device(tiny_store, tmp_path):
     vpr = build_model(resolve_config("mixvpr", "tiny").model, device=cpu)
     images = ImageCache(tiny_store, tuple(vpr.cfg.image_size))
     result = evaluate_split(vpr, tiny_store, "val", 8, images)
-    assert 0 <= result["groups"]["all"]["recall"]["1"] <= 100
+    torch.manual_seed(0)  # the same network built without naming a device: the same numbers
+    plain = build_model(resolve_config("mixvpr", "tiny").model)
+    assert result["groups"] == evaluate_split(plain, tiny_store, "val", 8, images)["groups"]
     frames = tiny_store.frames(split="train", synthetic=False)
     ue = train_ue(vpr, tiny_store, frames, resolve_ue_config("quick", {"epochs": 1}),
                   tmp_path / "ue", images, progress=False)

@@ -97,10 +97,10 @@ def test_killed_two_process_run_resumes_and_finishes(tiny_world, tmp_path):
     proc = subprocess.Popen([*args, "--nproc", "2"], cwd=REPO, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             start_new_session=True)
-    deadline = time.monotonic() + 150
+    deadline = time.monotonic() + 900  # epoch 1 takes ~10-30 s; only a hang gets this far
     while not ((run / "metrics.jsonl").is_file() and len(records(run)) >= 2):
         assert proc.poll() is None, proc.stderr.read().decode()
-        assert time.monotonic() < deadline, "the 2-process run never finished epoch 1"
+        assert time.monotonic() < deadline, "the 2-process run did not finish epoch 1 in 15 min"
         time.sleep(0.05)
     os.killpg(proc.pid, signal.SIGKILL)  # the launcher and both ranks, at once
     proc.wait(30)

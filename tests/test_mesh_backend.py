@@ -67,7 +67,8 @@ def test_fit_uses_the_train_frames_of_every_scene(fitted, store):
     train = store.frames(split="train", synthetic=False)
     assert report.frames == len(train)
     assert set(r.info["scenes"]) == {f.scene for f in train}
-    assert report.details["vertices"] > 0 and report.details["points"] > 0
+    assert report.details["vertices"] == len(r.dense.vertices) > 100  # what it reports it has
+    assert report.details["points"] == len(r.dense.points) > 100
 
 
 def test_heldout_psnr_beats_a_constant_image(fitted, store, aligned):

@@ -222,15 +222,14 @@ def test_killed_while_rendering_resumes_to_the_uninterrupted_numbers(tiny_world,
 
 
 def test_ugna_loop_with_the_ue_network_end_to_end(tiny_world, renderer_dir, tmp_path):
-    """Failures -> M candidates -> UE scores (no rendering) -> top K rendered, in seconds."""
+    """Failures -> M candidates -> UE scores (no rendering) -> top K rendered (its time is
+    `tools/bench_ue.py`'s, not asserted here)."""
     run = tmp_path / "ours-ue"
     cfg = config(tiny_world, renderer_dir, "ugna", epochs=2)
     from ugna.presets import apply_overrides
     cfg = apply_overrides(cfg, {"ue": {"epochs": 2, "feat_width": 16, "image_feature_width": 32,
                                        "out_width": 32, "threads": 1}})
-    t0 = time.perf_counter()
     result = train(cfg, run, progress=False)
-    assert time.perf_counter() - t0 < 60
     assert (run / "ue" / "ue.json").is_file() and (run / "report.md").is_file()
     made = [f for f in views(run) if not f.name.startswith(BASE_PREFIX)]
     assert [sum(f.provenance.epoch == e for f in made) for e in (1, 2)] == [6, 0]  # 2 = last

@@ -73,7 +73,7 @@ def _small(frames, w=64, h=48):
 
 
 def test_registry_lists_the_builtins():
-    assert {"oracle"} <= set(renderer_names())
+    assert {"oracle", "mesh", "points", "nerf-o", "nerf-h", "gaussians"} <= set(renderer_names())
 
 
 def test_unknown_name_lists_known_ones():

@@ -132,8 +132,12 @@ def test_trains_on_an_imported_store(tmp_path, capsys):
     out = tmp_path / "run"
     assert main(["train", "--paradigm", "regular", "--backbone", "eigenplaces", "--size", "tiny",
                  "--data", str(data), "--out", str(out), "--epochs", "1", "--quiet"]) == 0
+    from ugna.data.store import FrameStore
+
     result = json.loads((out / "eval-test.json").read_text())
-    assert set(result["groups"]) == {"all"} and result["groups"]["all"]["queries"] > 0
+    with FrameStore.open(data) as store:  # every query of the test split is evaluated
+        queries = store.frames(split="test", role="query", synthetic=False)
+    assert set(result["groups"]) == {"all"} and result["groups"]["all"]["queries"] == len(queries)
 
 
 def test_presets_resolve_in_order(tiny_world):
