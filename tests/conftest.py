@@ -13,6 +13,25 @@ slower than fp32 (RESULTS.md, "Tests that hold on either arithmetic"). The suite
 way to check that its comparisons hold on the other arithmetic, not to time it."""
 
 
+REQUIRE_BACKENDS = os.environ.get("UGNA_REQUIRE_BACKENDS") == "1"
+"""Set by `tools/test.sh` (so in CI): a built-in backend that cannot run here fails the suite
+instead of skipping its tests, so that a broken install of pyrender, open3d or pycolmap is not
+a green run. Optional extras (gsplat, CUDA) still skip."""
+
+
+def skip_unless_available(name: str, module: bool = False) -> None:
+    """Skip (or, under `REQUIRE_BACKENDS`, fail) when renderer `name` cannot run here."""
+    from ugna.render import availability, get_renderer
+
+    ok, why = availability(get_renderer(name))
+    if ok:
+        return
+    if REQUIRE_BACKENDS:
+        pytest.fail(f"renderer {name} cannot run here: {why} (UGNA_REQUIRE_BACKENDS=1: every "
+                    "built-in backend is required; run tools/setup.sh)", pytrace=False)
+    pytest.skip(f"{name} cannot run here: {why}", allow_module_level=module)
+
+
 def _bf16_emulated() -> bool:
     """``UGNA_PRECISION=bf16`` on a CPU without native bf16 (`backends.nerf.fields.cpu_bf16`)."""
     if os.environ.get("UGNA_PRECISION", "").strip().lower() != "bf16":

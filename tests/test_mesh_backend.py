@@ -13,15 +13,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import skip_unless_available
 from ugna.errors import UgnaError
 from ugna.metrics import psnr
-from ugna.render import availability, create_renderer, get_renderer
+from ugna.render import create_renderer
 
 ROOT = Path(__file__).resolve().parents[1]
 for _name in ("mesh", "points"):
-    _ok, _why = availability(get_renderer(_name))
-    if not _ok:
-        pytest.skip(f"{_name} cannot run here: {_why}", allow_module_level=True)
+    skip_unless_available(_name, module=True)
 
 
 @pytest.fixture(scope="module")

@@ -9,14 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import SHARED_DATA
+from conftest import SHARED_DATA, skip_unless_available
 from ugna.metrics import psnr
-from ugna.render import availability, create_renderer, get_renderer
+from ugna.render import create_renderer
 
 for _name in ("mesh", "points"):
-    _ok, _why = availability(get_renderer(_name))
-    if not _ok:
-        pytest.skip(f"{_name} cannot run here: {_why}", allow_module_level=True)
+    skip_unless_available(_name, module=True)
 
 CAPTURES = {"dino": ("colmap", SHARED_DATA / "dino"),
             "fox": ("nerfstudio", SHARED_DATA / "fox" / "transforms.json")}

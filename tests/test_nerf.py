@@ -481,12 +481,11 @@ def test_early_termination_keeps_the_whole_rays_seed_fallback():
 
 
 def test_seeded_nerf_h_fits_the_tiny_world_with_fewer_samples(tiny_store, tmp_path):
-    from ugna.render import availability, create_renderer, get_renderer, renderer_config
+    from conftest import skip_unless_available
+    from ugna.render import create_renderer, renderer_config
     from ugna.metrics import psnr
 
-    ok, why = availability(get_renderer("points"))
-    if not ok:
-        pytest.skip(f"the seed needs the points backend's reconstruction: {why}")
+    skip_unless_available("points")  # the seed is the points backend's reconstruction
     cfg = renderer_config("nerf-h", "tiny", {"grid_seed": "points", "grid_seed_preset": "tiny",
                                              "iterations": 200})
     r = create_renderer("nerf-h", cfg)

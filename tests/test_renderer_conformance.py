@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import tiny_fit_dir
+from conftest import skip_unless_available, tiny_fit_dir
 from ugna.data.store import FrameStore
 from ugna.metrics import psnr
-from ugna.render import (Appearance, availability, create_renderer, get_renderer, load_fitted,
+from ugna.render import (Appearance, create_renderer, get_renderer, load_fitted,
                          renderer_names, save_fitted)
 
 GL_ONLY = os.environ.get("UGNA_CONFORMANCE_GL_ONLY") == "1"
@@ -46,9 +46,7 @@ def store(tiny_world):
 @pytest.fixture(scope="module", params=NAMES)
 def fitted(request, store, tiny_cache, tiny_world):
     name = request.param
-    ok, why = availability(get_renderer(name))
-    if not ok:
-        pytest.skip(f"{name} cannot run here: {why}")
+    skip_unless_available(name)
     out = tiny_fit_dir(tiny_cache, tiny_world, name)  # later tests' runs reuse the fit
     out.mkdir(parents=True)
     t0 = time.perf_counter()

@@ -8,12 +8,11 @@ reconstruction that smears or drops them puts the facade behind there instead.
 import numpy as np
 import pytest
 
-from ugna.render import availability, create_renderer, get_renderer
+from conftest import skip_unless_available
+from ugna.render import create_renderer
 
 for _name in ("mesh", "points"):
-    _ok, _why = availability(get_renderer(_name))
-    if not _ok:
-        pytest.skip(f"{_name} cannot run here: {_why}", allow_module_level=True)
+    skip_unless_available(_name, module=True)
 
 DEPTH_TOL = 0.1
 """A rendered depth within this fraction of the true one counts as right."""

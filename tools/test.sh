@@ -4,6 +4,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash tools/setup.sh --test
+export UGNA_REQUIRE_BACKENDS=1  # a built-in backend that cannot run fails, not skips (tests/conftest.py)
 start=$(date +%s)
 set +e
 .venv/bin/python -m pytest "$@"
