@@ -284,6 +284,8 @@ OPTION_CASES = [  # (option, extra argv (callable of tmp_path for files), what s
     ("--K", ["--M", "3", "--K", "5"], "synthesis.K=5 exceeds synthesis.M=3"),
     ("--failures", ["--failures", "0"], "synthesis: failures must be >= 1, got 0"),
     ("--selection", ["--selection", "best"], ARGPARSE + "argument --selection"),
+    ("--confidence-weight", ["--confidence-weight", "-1"],
+     "synthesis: confidence_weight must be >= 0, got -1.0"),
     ("--retain", ["--retain=yes"], ARGPARSE + "argument --retain"),
     ("--no-retain", ["--no-retain=no"], ARGPARSE + "argument --retain"),
     ("--ue-epoch", ["--ue-epoch", "0"], "synthesis: ue_epoch must be >= 1, got 0"),
@@ -347,7 +349,8 @@ def test_numeric_train_options_show_their_range_in_help():
     from ugna.run.config import RunConfig
 
     numeric = [a for a in _train_parser()._actions if a.type in (int, float)]
-    assert {a.dest for a in numeric} == {"M", "K", "failures", "ue_epoch", "epochs", "seed", "lr",
+    assert {a.dest for a in numeric} == {"M", "K", "failures", "confidence_weight", "ue_epoch",
+                                         "epochs", "seed", "lr",
                                          "batch_queries", "image_size", "threads"}
     for action in numeric:
         obj = RunConfig()

@@ -223,3 +223,23 @@ def test_weight_average_is_what_is_evaluated_and_training_goes_on_from_the_train
         plain, Regular(), progress=False)
     # the trained weights do not depend on averaging (it only changes what is evaluated)
     assert torch.equal(load_checkpoint(checkpoint_path(plain, "last"))["model"][key], trained)
+
+
+def test_a_dataset_without_val_and_test_is_refused_before_any_fit(tmp_path, monkeypatch, capsys):
+    """An import with every frame in train (no rules given): `ugna train` says so in one line,
+    naming the dataset, what is missing and the import option that fixes it, before the
+    renderer is fitted (its cache stays empty) or the run directory is made."""
+    fox = REPO.parent / "shared" / "data" / "fox"
+    if not fox.is_dir():
+        pytest.skip(f"shared capture {fox} is not available")
+    data = tmp_path / "fox"
+    assert main(["data", "import", "nerfstudio", str(fox), str(data)]) == 0
+    monkeypatch.setenv("UGNA_CACHE", str(tmp_path / "cache"))
+    capsys.readouterr()
+    code = main(["train", "--data", str(data), "--renderer", "points", "--preset", "quick",
+                 "--out", str(tmp_path / "run"), "--quiet"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1, err
+    assert str(data) in err and "split 'val' has 0 database and 0 query frames" in err
+    assert "--split val=every:6:1" in err
+    assert not (tmp_path / "cache").exists() and not (tmp_path / "run").exists()

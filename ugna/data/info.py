@@ -43,6 +43,35 @@ def dataset_summary(store: FrameStore) -> dict:
     return out
 
 
+LAYOUT_HINT = ("re-import it with validation and test splits, e.g. `ugna data import FORMAT SRC "
+               "DST --split val=every:6:1 --split test=every:6:3` (`ugna data import --help`; "
+               "`ugna data info DST` shows the result)")
+"""What fixes a store that cannot be trained and evaluated: the import options that give it
+the splits it lacks."""
+
+
+def layout_problem(store: FrameStore) -> str | None:
+    """Why a VPR network cannot be trained and evaluated on `store`, or None: `ugna train`
+    needs real ``train`` frames of both roles (queries and database), and ``val`` (early
+    stopping) and ``test`` splits each with database and query frames, at least one query of
+    each split having a positive within the store's thresholds."""
+    frames = store.frames(synthetic=False)
+    try:
+        th = Thresholds.from_meta(store.meta)
+    except KeyError as e:
+        return f"its manifest states no positive thresholds ({e.args[0]!r} missing)"
+    for split in ("train", "val", "test"):
+        q = [f for f in frames if f.split == split and f.role == "query"]
+        db = [f for f in frames if f.split == split and f.role == "database"]
+        if not q or not db:
+            return (f"split {split!r} has {len(db)} database and {len(q)} query frames; "
+                    "training and evaluation need both in train, val and test")
+        if not any(len(p) for p in positives(q, db, th)):
+            return (f"no query of split {split!r} has a positive ({th.describe()}): its "
+                    "database frames are all too far away or turned")
+    return None
+
+
 def format_summary(s: dict) -> str:
     lines = [f"{s['root']}  (format: {s['format']}, {s['frames']} frames)", "",
              f"{'split':<6} {'role':<9} {'session':<24} {'kind':<9} {'frames':>6}"]

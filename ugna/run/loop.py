@@ -398,12 +398,18 @@ def resolve_data(cfg: RunConfig, progress: bool = True) -> RunConfig:
 
 def check_run_inputs(cfg: RunConfig) -> None:
     """What a run reads before it writes anything: its device is here, the dataset is a frame
-    store and the trunk weights file (if any) loads into the trunk (each failure one error
-    naming the option or file)."""
+    store that can be trained and evaluated (`ugna.data.info.layout_problem`) and the trunk
+    weights file (if any) loads into the trunk (each failure one error naming the option or
+    file), so that nothing is fitted or rendered for a run that cannot finish."""
     from ugna.vpr.backbones import build_backbone
 
+    from ugna.data.info import LAYOUT_HINT, layout_problem
+
     run_device(cfg)
-    FrameStore.open(cfg.data).close()
+    with FrameStore.open(cfg.data) as store:
+        problem = layout_problem(store)
+    if problem:
+        raise UgnaError(f"{cfg.data}: cannot train on this dataset: {problem}; {LAYOUT_HINT}")
     if cfg.model.trunk.weights:
         build_backbone(cfg.model.trunk, load=True)
 
