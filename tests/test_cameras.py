@@ -5,6 +5,8 @@ import pytest
 from ugna.cameras import (Camera, PoseError, cambridge_to_c2w, intrinsics_matrix, look_at,
                           quat_to_rotmat, rotmat_to_quat, validate_pose)
 
+pytestmark = pytest.mark.fast  # the fast tier: no renderer fit, no training run
+
 K = intrinsics_matrix(100.0, 110.0, 63.5, 47.5)
 
 

@@ -10,6 +10,8 @@ import pytest
 
 from ugna.errors import UgnaError
 
+pytestmark = pytest.mark.fast  # the fast tier: no renderer fit, no training run
+
 TOOL = Path(__file__).resolve().parents[1] / "tools" / "compare_runs.py"
 
 

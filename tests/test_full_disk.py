@@ -9,6 +9,8 @@ import pytest
 
 from ugna.errors import UgnaError
 
+pytestmark = pytest.mark.fast  # the fast tier: no renderer fit, no training run
+
 
 def no_space(*args, **kwargs):
     raise OSError(errno.ENOSPC, "No space left on device")

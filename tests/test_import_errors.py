@@ -14,6 +14,8 @@ from ugna.data.importers import ImportOptions, import_dataset
 from ugna.data.store import FrameStore
 from ugna.errors import DataError, UgnaError
 
+pytestmark = pytest.mark.fast  # the fast tier: no renderer fit, no training run
+
 
 @pytest.fixture
 def dst(tmp_path):

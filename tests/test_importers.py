@@ -24,6 +24,8 @@ from ugna.data.importers.common import SourceFrame
 from ugna.data.store import FrameStore
 from ugna.errors import DataError, UgnaError
 
+pytestmark = pytest.mark.fast  # the fast tier: no renderer fit, no training run
+
 FERN, FOX = SHARED_DATA / "fern", SHARED_DATA / "fox"
 needs_fern = pytest.mark.skipif(not FERN.is_dir(), reason=f"real capture missing: {FERN}")
 needs_fox = pytest.mark.skipif(not FOX.is_dir(), reason=f"real capture missing: {FOX}")

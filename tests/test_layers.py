@@ -4,6 +4,10 @@ other in a circle."""
 import ast
 from pathlib import Path
 
+import pytest
+
+pytestmark = pytest.mark.fast  # the fast tier: no renderer fit, no training run
+
 REPO = Path(__file__).resolve().parents[1]
 
 LAYERS = [  # bottom first; a module belongs to the first prefix it starts with

@@ -1,9 +1,12 @@
 """Known answers for `backends.common.lighting`: an unseen lighting carried to a render by
 matching the appearance image to the training image of the same content."""
 import numpy as np
+import pytest
 
 from backends.common.lighting import Lighting
 from ugna.metrics import psnr
+
+pytestmark = pytest.mark.fast  # the fast tier: no renderer fit, no training run
 
 
 def _scenes(n=6, seed=0):

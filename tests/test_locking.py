@@ -61,6 +61,7 @@ def tiny_args(world) -> list:
 
 
 # -- the lock ------------------------------------------------------------------------------------
+@pytest.mark.fast
 def test_a_held_lock_refuses_at_once_and_a_killed_holder_releases_it(tmp_path):
     d = tmp_path / "dir"
     with held(d, tmp_path) as holder:
@@ -74,6 +75,7 @@ def test_a_held_lock_refuses_at_once_and_a_killed_holder_releases_it(tmp_path):
     assert not (d / LOCK_FILE).exists()  # a clean release leaves the directory as it was
 
 
+@pytest.mark.fast
 def test_the_lock_is_reentrant_within_a_process(tmp_path):
     with hold(tmp_path) as outer, hold(tmp_path) as inner:
         assert outer.first and not inner.first
@@ -117,6 +119,7 @@ def test_a_running_run_refuses_train_and_resume_and_a_killed_one_resumes(tiny_wo
 
 
 # -- experiment, renderer and UE directories ---------------------------------------------------------
+@pytest.mark.fast
 def test_a_held_experiment_directory_is_refused(tiny_world, tmp_path, capsys):
     spec = tmp_path / "spec.yaml"
     spec.write_text("size: tiny\nbase: {train: {epochs: 1}}\nrows: [{label: a, paradigm: regular}]\n")
@@ -127,6 +130,7 @@ def test_a_held_experiment_directory_is_refused(tiny_world, tmp_path, capsys):
     assert not (out / "a").exists()
 
 
+@pytest.mark.fast
 def test_a_held_renderer_directory_is_refused(tiny_world, tmp_path, capsys):
     out = tmp_path / "oracle"
     with held(out, tmp_path) as holder:
@@ -164,6 +168,7 @@ STAGING_WRITER = textwrap.dedent("""
 """)
 
 
+@pytest.mark.fast
 def test_opening_a_store_keeps_a_live_writers_staged_files(tmp_path):
     """E.g. the training-pose render cache beside a fitted renderer, shared by runs."""
     root, marker = tmp_path / "cache", tmp_path / "staged"

@@ -4,6 +4,8 @@ from skimage.metrics import peak_signal_noise_ratio, structural_similarity
 
 from ugna.metrics import psnr, ssim
 
+pytestmark = pytest.mark.fast  # the fast tier: no renderer fit, no training run
+
 
 @pytest.fixture
 def pair():

@@ -11,6 +11,8 @@ from ugna.errors import UgnaError
 from ugna.presets import (build_config, config_dir, config_to_plain, field_docs, list_presets,
                           load_preset)
 
+pytestmark = pytest.mark.fast  # the fast tier: no renderer fit, no training run
+
 
 def test_world_presets_exist_and_default_is_the_dataclass():
     assert {"default", "tiny", "large"} <= set(list_presets("world"))

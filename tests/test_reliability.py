@@ -74,6 +74,7 @@ MODES = {  # Pillow mode -> (file bytes in that mode, expected RGB, tolerance)
 }
 
 
+@pytest.mark.fast
 @pytest.mark.parametrize("mode", sorted(MODES))
 def test_every_accepted_mode_decodes_to_its_rgb(mode):
     data, expected, tol = MODES[mode]()
@@ -83,6 +84,7 @@ def test_every_accepted_mode_decodes_to_its_rgb(mode):
     assert np.abs(rgb.astype(int) - expected.astype(int)).max() <= tol
 
 
+@pytest.mark.fast
 def test_the_mode_list_is_what_the_tests_cover():
     assert set(MODES) | {"RGBX"} == set(CONVERTED_MODES) | {"I;16", "I;16B"}
     assert {"I;16", "I;16B"} <= set(SIXTEEN_BIT_GREY)
@@ -90,6 +92,7 @@ def test_the_mode_list_is_what_the_tests_cover():
     assert np.array_equal(_to_rgb(rgbx, "x", None), BASE)
 
 
+@pytest.mark.fast
 def test_16_bit_rgb_png_keeps_its_values():
     rgb16 = np.repeat(GREY16[..., None], 3, 2)
     rgb = decode_image(cv2.imencode(".png", rgb16)[1].tobytes(), "x.png")
@@ -103,6 +106,7 @@ REFUSED = {  # mode -> (a TIFF in that mode, what the refusal calls it)
 }
 
 
+@pytest.mark.fast
 @pytest.mark.parametrize("mode", sorted(REFUSED))
 def test_modes_without_a_faithful_conversion_are_refused_by_name(mode):
     image, kind = REFUSED[mode]
@@ -113,6 +117,7 @@ def test_modes_without_a_faithful_conversion_are_refused_by_name(mode):
         decode_image(data, "x.tif", "f0")
 
 
+@pytest.mark.fast
 def test_a_16_bit_grey_png_imports_and_reads_back_its_grey(tmp_path, capsys):
     src, _ = write_nerfstudio(tmp_path / "src", n=4)
     grey = (np.linspace(0, 65535, 24 * 32).reshape(24, 32)).astype(np.uint16)  # mean 32767
@@ -242,6 +247,7 @@ def test_damaged_ue_files_are_one_line(finished_run, tmp_path):
         load_ue(ue, vpr)
 
 
+@pytest.mark.fast
 def test_a_bad_weights_file_leaves_no_run_folder(tiny_world, tmp_path, capsys):
     out = tmp_path / "run"
     base = ["train", "--paradigm", "regular", "--size", "tiny", "--data", tiny_world, "--out", out,
@@ -319,6 +325,7 @@ OPTION_CASES = [  # (option, extra argv (callable of tmp_path for files), what s
 ]
 
 
+@pytest.mark.fast
 def test_the_option_table_covers_every_train_option():
     options = {s for a in _train_parser()._actions for s in a.option_strings} - {"-h", "--help"}
     assert options == {case[0] for case in OPTION_CASES}
@@ -326,6 +333,7 @@ def test_the_option_table_covers_every_train_option():
 
 @pytest.mark.parametrize("option,extra,needle", OPTION_CASES,
                          ids=[f"{c[0]}-{i}" for i, c in enumerate(OPTION_CASES)])
+@pytest.mark.fast
 def test_a_bad_train_option_is_refused_before_anything_is_made(option, extra, needle, tiny_world,
                                                               tmp_path, capsys):
     (tmp_path / "keep").write_text("an existing file")  # for --out tmp_path: not empty
@@ -345,6 +353,7 @@ def test_a_bad_train_option_is_refused_before_anything_is_made(option, extra, ne
     assert sorted(p.name for p in tmp_path.iterdir()) == before  # nothing made
 
 
+@pytest.mark.fast
 def test_numeric_train_options_show_their_range_in_help():
     from ugna.run.config import RunConfig
 
@@ -361,6 +370,7 @@ def test_numeric_train_options_show_their_range_in_help():
         assert rng is not None and f"({rng}; default" in " ".join(action.help.split()), action.dest
 
 
+@pytest.mark.fast
 def test_every_torch_load_goes_through_the_one_guarded_reader():
     """ugna.data.files.load_torch: weights_only=True, and PyTorch's text never shown."""
     root = Path(__file__).resolve().parents[1]

@@ -4,6 +4,8 @@ import pytest
 
 import conftest
 
+pytestmark = pytest.mark.fast  # the fast tier: no renderer fit, no training run
+
 
 def test_a_missing_backend_fails_when_required_and_skips_otherwise(monkeypatch):
     import ugna.render

@@ -9,6 +9,8 @@ from ugna.render import footprint_coverage
 from ugna.synthesis.selection import (CONFIDENCE_FLOOR, confidence_weighted, pose_confidence,
                                       select_candidates)
 
+pytestmark = pytest.mark.fast  # the fast tier: no renderer fit, no training run
+
 
 def camera(eye=(0.0, 0.0, 0.0), target=(0.0, 10.0, 0.0), w=16, h=12, f=8.0) -> Camera:
     return Camera(look_at(np.asarray(eye, float), np.asarray(target, float)),

@@ -14,6 +14,8 @@ from ugna.data import Frame, FrameStore, Provenance
 from ugna.data.store import MANIFEST
 from ugna.errors import DataError
 
+pytestmark = pytest.mark.fast  # the fast tier: no renderer fit, no training run
+
 K = intrinsics_matrix(40, 40, 31.5, 23.5)
 
 

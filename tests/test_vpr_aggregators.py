@@ -9,6 +9,8 @@ from ugna.vpr.config import NETWORKS
 from ugna.run.config import resolve_config
 from ugna.vpr.model import build_model
 
+pytestmark = pytest.mark.fast  # the fast tier: no renderer fit, no training run
+
 
 @pytest.fixture(autouse=True)
 def _seed():

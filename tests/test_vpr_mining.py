@@ -1,7 +1,10 @@
 """Triplet mining from the descriptor cache: planted descriptors, known answers."""
 import numpy as np
+import pytest
 
 from ugna.vpr.mining import DescriptorCache, mine_triplets
+
+pytestmark = pytest.mark.fast  # the fast tier: no renderer fit, no training run
 
 
 def unit(v) -> np.ndarray:

@@ -10,6 +10,8 @@ from ugna.metrics import chance_recall_at_n, recall_at_n
 from ugna.report.figures import plot_recall
 from ugna.vpr.evaluate import format_recall, knn, query_groups, recall_report
 
+pytestmark = pytest.mark.fast  # the fast tier: no renderer fit, no training run
+
 
 def brute_recall(db: np.ndarray, q: np.ndarray, pos: list[np.ndarray], n: int) -> float:
     """Recall@n x 100 the slow way: full distance matrix, full sort, a loop."""
