@@ -98,6 +98,51 @@ def test_augment_image_keeps_size_and_changes_content():
     assert out.shape == img.shape and out.dtype == np.uint8 and not np.array_equal(out, img)
 
 
+def _coordinate_image(h=48, w=64) -> np.ndarray:
+    """uint8 image whose red channel is 4 x column and green 5 x row (linear, so a bilinear
+    warp keeps it readable: the pixel at (r, c) of a warped image names where it came from)."""
+    rows, cols = np.mgrid[0:h, 0:w]
+    return np.stack([cols * 4, rows * 5, np.full_like(rows, 128)], axis=2).astype(np.uint8)
+
+
+def _recovered_warp(out: np.ndarray) -> tuple[bool, float, float, float]:
+    """(flipped, rotation deg, shift x px, shift y px) read off a warped `_coordinate_image`
+    at its centre: the source coordinates there give the shift, their gradient the rotation."""
+    h, w = out.shape[:2]
+    col, row = out[..., 0].astype(float) / 4, out[..., 1].astype(float) / 5
+    r0, c0, k = h // 2, w // 2, 4
+    patch = (slice(r0 - k, r0 + k + 1), slice(c0 - k, c0 + k + 1))
+    dcol_dc = np.gradient(col, axis=1)[patch].mean()
+    drow_dc = np.gradient(row, axis=1)[patch].mean()
+    flipped = dcol_dc < 0
+    angle = np.degrees(np.arctan2(drow_dc, abs(dcol_dc)))
+    centre = ((w - 1) / 2, (h - 1) / 2)
+    src_c, src_r = col[r0 - 1:r0 + 1, c0 - 1:c0 + 1].mean(), row[r0 - 1:r0 + 1, c0 - 1:c0 + 1].mean()
+    if flipped:
+        src_c = (w - 1) - src_c
+    # the image centre maps from the source point (centre - R^-1 t): |t| = |source - centre|
+    return flipped, angle, src_c - centre[0], src_r - centre[1]
+
+
+def test_yu_augmentation_stays_within_its_flip_rotation_and_shift_bounds():
+    """Yu's augmentation, read back from the warped pixels: flips about half the time, rotates
+    within +-10 degrees and shifts within +-10 % of the size, and uses those ranges."""
+    from ugna.synthesis.paradigms import Yu
+
+    img = _coordinate_image()
+    rng = np.random.default_rng(3)
+    draws = [_recovered_warp(augment_image(img, rng, Yu.max_rotation_deg, Yu.max_shift))
+             for _ in range(200)]
+    flips = np.array([d[0] for d in draws])
+    angles, shifts = np.array([d[1] for d in draws]), np.array([d[2:] for d in draws])
+    assert 0.35 < flips.mean() < 0.65
+    assert np.abs(angles).max() <= Yu.max_rotation_deg + 0.5 and np.abs(angles).max() > 8.0
+    # |shift| is the translation's length, rotated: bounded by the bound's diagonal
+    bound = np.hypot(Yu.max_shift * 64, Yu.max_shift * 48)
+    length = np.hypot(shifts[:, 0], shifts[:, 1])
+    assert length.max() <= bound + 1.0 and length.max() > 0.6 * bound
+
+
 # -- organisation and budget --------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def runs(tiny_world, renderer_dir, tmp_path_factory):
@@ -127,6 +172,55 @@ def test_every_synthesis_event_adds_the_same_budget(runs):
         made = [f for f in views(runs[name])]
         assert len(made) == budget and all(f.provenance.epoch == 0 for f in made), name
     assert not views(runs["regular"])
+
+
+def test_random_render_baselines_draw_around_random_training_frames_not_failures(runs, tiny_world):
+    """zhou, chen and feldmann render around random real training frames of either role
+    (failures are training *queries* only), each view a candidate pose of its source frame."""
+    from ugna.synthesis.config import CandidateConfig
+
+    with FrameStore.open(tiny_world) as s:
+        real = {f.name: f for f in s.frames(split="train", synthetic=False)}
+        pos_dist = s.meta["pos_dist"]
+    db_share = np.mean([f.role == "database" for f in real.values()])
+    cfg = CandidateConfig()
+    sources = []
+    for name in ("zhou", "chen", "feldmann"):
+        for v in views(runs[name]):
+            src = real[v.provenance.extra["source"]]
+            assert v.provenance.extra["kind"] == "random" and v.scene == src.scene, name
+            offset = src.camera.c2w[:3, :3].T @ (v.camera.center - src.camera.center)
+            assert np.all(np.abs(offset) <= np.array([cfg.lateral, cfg.vertical, cfg.forward])
+                          * pos_dist + 1e-6), (name, offset)
+            turn = np.degrees(np.arccos(np.clip(v.camera.forward @ src.camera.forward, -1, 1)))
+            assert turn <= cfg.yaw_deg + cfg.pitch_deg + 1e-6, (name, turn)
+            sources.append(src)
+    n = len(sources)
+    assert n == 6 + 12 + 12  # zhou once, chen and feldmann after epochs 1 and 2
+    n_db = sum(f.role == "database" for f in sources)
+    sd = np.sqrt(n * db_share * (1 - db_share))  # uniform draws: binomial(n, db_share)
+    assert abs(n_db - n * db_share) <= 3 * sd, (n_db, n * db_share)
+    assert len({f.name for f in sources}) >= 12  # spread over the frames, not a few
+
+
+def test_synthetic_views_carry_the_pixels_of_their_assigned_session(runs, renderer_dir, tiny_world):
+    """Every view of the ugna organisation run (its own-appearance views and the training-pose
+    database drawn in the other session's appearance) is the oracle's render in the session
+    it is labelled with, and measurably not the render in the other session."""
+    from ugna.render import Appearance, load_fitted
+
+    oracle = load_fitted(next(p.parent for p in Path(renderer_dir).rglob("renderer.json")))
+    made = views(runs["ours"])
+    sessions = {v.session for v in made}
+    assert sessions == {"train-db", "train-query"}  # both appearances are exercised
+    with FrameStore.open(runs["ours"] / VIEWS_DIR) as s:
+        for v in made:
+            stored = s.image(v).astype(float)
+            other = ({"train-db", "train-query"} - {v.session}).pop()
+            own = oracle.render([v.camera], Appearance(session=v.session)).rgb[0].astype(float)
+            wrong = oracle.render([v.camera], Appearance(session=other)).rgb[0].astype(float)
+            err_own, err_wrong = np.abs(stored - own).mean(), np.abs(stored - wrong).mean()
+            assert err_own < 0.5 and err_wrong > 3.0, (v.name, err_own, err_wrong)
 
 
 def test_chen_discards_and_feldmann_retains(runs):
