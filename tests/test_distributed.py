@@ -15,6 +15,7 @@ import os
 import signal
 import subprocess
 import sys
+import textwrap
 import time
 from pathlib import Path
 
@@ -80,6 +81,47 @@ def test_two_processes_match_one_within_the_stated_tolerance(runs):
                - test_b["groups"]["all"]["recall"]["1"]) <= 15.0
 
 
+PROBE = textwrap.dedent("""
+    import hashlib, os, sys
+    from pathlib import Path
+    import ugna.synthesis.paradigms as P
+
+    class Probe(P.Regular):  # every rank writes a digest of its parameters after each epoch
+        def after_epoch(self, ctx, epoch, record):
+            super().after_epoch(ctx, epoch, record)
+            blob = b"".join(p.detach().cpu().numpy().tobytes() for p in ctx.model.parameters())
+            Path(os.environ["PROBE_DIR"], f"rank{ctx.world.rank}-epoch{epoch}").write_text(
+                hashlib.sha256(blob).hexdigest())
+
+    P.PARADIGMS["regular"] = Probe  # the spawned ranks run this module again: patched there too
+
+    if __name__ == "__main__":
+        from ugna.cli import main
+        sys.exit(main(sys.argv[1:]))
+""")
+
+
+def test_every_rank_holds_the_same_parameters_after_every_epoch(tiny_world, tmp_path):
+    """DistributedDataParallel averages the gradient over the ranks, so after each epoch both
+    ranks hold bit-identical parameters (each rank trained on its own half of every batch: one
+    that skipped the average would drift away from rank 0)."""
+    probe, digests = tmp_path / "probe.py", tmp_path / "digests"
+    probe.write_text(PROBE)
+    digests.mkdir()
+    env = {k: v for k, v in os.environ.items() if k not in ("RANK", "WORLD_SIZE")}
+    done = subprocess.run(
+        [sys.executable, str(probe), "train", "--paradigm", "regular", "--backbone", "mixvpr",
+         "--size", "tiny", "--data", str(tiny_world), "--out", str(tmp_path / "run"),
+         "--epochs", "2", "--quiet", "--nproc", "2"],
+        cwd=REPO, env={**env, "PROBE_DIR": str(digests)}, capture_output=True, text=True,
+        timeout=900)
+    assert done.returncode == 0, done.stderr
+    for epoch in (1, 2):
+        a, b = ((digests / f"rank{r}-epoch{epoch}").read_text() for r in (0, 1))
+        assert a == b, f"epoch {epoch}: the ranks' parameters differ"
+    assert (digests / "rank0-epoch1").read_text() != (digests / "rank0-epoch2").read_text()
+
+
 def _gone(pgid: int) -> bool:
     try:
         os.killpg(pgid, 0)
@@ -88,33 +130,46 @@ def _gone(pgid: int) -> bool:
     return False
 
 
-def test_killed_two_process_run_resumes_and_finishes(tiny_world, tmp_path):
-    run = tmp_path / "killed"
+def test_killed_two_process_run_resumes_to_the_uninterrupted_numbers(tiny_world, tmp_path):
+    """A 2-process run killed after epoch 2 (launcher and both ranks at once) resumes with its
+    recorded world size and ends with the records and test recall of the same 2-process run
+    left alone: the checkpoint carries the optimiser, scheduler, RNGs and stopping state."""
+    run, reference = tmp_path / "killed", tmp_path / "reference"
     env = {k: v for k, v in os.environ.items() if k not in ("RANK", "WORLD_SIZE")}
-    args = [sys.executable, "-m", "ugna", "train", "--paradigm", "regular", "--backbone",
-            "mixvpr", "--size", "tiny", "--data", str(tiny_world), "--out", str(run),
-            "--epochs", "6", "--set", "train.patience=10", "--quiet"]
+    common = ["--paradigm", "regular", "--backbone", "mixvpr", "--size", "tiny", "--data",
+              str(tiny_world), "--epochs", "4", "--set", "train.patience=10", "--quiet"]
+    args = [sys.executable, "-m", "ugna", "train", *common, "--out", str(run)]
+    left_alone = subprocess.run([sys.executable, "-m", "ugna", "train", *common, "--out",
+                                 str(reference), "--nproc", "2"], cwd=REPO, env=env,
+                                capture_output=True, text=True, timeout=900)
+    assert left_alone.returncode == 0, left_alone.stderr
     proc = subprocess.Popen([*args, "--nproc", "2"], cwd=REPO, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             start_new_session=True)
-    deadline = time.monotonic() + 900  # epoch 1 takes ~10-30 s; only a hang gets this far
-    while not ((run / "metrics.jsonl").is_file() and len(records(run)) >= 2):
+    deadline = time.monotonic() + 900  # an epoch takes ~10-30 s; only a hang gets this far
+    # past epoch 2's record: epoch 1's checkpoint is on disk, its generators already drawn from
+    while not ((run / "metrics.jsonl").is_file() and len(records(run)) >= 3):
         assert proc.poll() is None, proc.stderr.read().decode()
-        assert time.monotonic() < deadline, "the 2-process run did not finish epoch 1 in 15 min"
+        assert time.monotonic() < deadline, "the 2-process run did not finish epoch 2 in 15 min"
         time.sleep(0.05)
     os.killpg(proc.pid, signal.SIGKILL)  # the launcher and both ranks, at once
     proc.wait(30)
     while not _gone(proc.pid):
         time.sleep(0.05)
     done = len(records(run))
-    assert done < 7 and not (run / "eval-test.json").exists()
+    assert done < 5 and not (run / "eval-test.json").exists()
 
     resumed = subprocess.run([sys.executable, "-m", "ugna", "train", "--resume", str(run),
                               "--quiet"], cwd=REPO, env=env, capture_output=True, text=True,
                              timeout=300)
     assert resumed.returncode == 0, resumed.stderr
-    assert [r["epoch"] for r in records(run)] == list(range(7))
-    assert json.loads((run / "eval-test.json").read_text())["epochs_run"] == 6
+    assert [r["epoch"] for r in records(run)] == list(range(5))
+    drop = ("time_s", "render_s")
+    assert [{k: v for k, v in r.items() if k not in drop} for r in records(run)] == \
+        [{k: v for k, v in r.items() if k not in drop} for r in records(reference)]
+    test_run, test_ref = (json.loads((r / "eval-test.json").read_text()) for r in (run, reference))
+    assert test_run["epochs_run"] == 4
+    assert test_run["groups"]["all"]["recall"] == test_ref["groups"]["all"]["recall"]
     info = json.loads((run / "run-info.json").read_text())
     assert info["world_sizes"] == [2, 2]  # resumed with the world size it last ran with
 

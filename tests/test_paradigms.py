@@ -315,14 +315,69 @@ def test_killed_while_rendering_resumes_to_the_uninterrupted_numbers(tiny_world,
     assert sorted(f.name for f in views(run_dir)) == sorted(f.name for f in views(reference))
 
 
+UE_OVERRIDES = {"ue": {"epochs": 2, "feat_width": 16, "image_feature_width": 32, "out_width": 32,
+                       "threads": 1}}
+
+STALL_UGNA = textwrap.dedent("""
+    import sys, time
+    from pathlib import Path
+    import ugna.synthesis.paradigms as P
+    from ugna.presets import apply_overrides
+    from ugna.run.pipeline import train
+    sys.path.insert(0, sys.argv[4])
+    from test_paradigms import UE_OVERRIDES, config
+
+    class StallAfterRendering(P.Ugna):
+        def synthesise(self, ctx, epoch, record):
+            out = super().synthesise(ctx, epoch, record)
+            if epoch == 2:  # the UE is trained, half of epoch 2's views rendered: killed here
+                self._add(ctx, out[: len(out) // 2])
+                Path(sys.argv[3]).write_text("rendering")
+                time.sleep(600)
+            return out
+
+    P.PARADIGMS["ugna"] = StallAfterRendering
+    cfg = apply_overrides(config(sys.argv[1], sys.argv[5], "ugna", epochs=4), UE_OVERRIDES)
+    train(cfg, sys.argv[2], progress=False)
+""")
+
+
+def test_killed_ugna_run_resumes_to_the_uninterrupted_numbers(tiny_world, renderer_dir, tmp_path):
+    """The paper's loop killed in epoch 2's rendering (its UE network trained after epoch 1,
+    the training-pose database drawn from the renderer's cache, the run's generators drawn
+    from) resumes to the records, views and uncertainties of the run left alone."""
+    from ugna.presets import apply_overrides
+
+    reference = tmp_path / "reference"
+    train(apply_overrides(config(tiny_world, renderer_dir, "ugna", epochs=4), UE_OVERRIDES),
+          reference, progress=False)
+    run_dir, marker = tmp_path / "killed", tmp_path / "marker"
+    run_until_marker_then_kill(STALL_UGNA, [tiny_world, run_dir, marker, Path(__file__).parent,
+                                            renderer_dir], marker, REPO,
+                               what="epoch 2's rendering", timeout=600)
+    assert [r["epoch"] for r in metrics(run_dir)] == [0, 1]
+    resume(run_dir, progress=False)
+    # `rendered` counts what a run paid: the reference filled the training-pose render cache,
+    # the killed run copied those 28 renders from it (epoch 1: 6 + 28 vs 6)
+    paid = [r.pop("rendered", None) for r in metrics(reference)]
+    assert [{k: v for k, v in r.items() if k != "rendered"} for r in metrics(run_dir)] == \
+        [{k: v for k, v in r.items() if k != "rendered"} for r in metrics(reference)]
+    assert paid[1] == 6 + 28 and metrics(run_dir)[1]["rendered"] == 6
+
+    def chosen(run):
+        return sorted((f.name, f.provenance.uncertainty, f.session) for f in views(run)
+                      if not f.name.startswith(BASE_PREFIX))
+    assert chosen(run_dir) == chosen(reference)
+    assert len(chosen(run_dir)) == 6 * 2  # epochs 2 and 3 (not retained: epoch 1's are gone)
+
+
 def test_ugna_loop_with_the_ue_network_end_to_end(tiny_world, renderer_dir, tmp_path):
     """Failures -> M candidates -> UE scores (no rendering) -> top K rendered (its time is
     `tools/bench_ue.py`'s, not asserted here)."""
     run = tmp_path / "ours-ue"
     cfg = config(tiny_world, renderer_dir, "ugna", epochs=2)
     from ugna.presets import apply_overrides
-    cfg = apply_overrides(cfg, {"ue": {"epochs": 2, "feat_width": 16, "image_feature_width": 32,
-                                       "out_width": 32, "threads": 1}})
+    cfg = apply_overrides(cfg, UE_OVERRIDES)
     result = train(cfg, run, progress=False)
     assert (run / "ue" / "ue.json").is_file() and (run / "report.md").is_file()
     made = [f for f in views(run) if not f.name.startswith(BASE_PREFIX)]
