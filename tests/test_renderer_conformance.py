@@ -138,6 +138,14 @@ than the spread that another arithmetic (fp32 or bf16 MLPs: `UGNA_PRECISION`) or
 CPU gives a fit, so that the check holds on every machine."""
 
 
+def _farthest_of_session(store, frame):
+    """The real frame of `frame`'s session whose camera is farthest from `frame`'s: the
+    appearance input of a check scored against `frame`'s own image, so that a renderer that let
+    its appearance image through to the output gains nothing from it."""
+    others = [f for f in store.frames(session=frame.session, synthetic=False) if f.id != frame.id]
+    return max(others, key=lambda f: float(np.linalg.norm(f.camera.center - frame.camera.center)))
+
+
 def test_camera_convention_against_ground_truth(fitted, heldout, store):
     """The render at a held-out pose matches the ground truth better than an axis mix-up
     (a y flip is what an OpenCV/OpenGL confusion looks like; an x flip a handedness error), and
@@ -148,16 +156,16 @@ def test_camera_convention_against_ground_truth(fitted, heldout, store):
     name, r, _ = fitted
     scores = []  # (as rendered, y-flipped, x-flipped) PSNR per held-out view
     for f in heldout:
-        gt = store.image(f)
-        pred = r.render([f.camera], Appearance(image=gt, session=f.session)).rgb[0]
+        gt, look = store.image(f), _farthest_of_session(store, f)
+        pred = r.render([f.camera], Appearance(image=store.image(look), session=look.session)).rgb[0]
         scores.append((psnr(pred, gt), psnr(pred[::-1], gt), psnr(pred[:, ::-1], gt)))
     good, y_flip, x_flip = np.mean(scores, axis=0)
     print(f"{name}: held-out PSNR {good:.2f} dB, y-flipped {y_flip:.2f}, x-flipped {x_flip:.2f}")
     assert good > y_flip + Y_FLIP_MARGIN_DB, scores
     assert good > x_flip + X_FLIP_MARGIN_DB, scores
     frame = heldout[0]
-    cam = frame.camera
-    out = r.render([cam], Appearance(image=store.image(frame), session=frame.session))
+    cam, look = frame.camera, _farthest_of_session(store, frame)
+    out = r.render([cam], Appearance(image=store.image(look), session=look.session))
     if name in ("nerf-o", "nerf-h"):  # issue 4 stays open on this
         pytest.xfail("known defect: the NeRFs' 400-step tiny fits put the surfaces too near "
                      "(median relative depth error measured 0.38 nerf-o / 0.26 nerf-h on the tiny "
@@ -174,6 +182,13 @@ NOVEL_SHIFT_M = 1.0
 NOVEL_YAW_DEG = 15.0
 NOVEL_MARGIN_DB = 0.5
 """A render at a novel pose must beat the flat baseline by this much (mean over the views)."""
+NOVEL_PSNR_FLOOR_DB = {"oracle": 60.0, "gaussians": 17.5, "nerf-h": 17.5, "nerf-o": 16.5,
+                       "points": 22.2, "mesh": 20.7}
+"""Absolute floor of each backend's mean PSNR at the novel poses (tiny preset, tiny world, the
+source frame's appearance): 1 dB under what each measured on 2026-12-22 (AMD EPYC, AVX2, fp32
+NeRFs): gaussians 18.52, nerf-h 18.50, nerf-o 17.59, points 23.24, mesh 21.71 dB; the oracle
+is exact (inf). A 1 dB regression fails; the NeRFs' two arithmetics moved their tiny fits'
+held-out PSNR by 0.2 dB (RESULTS.md, issue 27), well inside the margin."""
 APPEARANCE_MARGIN_DB = 0.5
 """The target session's appearance must bring a render this much closer to that session's truth
 than another session's appearance does (mean over the views)."""
@@ -240,6 +255,8 @@ def test_novel_poses_beat_the_flat_baseline_and_the_flipped_image(fitted, novel,
         flat.append(psnr(novel["flat"], gt))
         flipped.append(psnr(pred[::-1], gt))
     good, flat, flipped = (float(np.mean(x)) for x in (good, flat, flipped))
+    print(f"{name}: novel-pose PSNR {good:.2f} dB (flat {flat:.2f}, flipped {flipped:.2f})")
+    assert good > NOVEL_PSNR_FLOOR_DB[name], (name, good, NOVEL_PSNR_FLOOR_DB[name])
     assert good > flat + NOVEL_MARGIN_DB, (name, good, flat)
     assert good > flipped + NOVEL_MARGIN_DB, (name, good, flipped)
 
