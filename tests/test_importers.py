@@ -306,7 +306,56 @@ NAMES = [f"seq{s}/f{i}.png" for s in (1, 2, 3) for i in range(4)]
 
 
 def _assigned(tmp_path=None, **rules):
-    return {f.name: f for f in assign(_frames(NAMES), ImportOptions(**rules))}
+    return {f.name: f for f in assign(_frames(NAMES), ImportOptions(**rules))[0]}
+
+
+def test_default_layout_carves_contiguous_val_and_test_blocks_from_one_session():
+    names = [f"images/{i:04d}.jpg" for i in range(40)]
+    frames, notes = assign(_frames(names), ImportOptions())
+    split = {f.name: f.split for f in frames}
+    assert [split[n] for n in names] == ["train"] * 28 + ["val"] * 6 + ["test"] * 6
+    assert notes == ["val 6 frames, test 6 frames carved from the 40 training frames "
+                     "(contiguous blocks in name order; give --split rules to choose them "
+                     "yourself)"]
+    for s in ("train", "val", "test"):  # one session: roles alternate in name order
+        roles = [f.role for f in sorted(frames, key=lambda f: f.name) if f.split == s]
+        assert roles == ["database", "query"] * (len(roles) // 2), s
+
+
+def test_default_layout_carves_whole_sessions_and_pairs_sessions_for_roles():
+    """Three or more sessions: val (then test) take the last whole sessions in natural order;
+    a split's largest session is its database and the other sessions its queries."""
+    names = [f"seq{s}/f{i}.png" for s, n in ((1, 8), (2, 3), (9, 3), (10, 3)) for i in range(n)]
+    rules = tuple(f"seq{s}=glob:seq{s}/*" for s in (1, 2, 9, 10))
+    out = {f.name: f for f in assign(_frames(names), ImportOptions(session=rules))[0]}
+    by = lambda s: {n for n in names if n.startswith(f"seq{s}/")}  # noqa: E731
+    assert {n for n, f in out.items() if f.split == "val"} == by(10)  # seq10 after seq9
+    assert {n for n, f in out.items() if f.split == "test"} == by(9)
+    assert {n for n, f in out.items() if f.split == "train"} == by(1) | by(2)
+    assert {n for n, f in out.items() if f.split == "train" and f.role == "database"} == by(1)
+    assert {n for n, f in out.items() if f.split == "train" and f.role == "query"} == by(2)
+
+
+def test_split_rules_replace_the_default_layout_and_a_format_split_is_kept():
+    names = [f"images/{i:04d}.jpg" for i in range(40)]
+    frames, notes = assign(_frames(names), ImportOptions(split=("train=glob:*",)))
+    assert {f.split for f in frames} == {"train"} and notes == []
+    given = _frames(names[:30]) + _frames(names[30:], split="test")  # e.g. Cambridge's test
+    frames, _ = assign(given, ImportOptions())
+    split = {f.name: f.split for f in frames}
+    assert [split[n] for n in names] == ["train"] * 26 + ["val"] * 4 + ["test"] * 10
+
+
+def test_layout_warnings_state_how_far_one_query_moves_recall():
+    from ugna.data.importers.layout import layout_warnings
+
+    per = {"train": {"queries": 3, "without_positive": 0},
+           "val": {"queries": 12, "without_positive": 2},
+           "test": {"queries": 40, "without_positive": 0}}
+    assert layout_warnings(per) == ["split 'val' has 10 queries with a positive (fewer than 20): "
+                                    "its Recall@1 moves 10.0 points per query"]
+    none = layout_warnings({"val": {"queries": 2, "without_positive": 2}})
+    assert len(none) == 2 and all("cannot be measured" in w for w in none)
 
 
 def test_rules_every_with_offset_and_later_rules_override():

@@ -226,14 +226,15 @@ def test_weight_average_is_what_is_evaluated_and_training_goes_on_from_the_train
 
 
 def test_a_dataset_without_val_and_test_is_refused_before_any_fit(tmp_path, monkeypatch, capsys):
-    """An import with every frame in train (no rules given): `ugna train` says so in one line,
+    """An import whose rules put every frame in train: `ugna train` says so in one line,
     naming the dataset, what is missing and the import option that fixes it, before the
     renderer is fitted (its cache stays empty) or the run directory is made."""
     fox = REPO.parent / "shared" / "data" / "fox"
     if not fox.is_dir():
         pytest.skip(f"shared capture {fox} is not available")
     data = tmp_path / "fox"
-    assert main(["data", "import", "nerfstudio", str(fox), str(data)]) == 0
+    assert main(["data", "import", "nerfstudio", str(fox), str(data),
+                 "--split", "train=glob:*"]) == 0
     monkeypatch.setenv("UGNA_CACHE", str(tmp_path / "cache"))
     capsys.readouterr()
     code = main(["train", "--data", str(data), "--renderer", "points", "--preset", "quick",
@@ -241,5 +242,26 @@ def test_a_dataset_without_val_and_test_is_refused_before_any_fit(tmp_path, monk
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1, err
     assert str(data) in err and "split 'val' has 0 database and 0 query frames" in err
-    assert "--split val=every:6:1" in err
+    assert "without --split rules" in err and "--split val=every:6:1" in err
     assert not (tmp_path / "cache").exists() and not (tmp_path / "run").exists()
+
+
+def test_your_own_capture_trains_with_no_rules_given(tmp_path, monkeypatch, capsys):
+    """README "Your own capture": a nerfstudio import with no rules gets the default VPR
+    layout (val and test blocks carved from the trajectory) and `ugna train` runs the
+    uncertainty-guided loop on it with the points renderer to a Recall table, in capture units."""
+    fox = REPO.parent / "shared" / "data" / "fox"
+    if not fox.is_dir():
+        pytest.skip(f"shared capture {fox} is not available")
+    data, out = tmp_path / "fox", tmp_path / "run"
+    monkeypatch.setenv("UGNA_CACHE", str(tmp_path / "cache"))
+    assert main(["data", "import", "nerfstudio", str(fox), str(data)]) == 0
+    printed = capsys.readouterr().out
+    assert "val 10 frames, test 10 frames carved from the 67 training frames" in printed
+    assert main(["train", "--data", str(data), "--renderer", "points", "--preset", "quick",
+                 "--epochs", "2", "--out", str(out), "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    assert "R@1" in printed and "units,any" in printed  # capture units, not metres
+    result = json.loads((out / "eval-test.json").read_text())
+    assert result["groups"]["all"]["queries"] == 5 and result["thresholds"]["units"] == "capture units"
+    assert json.loads((out / "metrics.jsonl").read_text().splitlines()[1])["views_added"] > 0

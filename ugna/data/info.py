@@ -43,8 +43,9 @@ def dataset_summary(store: FrameStore) -> dict:
     return out
 
 
-LAYOUT_HINT = ("re-import it with validation and test splits, e.g. `ugna data import FORMAT SRC "
-               "DST --split val=every:6:1 --split test=every:6:3` (`ugna data import --help`; "
+LAYOUT_HINT = ("re-import it without --split rules (the default layout carves val and test "
+               "from train) or with rules that give every split places seen twice, e.g. "
+               "`--split val=every:6:1 --split test=every:6:3` (`ugna data import --help`; "
                "`ugna data info DST` shows the result)")
 """What fixes a store that cannot be trained and evaluated: the import options that give it
 the splits it lacks."""

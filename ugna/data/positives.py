@@ -22,22 +22,40 @@ from ugna.cameras import viewing_angle_deg
 from ugna.data.frame import Frame
 
 
+METRES = "m"
+CAPTURE_UNITS = "capture units"
+METRIC_FORMATS = ("synth", "cambridge")
+"""Store formats whose poses are in metres (a store written before ``units`` was recorded)."""
+
+
 @dataclass(frozen=True)
 class Thresholds:
     pos_dist: float
     neg_dist: float
     pos_angle: float | None = None
+    units: str = METRES
+    """What the distances are measured in: metres (`METRES`: the embedded world, Cambridge) or
+    the capture's own arbitrary units (`CAPTURE_UNITS`: SfM / NeRF reconstructions)."""
 
     @classmethod
     def from_meta(cls, meta: dict) -> "Thresholds":
         if meta.get("pos_dist") is None:
             raise KeyError("dataset has no pos_dist threshold in its meta")
         return cls(float(meta["pos_dist"]), float(meta.get("neg_dist") or 2.5 * meta["pos_dist"]),
-                   None if meta.get("pos_angle") is None else float(meta["pos_angle"]))
+                   None if meta.get("pos_angle") is None else float(meta["pos_angle"]),
+                   meta_units(meta))
 
     def describe(self) -> str:
         ang = "any direction" if self.pos_angle is None else f"<= {self.pos_angle:g} deg"
-        return f"positive: <= {self.pos_dist:g} m and {ang}; negative: > {self.neg_dist:g} m"
+        u = self.units
+        return f"positive: <= {self.pos_dist:g} {u} and {ang}; negative: > {self.neg_dist:g} {u}"
+
+
+
+def meta_units(meta: dict) -> str:
+    """The distance unit of a store's manifest: its ``units``, else metres for the metric
+    formats and capture units for the rest."""
+    return meta.get("units") or (METRES if meta.get("format") in METRIC_FORMATS else CAPTURE_UNITS)
 
 
 OWN_POSE_TOL = 1e-6

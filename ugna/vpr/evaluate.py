@@ -189,13 +189,15 @@ def per_query(queries: list[Frame], ranked: np.ndarray, pos: list[np.ndarray],
 
 def thresholds_dict(th: Thresholds) -> dict:
     return {"pos_dist": th.pos_dist, "pos_angle": th.pos_angle, "neg_dist": th.neg_dist,
-            "text": th.describe()}
+            "units": th.units, "text": th.describe()}
 
 
 def short_thresholds(th: dict) -> str:
-    """'<=6m,<=45deg' style thresholds for a table cell."""
+    """'<=6m,<=45deg' style thresholds for a table cell ('<=1.004 units,any' in capture
+    units)."""
     ang = "any" if th["pos_angle"] is None else f"<={th['pos_angle']:g}deg"
-    return f"<={th['pos_dist']:g}m,{ang}"
+    unit = "m" if th.get("units", "m") == "m" else " units"
+    return f"<={th['pos_dist']:g}{unit},{ang}"
 
 
 def format_recall(result: dict) -> str:

@@ -8,8 +8,10 @@ role (`assign`), and writing a frame store that appears at DST complete or not a
 `options_from_args` and `import_dataset`).
 
 Every format module has ``DESCRIPTION`` and ``parse(src, options) -> ParsedDataset``; its
-docstring documents its defaults (split, session, thresholds). The default role rule is the
-same for all formats: within each split, in name order, every 2nd frame is a query.
+docstring documents its defaults (split, session, thresholds). The default VPR layout is the
+same for all formats (`ugna.data.importers.layout`): val and test carved from train where the
+format gives none, the database a split's largest session and the queries its other sessions,
+or every 2nd frame in name order in a split of one session.
 """
 from __future__ import annotations
 
@@ -22,6 +24,7 @@ from types import ModuleType
 
 from ugna.data.importers import cambridge, colmap, images, llff, nerfstudio
 from ugna.data.importers.assign import assign, parse_rules
+from ugna.data.importers.layout import layout_warnings
 from ugna.data.importers.common import (SFM_CAMERAS, ImportOptions, ImportReport, ParsedDataset,
                                         SourceFrame, check_frames, field_docs, resolve_thresholds)
 from ugna.data.importers.staging import check_destination, staged
@@ -56,7 +59,8 @@ def import_dataset(fmt: str, src: str | Path, dst: str | Path,
     t0 = perf_counter()
     parsed: ParsedDataset = importer.parse(src, options)
     check_frames(parsed)
-    frames = sorted(assign(parsed.frames, options), key=lambda f: f.name)
+    frames, layout_notes = assign(parsed.frames, options)
+    frames = sorted(frames, key=lambda f: f.name)
     check_stored_paths(frames, options.downscale)
     thresholds, notes = resolve_thresholds(frames, parsed.thresholds, options)
     scene = options.scene or (src if src.is_dir() else src.parent).name
@@ -65,7 +69,20 @@ def import_dataset(fmt: str, src: str | Path, dst: str | Path,
     with staged(dst, options.force) as tmp:
         write_store(tmp, frames, meta, parsed.arrays, scene, options.downscale)
     seconds = {"parse": t1 - t0, "write": perf_counter() - t1}
-    return _report(fmt, src, dst, frames, thresholds, parsed, notes, seconds)
+    report = _report(fmt, src, dst, frames, thresholds, parsed, layout_notes + notes, seconds)
+    report.layout, warnings = _layout(dst)
+    report.notes += warnings
+    return report
+
+
+def _layout(dst: Path) -> tuple[str, list[str]]:
+    """The written store's table (`ugna data info`'s) and the layout's warnings."""
+    from ugna.data.info import dataset_summary, format_summary
+    from ugna.data.store import FrameStore
+
+    with FrameStore.open(dst) as store:
+        summary = dataset_summary(store)
+    return format_summary(summary), layout_warnings(summary["positives"])
 
 
 def _check_paths(src: Path, dst: Path) -> tuple[Path, Path]:

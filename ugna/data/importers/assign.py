@@ -12,8 +12,10 @@ A rule is ``VALUE=SELECTOR``; selectors pick frames by name:
 ==================  ====================================================================
 
 Order: the format's default split and session, then ``--split`` and ``--session`` rules in
-order (later ones override earlier), then the default role rule (`default_roles`), then
-``--role`` rules in order. A rule that selects no frame is an error (a typo, most likely).
+order (later ones override earlier), then - without ``--split`` rules - the default VPR layout
+(`ugna.data.importers.layout`: val / test carved from train where the format has none), then
+the default role rule (`ugna.data.importers.layout.default_roles`), then ``--role`` rules in
+order. A rule that selects no frame is an error (a typo, most likely).
 """
 from __future__ import annotations
 
@@ -24,6 +26,7 @@ from pathlib import Path, PurePosixPath
 
 from ugna.data.frame import ROLES, SPLITS
 from ugna.data.importers.common import ImportOptions, SourceFrame
+from ugna.data.importers.layout import carve_splits, default_roles
 from ugna.errors import DataError, UgnaError
 
 SELECTORS = ("every", "glob", "regex", "list")
@@ -114,24 +117,16 @@ def _select_list(rule: Rule, names: list[str]) -> set[str]:
     return picked
 
 
-def default_roles(frames: list[SourceFrame]) -> dict[str, str]:
-    """The default role rule: within each split, in name order, every 2nd frame is a query."""
-    roles, count = {}, {}
-    for sf in sorted(frames, key=lambda f: f.name):
-        i = count.get(sf.split, 0)
-        count[sf.split] = i + 1
-        roles[sf.name] = "query" if i % 2 == 1 else "database"
-    return roles
-
-
 def parse_rules(options: ImportOptions) -> dict[str, list[Rule]]:
     """All of the options' rules, parsed (syntax errors surface before any work is done)."""
     return {a: [parse_rule(a, text) for text in getattr(options, a)]
             for a in ("split", "session", "role")}
 
 
-def assign(frames: list[SourceFrame], options: ImportOptions) -> list[SourceFrame]:
-    """Frames with split, session and role set by the defaults and the options' rules."""
+def assign(frames: list[SourceFrame], options: ImportOptions) -> tuple[list[SourceFrame], list[str]]:
+    """(frames with split, session and role set by the defaults and the options' rules, notes
+    on what the default layout carved). Without ``--split`` rules the splits the format gives
+    none of are carved from train (`ugna.data.importers.layout`)."""
     rules = parse_rules(options)
     names = sorted(f.name for f in frames)
     values = {a: {f.name: getattr(f, a) for f in frames} for a in ("split", "session")}
@@ -139,10 +134,13 @@ def assign(frames: list[SourceFrame], options: ImportOptions) -> list[SourceFram
         _apply(rules[attribute], names, values[attribute])
     out = [replace(f, split=values["split"][f.name], session=values["session"][f.name])
            for f in frames]
+    notes: list[str] = []
+    if not rules["split"]:
+        out, notes = carve_splits(out)
     roles = default_roles(out)
     roles.update({f.name: f.role for f in out if f.role is not None})
     _apply(rules["role"], names, roles)
-    return [replace(f, role=roles[f.name]) for f in out]
+    return [replace(f, role=roles[f.name]) for f in out], notes
 
 
 def _apply(rules: list[Rule], names: list[str], values: dict[str, str]) -> None:

@@ -15,6 +15,7 @@ from pathlib import Path, PurePosixPath
 import numpy as np
 
 from ugna.cameras import Camera, intrinsics_matrix
+from ugna.data.positives import METRES
 from ugna.data.importers.common import (ImportOptions, ParsedDataset, SourceFrame, Thresholds,
                                         image_size, pose_context, resolve_image)
 from ugna.errors import DataError
@@ -23,7 +24,7 @@ DESCRIPTION = "Cambridge Landmarks scene folder (dataset_train.txt / dataset_tes
 SPLIT_FILES = {"train": "dataset_train.txt", "test": "dataset_test.txt"}
 HEADER_LINES = 3
 NVM = "reconstruction.nvm"
-THRESHOLDS = Thresholds(pos_dist=10.0, neg_dist=25.0, pos_angle=None)
+THRESHOLDS = Thresholds(pos_dist=10.0, neg_dist=25.0, pos_angle=None, units=METRES)
 
 
 def parse(src: Path, options: ImportOptions) -> ParsedDataset:

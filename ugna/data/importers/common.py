@@ -25,6 +25,7 @@ from PIL import Image, UnidentifiedImageError
 
 from ugna.cameras import Camera, PoseError
 from ugna.data.imageio import IMAGE_SUFFIXES, decode_image
+from ugna.data.positives import CAPTURE_UNITS
 from ugna.errors import DataError, UgnaError
 
 PIXEL_CENTER = 0.5
@@ -44,13 +45,17 @@ class ImportOptions:
     """Scene name given to every frame (default: the SRC folder's name)."""
     split: tuple[str, ...] = ()
     """Split rules SPLIT=SELECTOR, in order, later ones win, e.g. test=every:8
-    (default: the format's: cambridge from its files, others train)."""
+    (default: the format's - cambridge train/test from its files, others train - with val and
+    test carved from train where the format gives none: the last whole sessions when there
+    are 3 or more, else the last 15% + 15% of the frames in name order as contiguous val and
+    test blocks; any --split rule turns the carving off)."""
     session: tuple[str, ...] = ()
     """Session rules NAME=SELECTOR, e.g. night=glob:*night*
     (default: cambridge the seqN folder, others session0)."""
     role: tuple[str, ...] = ()
     """Role rules database|query=SELECTOR
-    (default: in each split, every 2nd frame in name order is a query)."""
+    (default: in a split of several sessions the largest is the database and the others are
+    queries; in a split of one session every 2nd frame in name order is a query)."""
     downscale: int = 1
     """Integer factor to shrink images by; intrinsics are rescaled to match."""
     pos_dist: float | None = None
@@ -130,6 +135,7 @@ class Thresholds:
     pos_dist: float | None = None
     neg_dist: float | None = None
     pos_angle: float | None = None
+    units: str = CAPTURE_UNITS  # what the format's poses are measured in
 
 
 AUTO = Thresholds()
@@ -281,7 +287,7 @@ def resolve_thresholds(frames: list[SourceFrame], defaults: Thresholds,
         raise UgnaError(f"neg_dist ({neg:.4g}) must be >= pos_dist ({pos:.4g}); set --neg-dist")
     angle = options.pos_angle if options.pos_angle is not None else defaults.pos_angle
     return {"pos_dist": float(pos), "neg_dist": float(neg),
-            "pos_angle": None if angle is None else float(angle)}, notes
+            "pos_angle": None if angle is None else float(angle), "units": defaults.units}, notes
 
 
 @dataclass
@@ -299,6 +305,7 @@ class ImportReport:
     skipped: list[tuple[str, str]] = field(default_factory=list)  # (name, reason)
     seconds: dict[str, float] = field(default_factory=dict)  # phase -> wall time
     notes: list[str] = field(default_factory=list)
+    layout: str = ""  # the written store's table (`ugna data info`), printed after the summary
 
     MAX_LISTED = 20  # skipped frames listed by name in the summary
 
@@ -313,9 +320,13 @@ class ImportReport:
         if self.undistorted:
             lines.append(f"  undistorted {self.undistorted} frames to pinhole (OpenCV)")
         t = self.thresholds
-        lines.append(f"  thresholds: pos_dist {t['pos_dist']:.4g}, neg_dist {t['neg_dist']:.4g}, "
-                     f"pos_angle {'none' if t['pos_angle'] is None else t['pos_angle']}")
+        units = t.get("units", CAPTURE_UNITS)
+        lines.append(f"  thresholds: pos_dist {t['pos_dist']:.4g} {units}, neg_dist "
+                     f"{t['neg_dist']:.4g} {units}, pos_angle "
+                     f"{'none' if t['pos_angle'] is None else t['pos_angle']}")
         lines += self._skipped_lines() + [f"  note: {n}" for n in self.notes]
+        if self.layout:
+            lines += ["", self.layout]
         return "\n".join(lines)
 
     def _skipped_lines(self) -> list[str]:
