@@ -43,6 +43,9 @@ def dataset_summary(store: FrameStore) -> dict:
     return out
 
 
+POSITIONS_ONLY = "position"
+"""Store meta ``poses`` of a store with camera positions but no 6-DoF poses (a VPR folder)."""
+
 LAYOUT_HINT = ("re-import it without --split rules (the default layout carves val and test "
                "from train) or with rules that give every split places seen twice, e.g. "
                "`--split val=every:6:1 --split test=every:6:3` (`ugna data import --help`; "

@@ -403,13 +403,20 @@ def check_run_inputs(cfg: RunConfig) -> None:
     file), so that nothing is fitted or rendered for a run that cannot finish."""
     from ugna.vpr.backbones import build_backbone
 
-    from ugna.data.info import LAYOUT_HINT, layout_problem
+    from ugna.data.info import LAYOUT_HINT, POSITIONS_ONLY, layout_problem
+    from ugna.synthesis.paradigms import paradigm_class
 
     run_device(cfg)
     with FrameStore.open(cfg.data) as store:
         problem = layout_problem(store)
+        positions_only = store.meta.get("poses") == POSITIONS_ONLY
     if problem:
         raise UgnaError(f"{cfg.data}: cannot train on this dataset: {problem}; {LAYOUT_HINT}")
+    if positions_only and paradigm_class(cfg.paradigm).renders:
+        raise UgnaError(f"{cfg.data}: the {cfg.paradigm} paradigm renders novel views and needs "
+                        "6-DoF camera poses, but this store has positions only (a VPR folder "
+                        "import); train it with --paradigm regular or yu, or pose the images "
+                        "with SfM (`ugna data import images SRC DST`)")
     if cfg.model.trunk.weights:
         build_backbone(cfg.model.trunk, load=True)
 

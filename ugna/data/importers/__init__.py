@@ -22,7 +22,7 @@ from pathlib import Path
 from time import perf_counter
 from types import ModuleType
 
-from ugna.data.importers import cambridge, colmap, images, llff, nerfstudio
+from ugna.data.importers import cambridge, colmap, images, llff, nerfstudio, vpr_folder
 from ugna.data.importers.assign import assign, parse_rules
 from ugna.data.importers.layout import layout_warnings
 from ugna.data.importers.common import (SFM_CAMERAS, ImportOptions, ImportReport, ParsedDataset,
@@ -40,6 +40,7 @@ IMPORTERS: dict[str, ModuleType] = {
     "llff": llff,
     "colmap": colmap,
     "images": images,
+    "vpr-folder": vpr_folder,
 }
 
 
