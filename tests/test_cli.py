@@ -108,7 +108,7 @@ def test_floor_warnings_name_each_backend_below_a_baseline():
     from ugna.render_eval import floor_warnings
 
     rows = [{"renderer": "mesh", "PSNR": 12.8}, {"renderer": "points", "PSNR": 13.9},
-            {"renderer": "gaussians", "PSNR": 25.0}, {"renderer": "oracle, s0 lighting", "PSNR": 9.0},
+            {"renderer": "gaussians", "PSNR": 25.0}, {"renderer": "oracle, s0 lighting", "PSNR": 9.0, "ceiling": True},
             {"renderer": "flat (training mean colour)", "PSNR": 13.9},
             {"renderer": "nearest training image", "PSNR": 23.5}]
     assert floor_warnings(rows) == [

@@ -93,13 +93,14 @@ def render_frames(renderer: Renderer, store: FrameStore, frames: list, progress:
 
 def training_lighting_rows(renderer: Renderer, store: FrameStore, frames: list, gts: list,
                            fit_s: float, progress: bool = True) -> list[dict]:
-    """The oracle under each training session's lighting (see the module docstring)."""
+    """An exact renderer (the oracle) under each training session's lighting (see the module
+    docstring); each row is marked ``ceiling``."""
     sessions = sorted({f.session for f in store.frames(split="train", synthetic=False)})
     rows = []
     for session in sessions:
-        preds, seconds = render_frames(renderer, store, frames, progress,
-                                       f"oracle, {session} lighting", session)
-        rows.append(score_row(f"oracle, {session} lighting", preds, gts, fit_s, seconds))
+        label = f"{renderer.spec.name}, {session} lighting"
+        preds, seconds = render_frames(renderer, store, frames, progress, label, session)
+        rows.append({**score_row(label, preds, gts, fit_s, seconds), "ceiling": True})
     return rows
 
 
@@ -154,7 +155,7 @@ def floor_warnings(rows: list[dict]) -> list[str]:
     out = []
     for r in rows:
         name = r["renderer"]
-        if name in BASELINES or name.startswith("oracle, "):
+        if name in BASELINES or r.get("ceiling"):
             continue
         below = [f"the {short} ({base[b]:.2f} dB)" for b, short in zip(BASELINES, BASELINE_NAMES)
                  if b in base and r["PSNR"] < base[b]]
@@ -200,7 +201,7 @@ def evaluate_renderers(names: list[str], data: Path, out: Path, opts: EvalOption
                                             appearance=opts.appearance)
             rows.append(score_row(name, preds, gts, fit_s, render_s))
             sheet[name] = [preds[i] for i in pick]
-            if name == "oracle":
+            if renderer.spec.exact:  # the true geometry: add its training-lighting ceilings
                 rows += training_lighting_rows(renderer, store, frames, gts, fit_s, progress)
     if not rows:
         raise UgnaError(f"{data}: no renderer could be evaluated: "
@@ -217,7 +218,7 @@ def evaluate_renderers(names: list[str], data: Path, out: Path, opts: EvalOption
     notes.append("`flat` and `nearest training image` are baselines that know nothing of the "
                  "scene (the training frames' mean colour; the nearest real training frame, "
                  "resized): a renderer below them learned nothing.")
-    if any(r["renderer"].startswith("oracle, ") for r in rows):
+    if any(r.get("ceiling") for r in rows):
         notes.append("`oracle, S lighting`: the ground-truth geometry under training session S's "
                      "lighting and transient objects, not the held-out frame's: the ceiling of a "
                      "renderer that cannot see the held-out lighting (mesh, points, nerf-o).")
