@@ -67,7 +67,7 @@ def tiny_world(tmp_path_factory) -> Path:
 def finished_run(tiny_world, tmp_path_factory) -> Path:
     """A finished 1-epoch `regular` run on the tiny world (read it; copy it to change it)."""
     from ugna.run.config import resolve_config
-    from ugna.run.loop import start_run
+    from ugna.run.session import start_run
     from ugna.synthesis.paradigms import Regular
 
     out = tmp_path_factory.mktemp("finished") / "run"

@@ -3,6 +3,7 @@
 A second writer is refused at once with one line naming the directory and the holder's PID;
 the OS drops a SIGKILLed holder's lock, so a killed run resumes with no clean-up; opening a
 store never deletes the files another process is staging in it."""
+import os
 import subprocess
 import sys
 import textwrap
@@ -76,8 +77,13 @@ def test_a_held_lock_refuses_at_once_and_a_killed_holder_releases_it(tmp_path):
 
 
 @pytest.mark.fast
-def test_the_lock_is_reentrant_within_a_process(tmp_path):
-    with hold(tmp_path) as outer, hold(tmp_path) as inner:
+def test_a_second_hold_in_the_same_process_is_refused_unless_shared(tmp_path):
+    """Locking a directory twice in one process is a bug that shows (refused, naming this
+    PID); frame stores ask for a shared hold and get one, the outermost marked `first`."""
+    with hold(tmp_path):
+        with pytest.raises(BusyError, match=f"this process \\(PID {os.getpid()}\\) already"):
+            acquire(tmp_path, "run directory")
+    with acquire(tmp_path, reentrant=True) as outer, acquire(tmp_path, reentrant=True) as inner:
         assert outer.first and not inner.first
     with hold(tmp_path) as again:
         assert again.first

@@ -13,7 +13,8 @@ from ugna.cli import main
 from ugna.errors import UgnaError
 from ugna.synthesis.paradigms import Regular, create_paradigm
 from ugna.run.config import load_run_config, resolve_config
-from ugna.run.loop import EarlyStopping, resume_run, start_run
+from ugna.run.loop import EarlyStopping
+from ugna.run.session import resume_run, start_run
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -73,7 +74,7 @@ STALL = textwrap.dedent("""
     from pathlib import Path
     from ugna.synthesis.paradigms import Regular
     from ugna.run.config import resolve_config
-    from ugna.run.loop import start_run
+    from ugna.run.session import start_run
 
     class StallInEpoch2(Regular):
         def after_batch(self, ctx, epoch, step):

@@ -28,5 +28,8 @@ class BusyError(UgnaError):
 
     def __init__(self, path: str | Path, pid: int | None, what: str = "directory"):
         self.path, self.pid, self.what = str(path), pid, what
-        who = f"another process (PID {pid})" if pid else "another process"
+        import os
+
+        who = ("this process (PID %d) already" % pid if pid == os.getpid() else
+               f"another process (PID {pid})" if pid else "another process")
         super().__init__(f"{what} {path} is in use by {who}; wait for it to finish or stop it")

@@ -7,9 +7,12 @@ hand. The lock file holds the holder's PID (for the refusal message only); a cle
 removes it, and an acquirer checks after locking that the path still names the file it locked,
 so a release racing with another acquire never gives two holders.
 
-Within one process the lock is re-entrant: a run directory locked by `ugna.run.pipeline.train` and
-again by the loop it calls is one hold (`DirLock.first` tells the outermost). Used by run and
-experiment directories, fitted renderer and UE directories, and frame stores being written.
+The lock is not re-entrant: a second acquire of a directory this process already holds is
+refused like another process's (naming this PID), so code that locks twice shows. Frame stores
+alone ask for a shared hold (``reentrant=True``): one store opened by two readers-and-writers
+of one process (a render cache and the store inside it) is one writer, and `DirLock.first`
+tells the outermost hold. Used by run and experiment directories, fitted renderer and UE
+directories, and frame stores being written.
 Does not own: what a directory holds.
 """
 from __future__ import annotations
@@ -31,8 +34,8 @@ _guard = threading.Lock()
 
 
 class _Hold:
-    def __init__(self, fd: int, path: Path):
-        self.fd, self.path, self.count = fd, path, 0
+    def __init__(self, fd: int, path: Path, reentrant: bool):
+        self.fd, self.path, self.count, self.reentrant = fd, path, 0, reentrant
 
 
 class DirLock:
@@ -64,31 +67,33 @@ class DirLock:
         self.release()
 
 
-def try_acquire(directory: str | Path) -> DirLock | None:
+def try_acquire(directory: str | Path, reentrant: bool = False) -> DirLock | None:
     """The lock of `directory` (which must exist), or None if another process holds it or the
     lock file cannot be made (a read-only dataset)."""
     try:
-        return _acquire(Path(directory))
+        return _acquire(Path(directory), reentrant)
     except BusyError:
         return None
     except OSError:
         return None
 
 
-def acquire(directory: str | Path, what: str = "directory", create: bool = False) -> DirLock:
-    """Lock `directory` (made first when `create`); `BusyError` at once if another process
-    holds it, naming the directory and the holder's PID."""
+def acquire(directory: str | Path, what: str = "directory", create: bool = False,
+            reentrant: bool = False) -> DirLock:
+    """Lock `directory` (made first when `create`); `BusyError` at once if another process -
+    or, unless `reentrant`, this one - holds it, naming the directory and the holder's PID."""
     directory = Path(directory)
     if create:
         directory.mkdir(parents=True, exist_ok=True)
     try:
-        return _acquire(directory)
+        return _acquire(directory, reentrant)
     except BusyError as e:
         raise BusyError(directory, e.pid, what) from None
 
 
 def wait_acquire(directory: str | Path, what: str = "directory", create: bool = False,
-                 poll_s: float = 0.5, timeout_s: float = 3600.0) -> DirLock:
+                 poll_s: float = 0.5, timeout_s: float = 3600.0,
+                 reentrant: bool = False) -> DirLock:
     """`acquire`, waiting while another process holds the lock (for shared caches that
     concurrent runs fill: the second waits and then finds the first one's work); `BusyError`
     after `timeout_s`."""
@@ -97,7 +102,7 @@ def wait_acquire(directory: str | Path, what: str = "directory", create: bool = 
     deadline = time.monotonic() + timeout_s
     while True:
         try:
-            return acquire(directory, what, create)
+            return acquire(directory, what, create, reentrant)
         except BusyError:
             if time.monotonic() > deadline:
                 raise
@@ -114,10 +119,12 @@ def hold(directory: str | Path, what: str = "directory", create: bool = False) -
         lock.release()
 
 
-def _acquire(directory: Path) -> DirLock:
+def _acquire(directory: Path, reentrant: bool = False) -> DirLock:
     key = str(directory.resolve())
     with _guard:
         if key in _held:
+            if not (reentrant and _held[key].reentrant):
+                raise BusyError(directory, os.getpid())
             _held[key].count += 1
             return DirLock(key, first=False)
         path = Path(key) / LOCK_FILE
@@ -138,7 +145,7 @@ def _acquire(directory: Path) -> DirLock:
             raise BusyError(directory, None)
         os.ftruncate(fd, 0)
         os.write(fd, f"{os.getpid()}\n".encode())
-        hold = _held[key] = _Hold(fd, path)
+        hold = _held[key] = _Hold(fd, path, reentrant)
         hold.count = 1
         return DirLock(key, first=True)
 

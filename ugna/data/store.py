@@ -79,7 +79,7 @@ class FrameStore:
     @classmethod
     def create(cls, root: str | Path, meta: dict | None = None) -> "FrameStore":
         root = Path(root)
-        lock = acquire(root, "frame store", create=True)
+        lock = acquire(root, "frame store", create=True, reentrant=True)
         try:
             if (root / MANIFEST).exists():
                 raise DataError(root, "a frame store already exists here")
@@ -101,7 +101,7 @@ class FrameStore:
         if version != SCHEMA_VERSION:
             store.close()
             raise DataError(root / MANIFEST, f"schema version {version!r}, expected {SCHEMA_VERSION}")
-        store._lock = try_acquire(root)  # None: another process writes it; read only
+        store._lock = try_acquire(root, reentrant=True)  # None: another process writes it
         if store._lock is not None and store._lock.first:
             store._remove_orphans()
         return store
@@ -126,7 +126,7 @@ class FrameStore:
     def _writing(self) -> None:
         """Become the store's writer before changing anything (refused if another process is)."""
         if self._lock is None:
-            self._lock = acquire(self.root, "frame store")
+            self._lock = acquire(self.root, "frame store", reentrant=True)
             if self._lock.first:
                 self._remove_orphans()
 
@@ -246,7 +246,7 @@ class FrameStore:
         """Delete temp files and image files that no committed row references (after a kill).
         Only the store's writer may: another process's staged images look the same."""
         if self._lock is None:
-            self._lock = acquire(self.root, "frame store")
+            self._lock = acquire(self.root, "frame store", reentrant=True)
         return self._remove_orphans()
 
     def _remove_orphans(self) -> int:

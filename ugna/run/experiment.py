@@ -211,8 +211,8 @@ def _run_parallel(cells: list, jobs: int, progress: bool, on_done) -> None:
     from ugna.run.config import load_run_config
     from ugna.run.loop import resolve_data
     from ugna.data.store import FrameStore
-    from ugna.run.pipeline import (needs_renderer, prepare_synthesis, quality_oracle,
-                                   renderer_cache_dir)
+    from ugna.run.session import (needs_renderer, prepare_synthesis, quality_oracle,
+                                  renderer_cache_dir)
 
     prepared = set()
     resolved = []

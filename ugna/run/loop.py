@@ -38,7 +38,7 @@ import math
 import random
 import time
 import warnings
-from contextlib import contextmanager, nullcontext, suppress
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
@@ -57,7 +57,7 @@ from ugna.errors import UgnaError
 from ugna.metrics import RECALL_NS
 from ugna.vpr.checkpoint import (checkpoint_path, load_checkpoint, restore_rng, rng_state,
                                  save_checkpoint)
-from ugna.run.config import CONFIG_FILE, RunConfig, load_run_config, save_run_config, with_data
+from ugna.run.config import CONFIG_FILE, RunConfig, with_data
 from ugna.vpr.data import ImageCache
 from ugna.vpr.epoch import train_epoch, validate
 from ugna.vpr.evaluate import evaluate_split, write_result
@@ -65,7 +65,7 @@ from ugna.vpr.hooks import EpochHooks, TrainContext, TrainingSets, real_training
 from ugna.vpr.model import build_model
 
 __all__ = ["EpochHooks", "TrainContext", "TrainingSets", "real_training_sets", "EarlyStopping",
-           "start_run", "resume_run", "run_dir_lock", "set_determinism"]
+           "Trainer", "run_dir_lock", "set_determinism"]
 
 METRICS_JSONL = "metrics.jsonl"
 METRICS_CSV = "metrics.csv"
@@ -355,31 +355,48 @@ def run_summary(cfg: RunConfig, history: list[dict], epoch: int, checkpoint: str
             "train_seconds": seconds, "data": cfg.data}
 
 
-def _execute(cfg: RunConfig, run_dir: Path, hooks: EpochHooks, progress: bool,
-             resume: bool, open_store=None, world: World | None = None) -> dict:
-    world = world or World()
-    opener = open_store or (lambda data, run: FrameStore.open(data))
-    # rank 0 opens first: it becomes the writer of the stores; the others open them read-only
-    with world.rank0_first(lambda: opener(cfg.data, run_dir)) as store:
-        ctx = make_context(cfg, run_dir, store, progress, load_weights=not resume, world=world)
-        state = make_loop_state(ctx)
-        if resume:
-            load_last(ctx, hooks, state)
-        wrap_for_training(ctx)
-        if not state.finished:
-            train_loop(ctx, hooks, state)
-        result = final_evaluation(ctx, state)
-        world.barrier()  # rank 0 has written the result before anyone closes the stores
-        if world.distributed and not world.is_main:
-            store.close()  # the readers first: the writer, closing last, folds the WAL away
-        world.barrier()
-        return result
+class Trainer:
+    """The epoch loop of one run directory: builds the context (seeds, model, generators) and
+    the loop state (optimiser, scheduler, early stopping), continues from ``last.pt`` when
+    resuming, trains to the end (`train_loop`: epochs, the hooks' ``after_epoch``, metrics and
+    checkpoints) and evaluates the best checkpoint on the test split. It neither checks inputs
+    nor locks: `ugna.run.session.RunSession` does that, once, before it makes a trainer.
+
+    `open_store(data, run_dir)`: how it opens its store (default: the dataset's frame store);
+    `world`: the run's processes (rank 0 writes)."""
+
+    def __init__(self, cfg: RunConfig, run_dir: Path, hooks: EpochHooks, progress: bool = True,
+                 open_store=None, world: World | None = None):
+        self.cfg, self.run_dir, self.hooks, self.progress = cfg, Path(run_dir), hooks, progress
+        self.open_store = open_store or (lambda data, run: FrameStore.open(data))
+        self.world = world or World()
+
+    def run(self, resume: bool) -> dict:
+        """Train (from ``last.pt`` when `resume`) and return the test result."""
+        world, hooks = self.world, self.hooks
+        # rank 0 opens first: it becomes the writer of the stores; the others open them read-only
+        with world.rank0_first(lambda: self.open_store(self.cfg.data, self.run_dir)) as store:
+            ctx = make_context(self.cfg, self.run_dir, store, self.progress,
+                               load_weights=not resume, world=world)
+            state = make_loop_state(ctx)
+            if resume:
+                load_last(ctx, hooks, state)
+            wrap_for_training(ctx)
+            if not state.finished:
+                train_loop(ctx, hooks, state)
+            result = final_evaluation(ctx, state)
+            world.barrier()  # rank 0 has written the result before anyone closes the stores
+            if world.distributed and not world.is_main:
+                store.close()  # the readers first: the writer, closing last, folds the WAL away
+            world.barrier()
+            return result
 
 
-def check_new_run_dir(run_dir: Path) -> None:
+def check_new_run_dir(run_dir: Path, locked: bool = False) -> None:
     """A new run needs a new or empty directory (one clear error otherwise; a directory that
-    another process is running a run in is refused as such, naming its PID)."""
-    if (run_dir / LOCK_FILE).exists():
+    another process is running a run in is refused as such, naming its PID). `locked`: this
+    process holds its lock (the lock file is ours)."""
+    if not locked and (run_dir / LOCK_FILE).exists():
         acquire(run_dir, "run directory").release()
     if run_dir.exists() and any(p.name != LOCK_FILE for p in run_dir.iterdir()):
         hint = " (resume it with --resume)" if (run_dir / CONFIG_FILE).is_file() else ""
@@ -433,53 +450,14 @@ def run_dir_lock(run_dir: Path, new: bool) -> Iterator[None]:
     made = new and not run_dir.exists()
     lock = acquire(run_dir, "run directory", create=new)
     try:
-        if new and lock.first:
-            check_new_run_dir(run_dir)
+        if new:
+            check_new_run_dir(run_dir, locked=True)
         yield
     except BaseException:
-        if made and lock.first and not (run_dir / CONFIG_FILE).exists():
+        if made and not (run_dir / CONFIG_FILE).exists():
             (run_dir / LOCK_FILE).unlink(missing_ok=True)  # we hold it: nobody takes it meanwhile
             with suppress(OSError):
                 run_dir.rmdir()
         raise
     finally:
         lock.release()
-
-
-def main_lock(run_dir: Path, new: bool, world: World):
-    """`run_dir_lock` on rank 0 (the run's one writer); nothing on the other ranks."""
-    return run_dir_lock(run_dir, new=new) if world.is_main else nullcontext()
-
-
-def start_run(cfg: RunConfig, run_dir: str | Path, hooks: EpochHooks,
-              progress: bool = True, open_store=None, world: World | None = None) -> dict:
-    """Train a new run into `run_dir` (must be new or empty); returns the test result.
-    `open_store(data, run_dir)`: how the loop opens its store (default: the dataset's).
-    The inputs are checked before the directory is made; it stays locked while the run runs.
-    `world`: the run's processes (every rank calls this; rank 0 checks, locks and writes)."""
-    run_dir, world = Path(run_dir), world or World()
-
-    def checked() -> RunConfig:
-        check_new_run_dir(run_dir)
-        resolved = resolve_data(cfg, progress)
-        check_run_inputs(resolved)
-        return resolved
-
-    cfg = world.on_main(checked)
-    with main_lock(run_dir, True, world):
-        if world.is_main:
-            save_run_config(cfg, run_dir)
-        return _execute(cfg, run_dir, hooks, progress, resume=False, open_store=open_store,
-                        world=world)
-
-
-def resume_run(run_dir: str | Path, hooks: EpochHooks, progress: bool = True,
-               open_store=None, world: World | None = None) -> dict:
-    """Continue the run in `run_dir` from its last checkpoint (or start it if it has none),
-    rank 0 holding the run directory's lock."""
-    run_dir, world = Path(run_dir), world or World()
-    with main_lock(run_dir, False, world):
-        cfg, resume = world.on_main(lambda: (load_run_config(run_dir),
-                                             checkpoint_path(run_dir, "last").is_file()))
-        return _execute(cfg, run_dir, hooks, progress, resume=resume, open_store=open_store,
-                        world=world)

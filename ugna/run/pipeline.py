@@ -1,17 +1,14 @@
-"""`ugna train`: the whole pipeline of one run, wired together.
+"""`ugna train`: the whole pipeline of one run, composed of its parts.
 
-1. the dataset (`--data`, else the embedded default world, generated and cached once);
-2. the renderer, when the paradigm or the data organisation synthesises views: fitted on the
-   real training frames once and cached outside the run (`SynthesisConfig.renderer_dir`), so
-   every later run on the same data and preset reuses it; it fits and renders on the run's
-   device (``train.device``), as the VPR and UE networks train there;
-3. the paradigm (`ugna.synthesis.paradigms`) with the run's own store of synthetic views
-   (``RUN_DIR/views``, overlaid on the dataset: `ugna.synthesis.views.RunStore`);
-4. the VPR epoch loop (`ugna.run.loop`): early stopping, checkpoints, exact resume; the UE
-   network is trained inside the loop when the ugna paradigm first needs it (``RUN_DIR/ue``);
-5. the test evaluation and ``report.md`` (config, timings, Recall@N table, plot, views made).
+`ugna.run.session.RunSession` sets the run up once (lock, every input checked, the dataset
+resolved - else the embedded default world, generated and cached once - and the renderer the
+paradigm needs fitted or loaded from its cache outside the run, on the run's device), then
+`ugna.run.loop.Trainer` runs the epoch loop (the paradigm's hooks, early stopping,
+checkpoints, exact resume; the UE network is trained inside it when the ugna paradigm first
+needs it, ``RUN_DIR/ue``) and evaluates on the test split, and `_finish` writes
+``views-quality.json`` and ``report.md`` (config, timings, Recall@N table, plot, views made).
 
-Several processes (issue 18): ``train(..., nproc=N)`` (``ugna train --nproc N``) checks the
+Several processes: ``train(..., nproc=N)`` (``ugna train --nproc N``) checks the
 inputs and fits the renderer in this process, then starts N ranks on this machine with
 `ugna.distributed.launch_local` (torch.multiprocessing spawn, gloo on the CPU, NCCL with one
 GPU per rank on CUDA) and reads the result the run directory holds when they finish. Under
@@ -22,107 +19,24 @@ in ``run-info.json`` (``world_size``, and ``world_sizes`` of every invocation) a
 """
 from __future__ import annotations
 
-import hashlib
 import json
-import os
 import time
-from dataclasses import replace
 from pathlib import Path
 
 from ugna.distributed import (World, destroy_process_group, init_process_group,
                               launch_local)
 from ugna.errors import UgnaError
-from ugna.render import Renderer
-from ugna.synthesis.paradigms import Synthesis, paradigm_class
-from ugna.synthesis.views import RunStore, SyntheticViews
+from ugna.synthesis.paradigms import Synthesis
 from ugna.run.config import RunConfig, load_run_config
-from ugna.run.loop import (check_new_run_dir, check_run_inputs, main_lock, resolve_data,
-                           resume_run, run_device, run_dir_lock, start_run)
+from ugna.run.loop import run_device, run_dir_lock
+from ugna.run.session import (RUN_INFO, RunSession, check_new_run, needs_renderer,
+                              prepare_synthesis, quality_oracle, renderer_cache_dir, write_info)
+
+__all__ = ["train", "resume", "needs_renderer", "prepare_synthesis", "quality_oracle",
+           "renderer_cache_dir", "synthesis_record"]
 
 REPORT = "report.md"
-RUN_INFO = "run-info.json"
 VIEWS_QUALITY = "views-quality.json"
-
-
-def needs_renderer(cfg: RunConfig) -> bool:
-    from ugna.synthesis.organisation import ORGANISATIONS
-
-    return paradigm_class(cfg.paradigm).renders or ORGANISATIONS[cfg.organisation()].base_renders
-
-
-def renderer_cache_dir(cfg: RunConfig) -> Path:
-    """Where the run's fitted renderer lives: ``renderer_dir`` if set, else the cache, keyed
-    by the dataset path, the renderer and its preset."""
-    s = cfg.synthesis
-    if s.renderer_dir:
-        return Path(s.renderer_dir)
-    root = Path(os.environ.get("UGNA_CACHE") or Path.home() / ".cache" / "ugna")
-    key = hashlib.sha256(str(Path(cfg.data).resolve()).encode()).hexdigest()[:12]
-    return root / "renderers" / key / f"{s.renderer}-{s.renderer_preset}"
-
-
-def prepare_synthesis(cfg: RunConfig, progress: bool = True) -> tuple[Synthesis, dict]:
-    """Fit or load the renderer the run needs (none for regular/yu with regular organisation),
-    and on an embedded world the oracle that scores its views (`quality_oracle`)."""
-    if not needs_renderer(cfg):
-        return Synthesis(), {}
-    from ugna.data.store import FrameStore
-    from ugna.render import fit_or_load
-
-    out = renderer_cache_dir(cfg)
-    with FrameStore.open(cfg.data) as store:
-        if progress:
-            print(f"renderer {cfg.synthesis.renderer} ({cfg.synthesis.renderer_preset}): {out}",
-                  flush=True)
-        renderer, fit_s = fit_or_load(cfg.synthesis.renderer, store, out,
-                                      cfg.synthesis.renderer_preset, refit=False, progress=progress,
-                                      device=cfg.train.device)
-        oracle = renderer if cfg.synthesis.renderer == "oracle" else quality_oracle(cfg, store)
-    return (Synthesis(renderer, cfg.synthesis.renderer, out, oracle=oracle),
-            {"renderer_dir": str(out), "renderer_fit_s": fit_s})
-
-
-def _run_store_opener(info: dict, world: World):
-    """How the loop opens its store: the dataset with the run's views overlaid (and the run's
-    renderer facts and world size recorded in RUN_DIR/run-info.json, once the directory
-    exists; by rank 0, the views' writer)."""
-    def open_store(data: str, run_dir: Path) -> RunStore:
-        from ugna.data.store import FrameStore
-
-        if world.is_main:
-            _record_world(Path(run_dir), info, world.size)
-        base = FrameStore.open(data)
-        return RunStore(base, SyntheticViews(run_dir, base.meta, writer=world.is_main))
-    return open_store
-
-
-def _record_world(run_dir: Path, info: dict, size: int) -> None:
-    from ugna.data.files import read_json_object
-
-    path = run_dir / RUN_INFO
-    sizes = (read_json_object(path, RUN_INFO) if path.is_file() else {}).get("world_sizes", [])
-    _write_info(run_dir, {**info, "world_size": size, "world_sizes": [*sizes, size]})
-
-
-def check_inputs(cfg: RunConfig) -> None:
-    """Everything a run reads, checked before it makes anything: the dataset, the trunk
-    weights, and the renderer (its name, preset, and a cached fit's renderer.json)."""
-    check_run_inputs(cfg)
-    if needs_renderer(cfg):
-        from ugna.render import fitted_info, get_renderer, renderer_config
-
-        get_renderer(cfg.synthesis.renderer)
-        renderer_config(cfg.synthesis.renderer, cfg.synthesis.renderer_preset)
-        fitted_info(renderer_cache_dir(cfg))
-
-
-def _checked(cfg: RunConfig, out: Path, progress: bool) -> RunConfig:
-    """A new run's inputs, checked before anything is made; `cfg` with its dataset resolved."""
-    check_new_run_dir(out)
-    run_device(cfg)  # a device this machine lacks fails before the default world is made
-    cfg = resolve_data(cfg, progress)
-    check_inputs(cfg)
-    return cfg
 
 
 def train(cfg: RunConfig, out: str | Path, progress: bool = True, nproc: int = 1,
@@ -132,19 +46,10 @@ def train(cfg: RunConfig, out: str | Path, progress: bool = True, nproc: int = 1
     process's rank of a run started by torchrun (see the module docstring)."""
     out, world = Path(out), world or World()
     if nproc > 1 and not world.distributed:
-        cfg = _checked(cfg, out, progress)
+        cfg = check_new_run(cfg, out, progress)  # checked here, once; the ranks trust it
         prepare_synthesis(cfg, progress)  # fit the renderer once, here; the ranks load it
         return _launch(_train_rank, (cfg, str(out), progress), nproc, out)
-    with _process_group(world, cfg):
-        t0 = time.perf_counter()
-        cfg = world.on_main(lambda: _checked(cfg, out, progress))
-        with main_lock(out, True, world):
-            synthesis, info = world.rank0_first(lambda: prepare_synthesis(cfg, progress
-                                                                          and world.is_main))
-            paradigm = paradigm_class(cfg.paradigm)(synthesis)
-            result = start_run(cfg, out, paradigm, progress,
-                               open_store=_run_store_opener(info, world), world=world)
-            return _finish(out, cfg, result, time.perf_counter() - t0, world, synthesis)
+    return _run(RunSession.create(cfg, out, progress, world), world)
 
 
 def resume(run_dir: str | Path, progress: bool = True, nproc: int | None = None,
@@ -159,14 +64,17 @@ def resume(run_dir: str | Path, progress: bool = True, nproc: int | None = None,
         _check_free(run_dir)
         prepare_synthesis(cfg, progress)
         return _launch(_resume_rank, (str(run_dir), progress), nproc, run_dir)
-    with _process_group(world, cfg), main_lock(run_dir, False, world):
+    return _run(RunSession.resume(run_dir, progress, world), world)
+
+
+def _run(session: RunSession, world: World) -> dict:
+    """The session's run inside the run's process group, then its report (rank 0)."""
+    with _process_group(world, session.cfg):
         t0 = time.perf_counter()
-        synthesis, info = world.rank0_first(lambda: prepare_synthesis(cfg, progress
-                                                                      and world.is_main))
-        paradigm = paradigm_class(cfg.paradigm)(synthesis)
-        result = resume_run(run_dir, paradigm, progress,
-                            open_store=_run_store_opener(info, world), world=world)
-        return _finish(run_dir, cfg, result, time.perf_counter() - t0, world, synthesis)
+        with session:
+            result = session.run()
+            return _finish(session.run_dir, session.cfg, result, time.perf_counter() - t0,
+                           world, session.synthesis)
 
 
 def recorded_world_size(run_dir: Path) -> int:
@@ -207,36 +115,12 @@ def _launch(fn, args: tuple, nproc: int, run_dir: Path) -> dict:
 
 
 def _train_rank(cfg: RunConfig, out: str, progress: bool) -> None:
-    train(cfg, out, progress, world=World.from_env())
+    world = World.from_env()
+    _run(RunSession.create(cfg, out, progress, world, checked=True), world)
 
 
 def _resume_rank(run_dir: str, progress: bool) -> None:
     resume(run_dir, progress, world=World.from_env())
-
-
-def _write_info(run_dir: Path, info: dict) -> dict:
-    """Merge `info` into RUN_DIR/run-info.json (atomic); returns the merged record."""
-    from ugna.data.files import read_json_object
-    from ugna.data.imageio import atomic_write_bytes
-
-    path = run_dir / RUN_INFO
-    merged = {**(read_json_object(path, RUN_INFO) if path.is_file() else {}), **info}
-    atomic_write_bytes(path, json.dumps(merged, indent=2).encode())
-    return merged
-
-
-def quality_oracle(cfg: RunConfig, store) -> Renderer | None:
-    """The oracle that scores a run's views (`synthesis_record`): fitted once per dataset into
-    the renderer cache (its default preset), None where the dataset is not an embedded world."""
-    from ugna.render import fit_or_load
-
-    oracle_cfg = replace(cfg, synthesis=replace(cfg.synthesis, renderer="oracle",
-                                                renderer_preset="default", renderer_dir=""))
-    try:
-        return fit_or_load("oracle", store, renderer_cache_dir(oracle_cfg), "default",
-                           refit=False, progress=False, device="cpu")[0]
-    except UgnaError:  # no world/ folder: nothing to score against
-        return None
 
 
 def synthesis_record(run_dir: Path, cfg: RunConfig, history: list[dict], info: dict,
@@ -279,7 +163,7 @@ def _finish(run_dir: Path, cfg: RunConfig, result: dict, seconds: float,
     from ugna.report.run import run_report
     from ugna.vpr.evaluate import short_thresholds
 
-    info = _write_info(run_dir, {"wall_s_last_invocation": seconds})
+    info = write_info(run_dir, {"wall_s_last_invocation": seconds})
     history = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
     quality = synthesis_record(run_dir, cfg, history, info, synthesis)
     text = run_report(run_dir.name, cfg, result, info, history,

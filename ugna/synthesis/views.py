@@ -92,7 +92,7 @@ class RenderCache(SyntheticViews):
         from ugna.data.locking import wait_acquire
 
         self._wait_lock = wait_acquire(Path(run_dir) / folder, "training-pose render cache",
-                                       create=True)
+                                       create=True, reentrant=True)  # its frame store shares it
         try:
             super().__init__(run_dir, meta, folder)
         except BaseException:
