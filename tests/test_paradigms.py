@@ -357,12 +357,12 @@ def test_killed_ugna_run_resumes_to_the_uninterrupted_numbers(tiny_world, render
                                what="epoch 2's rendering", timeout=600)
     assert [r["epoch"] for r in metrics(run_dir)] == [0, 1]
     resume(run_dir, progress=False)
-    # `rendered` counts what a run paid: the reference filled the training-pose render cache,
-    # the killed run copied those 28 renders from it (epoch 1: 6 + 28 vs 6)
-    paid = [r.pop("rendered", None) for r in metrics(reference)]
+    # `rendered` counts what a run paid: the first run on the module's renderer fills the
+    # training-pose render cache (28 renders), later ones copy them (epoch 1: 6 + 28 or 6)
+    paid = [r.get("rendered") for r in metrics(reference)]
     assert [{k: v for k, v in r.items() if k != "rendered"} for r in metrics(run_dir)] == \
         [{k: v for k, v in r.items() if k != "rendered"} for r in metrics(reference)]
-    assert paid[1] == 6 + 28 and metrics(run_dir)[1]["rendered"] == 6
+    assert paid[1] in (6, 6 + 28) and metrics(run_dir)[1]["rendered"] == 6
 
     def chosen(run):
         return sorted((f.name, f.provenance.uncertainty, f.session) for f in views(run)

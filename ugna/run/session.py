@@ -134,9 +134,8 @@ class RunSession:
     def resume(cls, run_dir: str | Path, progress: bool = True, world: World | None = None,
                hooks: EpochHooks | None = None) -> "RunSession":
         """The run in `run_dir`, continued from its last checkpoint (or started, without one)."""
-        world, run_dir = world or World(), Path(run_dir)
-        return cls(run_dir, world.on_main(lambda: load_run_config(run_dir)), False, progress,
-                   world, hooks)
+        run_dir = Path(run_dir)  # every rank reads the saved config (no collective yet)
+        return cls(run_dir, load_run_config(run_dir), False, progress, world or World(), hooks)
 
     def __enter__(self) -> "RunSession":
         world = self.world
