@@ -6,11 +6,13 @@ the tree on PYTHONPATH, then compare two such folders.
     .venv/bin/python tools/bit_identity.py run runs/bitid/after
     .venv/bin/python tools/bit_identity.py compare runs/bitid/before runs/bitid/after
 
-The commands (one thread each, seed 0, the embedded default world and a tiny world made here):
+The commands (one thread each, seed 0, the embedded default world and a tiny world made here,
+each tree with its own empty cache):
 ``ugna train --preset quick --renderer mesh`` with ``--paradigm regular`` and ``ugna``, and
 ``ugna psnr --renderers mesh,points,gaussians --preset tiny`` on the tiny world. Compared:
-every ``metrics.jsonl`` record without its wall times, ``eval-test.json``, and the report
-rows (``report.md`` / ``report.json`` without timing lines). Prints each difference and exits
+every ``metrics.jsonl`` record without its wall times, ``eval-test.json`` and the psnr
+``report.json`` without wall times and dataset paths, and every table row of the runs'
+``report.md`` without its wall-time columns. Prints each difference and exits
 1 when there is one.
 """
 from __future__ import annotations
@@ -23,7 +25,11 @@ import sys
 from pathlib import Path
 
 TIME_KEYS = {"time_s", "render_s", "ue_s", "fit_s", "seconds", "fit_seconds", "ms_per_view",
-             "render_ms", "wall_s"}
+             "render_ms", "wall_s", "train_seconds", "fit s", "ms/frame",
+             "render_ms_per_view", "renderer_fit_s", "data"}
+"""Keys of wall times (and of the dataset path, which names each tree's own folder)."""
+TIME_COLUMNS = {"s", "time", "seconds", "ms/frame", "fit s", "train min"}
+"""Report table columns that hold wall times."""
 RUNS = {"quick-mesh-regular": ["--paradigm", "regular"], "quick-mesh-ugna": ["--paradigm", "ugna"]}
 
 
@@ -54,10 +60,19 @@ def _records(path: Path) -> list:
     return [_strip(json.loads(line)) for line in path.read_text().splitlines() if line.strip()]
 
 
-def _report_rows(path: Path) -> list[str]:
-    """Table rows of a report.md, without the lines that carry wall times."""
-    return [line for line in path.read_text().splitlines() if line.startswith("|")
-            and not any(w in line.lower() for w in ("seconds", " s |", "time", "ms"))]
+def _report_rows(path: Path) -> list[list[str]]:
+    """The cells of every table row of a report.md, less its wall-time columns."""
+    rows, drop = [], set()
+    for line in path.read_text().splitlines():
+        if not line.startswith("|"):
+            drop = set()
+            continue
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        if not drop and not set(cells) <= {"---"}:
+            if any(c.lower() in TIME_COLUMNS for c in cells):
+                drop = {i for i, c in enumerate(cells) if c.lower() in TIME_COLUMNS}
+        rows.append([c for i, c in enumerate(cells) if i not in drop])
+    return rows
 
 
 def compare(a: Path, b: Path) -> int:
