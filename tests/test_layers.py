@@ -90,3 +90,41 @@ def test_no_circle_between_packages():
 
     circles = sorted(f"{a} <-> {b}" for a, deps in edges.items() for b in deps if reaches(b, a))
     assert circles == []
+
+
+BACKEND_FAMILIES = {"nerf_h": "nerf", "nerf_o": "nerf"}
+"""Top-level backend modules that are the registered face of a package (NeRF-H and NeRF-O are
+the `backends.nerf` package's two presets of one field)."""
+
+
+def backend_unit(module: str) -> str | None:
+    """backends.mesh.dense -> mesh; backends.nerf_h -> nerf; backends.common.x -> common;
+    the `backends` package itself -> None (its registry helpers, such as gl_system_check)."""
+    parts = module.split(".")
+    if parts[0] != "backends" or len(parts) == 1:
+        return None
+    return BACKEND_FAMILIES.get(parts[1], parts[1])
+
+
+def test_each_backend_imports_only_ugna_and_backends_common():
+    """A backend is a unit: it imports `ugna`, `backends.common` (what backends share: SfM
+    and triangulation, view resizing, PLY I/O, the torch runtime and per-scene seed, lighting)
+    and itself - another backend only through the registry (`ugna.render.get_renderer`)."""
+    crossing = []
+    for mod, path in modules().items():
+        unit = backend_unit(mod)
+        if unit is None:
+            continue
+        for dep in imports(path, mod):
+            other = backend_unit(dep)
+            if other is None or other == unit or other == "common":
+                continue
+            crossing.append(f"{mod} imports {dep}")
+    assert crossing == []
+
+
+def test_backends_common_imports_no_backend():
+    found = [f"{mod} imports {dep}" for mod, path in modules().items()
+             if backend_unit(mod) == "common"
+             for dep in imports(path, mod) if backend_unit(dep) not in (None, "common")]
+    assert found == []

@@ -159,7 +159,7 @@ def test_sparse_model_keeps_the_known_poses(fitted, store):
 
 def test_save_load_renders_identically_without_reconstructing(fitted, store, tmp_path, monkeypatch):
     import backends.mesh.dense as dense
-    import backends.mesh.sparse as sparse
+    import backends.common.sparse as sparse
 
     r, _, _ = fitted
     r.save(tmp_path)
@@ -177,7 +177,7 @@ def test_save_load_renders_identically_without_reconstructing(fitted, store, tmp
 
 
 def test_ply_round_trip_is_exact(tmp_path):
-    from backends.mesh.plyio import read_mesh_ply, read_points_ply, write_mesh_ply, write_points_ply
+    from backends.common.plyio import read_mesh_ply, read_points_ply, write_mesh_ply, write_points_ply
 
     rng = np.random.default_rng(0)
     v = rng.normal(size=(50, 3)).astype(np.float32)

@@ -74,8 +74,8 @@ def _axes_focus(cameras) -> np.ndarray:
 
 def test_points_are_triangulated_when_the_model_has_none(tmp_path_factory, tmp_path):
     from ugna.data.store import FrameStore
-    from backends.mesh.sparse import reconstruct_sparse
-    from backends.mesh.views import depth_ranges, resize_view
+    from backends.common.sparse import reconstruct_sparse
+    from backends.common.views import depth_ranges, resize_view
 
     if not (SHARED_DATA / "dino" / "sparse" / "0" / "points3D.txt").is_file():
         pytest.skip("shared/data/dino not present")

@@ -595,7 +595,7 @@ def test_probe_workloads_run_the_network_as_renders_and_training_do(probe_env):
 
 
 def test_probe_answer_is_cached_by_machine_and_network(probe_env, monkeypatch):
-    from backends.nerf.runtime import torch_runtime
+    from backends.common.runtime import torch_runtime
 
     precision = probe_env
     cfg = _probe_cfg()

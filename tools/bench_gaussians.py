@@ -83,8 +83,8 @@ def compare_rasterisers(r, cam, train_size: int, threads: int, steps: int) -> li
     from backends.gaussians.model import Gaussians
     from backends.gaussians.raster import rasterize
     from backends.gaussians.train import _optimiser, camera_tensors, raster_settings
-    from backends.mesh.views import fit_size
-    from backends.nerf.runtime import torch_runtime
+    from backends.common.views import fit_size
+    from backends.common.runtime import torch_runtime
 
     scene = next(iter(r._scenes.values()))
     g0, cfg = scene.gaussians, r.config

@@ -65,7 +65,7 @@ def default_world_path() -> Path:
 def train_rate(name: str, preset: str, store: FrameStore, steps: int, device) -> float:
     """Training rays/s of `name` at `preset` over `steps` steps on the store's first scene, on
     the torch `device`."""
-    from backends.nerf.runtime import scene_seed, torch_runtime
+    from backends.common.runtime import scene_seed, torch_runtime
     from backends.nerf.scene import frame_bounds, load_points, scene_frame
     import torch
 

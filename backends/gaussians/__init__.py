@@ -5,7 +5,7 @@ projection, tile binning, depth-ordered alpha compositing (`raster`, the referen
 compiled CPU twin (`native`, C++ in `csrc/`) and its gsplat/CUDA twin (`gsplat_path`), the L1 + D-SSIM loss (`losses`), adaptive density control (`density`), the
 per-image appearance transforms (`appearance`), fitting (`train`), the standard 3DGS ``.ply``
 (`plyio`) and the `Renderer` (`renderer`). Does not own: the sparse reconstruction used for
-initialisation (`backends.mesh.sparse`), datasets, metrics.
+initialisation (`backends.common.sparse`), datasets, metrics.
 
 Importing this package is light: torch, cv2 and pycolmap load inside functions.
 """

@@ -49,7 +49,7 @@ def compiler() -> str | None:
 
 def isa_flags() -> tuple[str, ...]:
     """-mavx2 -mfma where this CPU has AVX2 and FMA (x86-64), else nothing."""
-    from backends.nerf.precision import cpu_identity
+    from backends.common.runtime import cpu_identity
 
     flags = set(cpu_identity()[1].split())
     return ("-mavx2", "-mfma") if {"avx2", "fma"} <= flags else ()

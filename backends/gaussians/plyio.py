@@ -34,7 +34,7 @@ def write_gaussians_ply(path: Path, g: Gaussians) -> None:
 
 
 def read_gaussians_ply(path: Path) -> Gaussians:
-    from backends.mesh.plyio import split_ply
+    from backends.common.plyio import split_ply
 
     header, body = split_ply(path, "Gaussians PLY file")
     lines = header.splitlines()

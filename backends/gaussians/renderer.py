@@ -3,7 +3,7 @@
 One set of Gaussians per scene (`Frame.scene`; the embedded world's streets lie 1 km apart),
 a camera is rendered by the scene whose training camera centres are nearest. Initial points:
 the store's sparse points if it has them, else pycolmap's known-pose triangulation of the
-scene's training frames (`backends.mesh.sparse`), else random points on the training rays.
+scene's training frames (`backends.common.sparse`), else random points on the training rays.
 
 Saved state: ``gaussians.json`` (schema version, config, per-scene camera centres, background,
 sessions and statistics; plain JSON), one standard 3DGS ``gaussians-NN.ply`` per scene, and
@@ -17,13 +17,13 @@ from __future__ import annotations
 import json
 import shutil
 import time
-import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
 
+from backends.common.runtime import scene_seed
 from backends.gaussians.config import GaussiansConfig
 from ugna.cameras import Camera
 from ugna.errors import UgnaError
@@ -83,7 +83,7 @@ class GaussiansRenderer(Renderer):
 
     # -- fitting -------------------------------------------------------------------------------
     def fit(self, frames: Sequence, store, workdir: Path, progress: bool = True) -> FitReport:
-        from backends.nerf.runtime import torch_runtime
+        from backends.common.runtime import torch_runtime
 
         t0 = time.perf_counter()
         groups = group_by_scene(frames)
@@ -112,10 +112,10 @@ class GaussiansRenderer(Renderer):
         from backends.gaussians.gsplat_path import rasteriser_name, rasterizer
         from backends.gaussians.train import (TrainView, fit_scene, initial_gaussians,
                                               scene_extent)
-        from backends.mesh.views import resize_view
+        from backends.common.views import resize_view
 
         cfg = self.config
-        seed = (cfg.seed * 1_000_003 + zlib.crc32(name.encode())) % (2 ** 31)
+        seed = scene_seed(cfg.seed, name, bits=31)
         images = [store.image(f) for f in group]
         views = []
         for f, im in zip(group, images):
@@ -147,8 +147,8 @@ class GaussiansRenderer(Renderer):
     def _initial_points(self, group: list, images: list, store,
                         sparse_dir: Path) -> tuple[tuple[np.ndarray, np.ndarray] | None, str]:
         """((xyz, rgb) or None, where they came from)."""
-        from backends.mesh.views import resize_view
-        from backends.nerf.scene import load_points
+        from backends.common.views import resize_view
+        from backends.common.sparse import load_points
 
         if self.config.init_points == "random":
             return None, "random"
@@ -157,7 +157,7 @@ class GaussiansRenderer(Renderer):
             xyz, rgb = colour_points(xyz, [f.camera for f in group], images)
             if len(xyz) >= 64:
                 return (xyz, rgb), "store points"
-        from backends.mesh.sparse import reconstruct_sparse
+        from backends.common.sparse import reconstruct_sparse
 
         cfg = self.config
         views = [resize_view(f.camera, im, cfg.sparse_max_size) for f, im in zip(group, images)]
@@ -178,7 +178,7 @@ class GaussiansRenderer(Renderer):
         depth_min_alpha); the appearance picks each scene's colour transform."""
         import torch
 
-        from backends.nerf.runtime import torch_runtime
+        from backends.common.runtime import torch_runtime
 
         if not self._scenes:
             raise UgnaError("gaussians: render called before fit or load")

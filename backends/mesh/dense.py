@@ -13,7 +13,7 @@ from backends.mesh.stereo import sgbm_depth
 from backends.mesh.sweep import axis_families, fronto_family, street_axes, sweep_depth
 from backends.mesh.fusion import DenseModel, poisson_fuse, tsdf_fuse
 from backends.mesh.ground import apply_ground, ground_height
-from backends.mesh.views import View, depth_ranges, select_sources, source_scores
+from backends.common.views import View, depth_ranges, select_sources, source_scores
 
 
 def world_up(views: list[View]) -> np.ndarray:

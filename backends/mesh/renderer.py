@@ -12,7 +12,7 @@ import numpy as np
 from backends import gl_system_check
 from backends.mesh.config import MeshConfig, PointsConfig, ReconstructionConfig
 from backends.mesh.fusion import DenseModel
-from backends.mesh.sparse import MODEL_DIR, SparseModel
+from backends.common.sparse import MODEL_DIR, SparseModel
 from ugna.cameras import Camera
 from ugna.errors import UgnaError
 from ugna.render import Appearance, FitReport, Renderer, RendererSpec, RenderOutput
@@ -88,7 +88,7 @@ a surface point, is drawn at most this many pixels on a side."""
 def texture_views(frames: list, store, cfg: ReconstructionConfig):
     """The frames' images at `cfg.texture_max_size` as `blend.TextureViews`."""
     from backends.mesh.blend import TextureViews
-    from backends.mesh.views import resize_view
+    from backends.common.views import resize_view
 
     views = [resize_view(f.camera, store.image(f), cfg.texture_max_size) for f in frames]
     return TextureViews([v.camera for v in views], [v.rgb for v in views],
@@ -183,8 +183,8 @@ class _Reconstructed(Renderer):
         backends use it for geometry (NeRF's seeded occupancy grid)."""
         from backends.mesh.dense import reconstruct_dense, world_up
         from backends.mesh.environment import elevation_sums
-        from backends.mesh.sparse import reconstruct_sparse
-        from backends.mesh.views import resize_view
+        from backends.common.sparse import reconstruct_sparse
+        from backends.common.views import resize_view
 
         if len(frames) < 2:
             raise UgnaError(f"needs at least 2 posed frames, got {len(frames)}")
@@ -218,7 +218,7 @@ class _Reconstructed(Renderer):
         """Concatenate the scenes' models; record the background colour and statistics."""
         from backends.mesh.environment import environment
         from backends.mesh.fusion import concat_models
-        from backends.mesh.sparse import concat_sparse
+        from backends.common.sparse import concat_sparse
 
         sparse, dense, stats = zip(*parts.values())
         self.sparse, self.dense = concat_sparse(list(sparse)), concat_models(list(dense))
@@ -321,7 +321,7 @@ class _Reconstructed(Renderer):
     def _source_depth(self, i: int) -> np.ndarray:
         """The geometry's depth at texture view i, at most `VISIBILITY_MAX_SIZE` pixels on a
         side (drawn once per process, then kept)."""
-        from backends.mesh.views import fit_size
+        from backends.common.views import fit_size
 
         if i not in self._source_depths:
             cam = self.textures.cameras[i]
@@ -332,7 +332,7 @@ class _Reconstructed(Renderer):
     # -- persistence ---------------------------------------------------------------------------
     def save(self, path: Path) -> None:
         """mesh.ply, points.ply, the COLMAP sparse model and reconstruction.json into `path`."""
-        from backends.mesh.plyio import write_mesh_ply, write_points_ply
+        from backends.common.plyio import write_mesh_ply, write_points_ply
         from ugna.data.imageio import atomic_write_bytes
         from ugna.presets import config_to_plain
 
@@ -356,8 +356,8 @@ class _Reconstructed(Renderer):
     @classmethod
     def load(cls, path: Path) -> "_Reconstructed":
         """Read what `save` wrote (never reconstructs)."""
-        from backends.mesh.plyio import read_mesh_ply, read_points_ply
-        from backends.mesh.sparse import concat_sparse, read_sparse
+        from backends.common.plyio import read_mesh_ply, read_points_ply
+        from backends.common.sparse import concat_sparse, read_sparse
         from ugna.presets import apply_overrides
         from ugna.render import read_saved_state
 

@@ -30,13 +30,13 @@ import hashlib
 import json
 import math
 import os
-import platform
 import time
 from dataclasses import asdict, dataclass, field
 from importlib import metadata
 from pathlib import Path
 from typing import Callable, get_args
 
+from backends.common.runtime import cpu_identity
 from backends.nerf.config import Precision
 from ugna.errors import UgnaError
 
@@ -116,25 +116,6 @@ def wanted(cfg) -> tuple[str, str]:
     """(the precision asked for, "forced" or "config"): ``UGNA_PRECISION`` over the config."""
     forced = env_precision()
     return (forced, "forced") if forced else (cfg.precision, "config")
-
-
-@functools.cache
-def cpu_identity() -> tuple[str, str]:
-    """(model name, feature flags) of this machine's CPU: /proc/cpuinfo where it has them,
-    else what `platform` says."""
-    names = {"model name": "model", "flags": "flags", "features": "flags"}
-    found: dict[str, str] = {}
-    try:
-        text = Path("/proc/cpuinfo").read_text(errors="replace")
-    except OSError:
-        text = ""
-    for line in text.splitlines():
-        key, _, value = line.partition(":")
-        key = names.get(key.strip().lower())
-        if key and key not in found:
-            found[key] = value.strip()
-    model = found.get("model") or platform.processor() or platform.machine() or "unknown CPU"
-    return model, found.get("flags") or platform.machine()
 
 
 @functools.cache

@@ -106,8 +106,8 @@ class NerfRendererBase(Renderer):
     # -- fitting --------------------------------------------------------------------------
     def fit(self, frames: Sequence, store, workdir: Path, progress: bool = True) -> FitReport:
         from backends.nerf.precision import env_precision
-        from backends.nerf.runtime import torch_runtime
-        from backends.nerf.scene import load_points
+        from backends.common.runtime import torch_runtime
+        from backends.common.sparse import load_points
 
         env_precision()  # a bad UGNA_PRECISION is an error before any work
         t0 = time.perf_counter()
@@ -149,7 +149,7 @@ class NerfRendererBase(Renderer):
                    progress: bool) -> FittedScene:
         import torch
 
-        from backends.nerf.runtime import scene_seed
+        from backends.common.runtime import scene_seed
         from backends.nerf.scene import frame_bounds, scene_frame
         from backends.nerf.train import seeded_model, train_scene, training_rays
 
@@ -208,10 +208,10 @@ class NerfRendererBase(Renderer):
             raise UgnaError(f"{self.spec.name}: grid_seed=points needs {', '.join(missing)} "
                             "(the points backend's reconstruction); install them or set "
                             "grid_seed: off")
-        from backends.mesh.renderer import PointsRenderer
+        from ugna.render import get_renderer
 
-        t0 = time.perf_counter()
-        rec = PointsRenderer(renderer_config("points", self.config.grid_seed_preset))
+        t0 = time.perf_counter()  # the points backend's reconstruction, found by the registry
+        rec = get_renderer("points")(renderer_config("points", self.config.grid_seed_preset))
         model_dir = Path(scratch) / f"{_slug(name)}-seed-model"
         try:
             _, dense, _ = rec.reconstruct_scene(group, store, model_dir, progress)
@@ -251,7 +251,7 @@ class NerfRendererBase(Renderer):
     def render(self, cameras: Sequence[Camera], appearance: Appearance | None = None) -> RenderOutput:
         import torch
 
-        from backends.nerf.runtime import torch_runtime
+        from backends.common.runtime import torch_runtime
 
         if not self._scenes:
             raise UgnaError(f"{self.spec.name} renderer is not fitted: call fit() or load()")

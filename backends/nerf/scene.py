@@ -31,7 +31,6 @@ import numpy as np
 from ugna.cameras import Camera
 from ugna.errors import UgnaError
 
-POINTS_FILE = "sparse_points.npz"
 
 
 @dataclass
@@ -150,18 +149,6 @@ def _frustum_corners(cameras: Sequence[Camera], depth: float) -> np.ndarray:
                       np.ones(4)], axis=1) * depth
         out.append(d @ cam.c2w[:3, :3].T + cam.c2w[:3, 3])
     return np.concatenate(out)
-
-
-def load_points(store_root) -> np.ndarray | None:
-    """The store's sparse points ``xyz`` [N, 3] (world), or None if it has none."""
-    from pathlib import Path
-
-    path = Path(store_root) / POINTS_FILE
-    if not path.is_file():
-        return None
-    with np.load(path) as data:
-        xyz = np.asarray(data["xyz"], np.float64) if "xyz" in data else None
-    return xyz if xyz is not None and xyz.ndim == 2 and xyz.shape[1] == 3 else None
 
 
 def frame_bounds(store_meta: dict, frames: Sequence) -> list[tuple[float, float]] | None:

@@ -35,6 +35,9 @@ from ugna.data.locking import DirLock, acquire, try_acquire
 from ugna.errors import DataError
 
 MANIFEST = "manifest.sqlite"
+POINTS_FILE = "sparse_points.npz"
+"""A store's sparse points beside its manifest (``xyz`` [N, 3] world, ``rgb``; written by the
+COLMAP and SfM importers)."""
 SCHEMA_VERSION = 1
 
 _SCHEMA = """

@@ -16,8 +16,8 @@ from ugna.data.frame import Frame
 from ugna.data.positives import Thresholds
 from ugna.data.store import FrameStore
 from ugna.errors import UgnaError
+from ugna.data.store import POINTS_FILE
 
-POINTS_FILE = "sparse_points.npz"
 MAX_DEPTH_POINTS = 20000
 """Sparse points used for the median depth (a seeded subsample of larger clouds)."""
 

@@ -18,11 +18,11 @@ import numpy as np
 from ugna.cameras import Camera, intrinsics_matrix
 from ugna.data.importers.common import (PIXEL_CENTER, ImportOptions, ParsedDataset, SourceFrame,
                                         list_images, pose_context, resolve_image)
+from ugna.data.store import POINTS_FILE
 from ugna.errors import DataError
 
 DESCRIPTION = "COLMAP project: sparse model (text or binary) + images folder"
 MODEL_DIRS = ("sparse/0", "sparse", ".")
-POINTS_FILE = "sparse_points.npz"
 
 # model -> (param indices of fx, fy, cx, cy; param indices of OpenCV k1, k2, p1, p2, k3...)
 LAYOUTS = {

@@ -11,7 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
-from backends.mesh.views import View, pose_neighbours
+from backends.common.views import View, pose_neighbours
+from ugna.data.store import POINTS_FILE
 from ugna.errors import UgnaError
 
 MODEL_DIR = "sparse"
@@ -175,3 +176,15 @@ def read_sparse(model_dir: Path) -> SparseModel:
     """Read a sparse model written by `reconstruct_sparse`."""
     pycolmap = _quiet_pycolmap()
     return SparseModel.from_reconstruction(pycolmap.Reconstruction(model_dir))
+
+
+def load_points(store_root) -> np.ndarray | None:
+    """The store's sparse points ``xyz`` [N, 3] (world), or None if it has none."""
+    from pathlib import Path
+
+    path = Path(store_root) / POINTS_FILE
+    if not path.is_file():
+        return None
+    with np.load(path) as data:
+        xyz = np.asarray(data["xyz"], np.float64) if "xyz" in data else None
+    return xyz if xyz is not None and xyz.ndim == 2 and xyz.shape[1] == 3 else None
