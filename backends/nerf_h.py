@@ -43,7 +43,7 @@ class NerfHConfig(NerfConfig):
     """`NerfConfig` plus DFNet's histogram codes and NeRF-W's transient head and loss.
 
     NeRF-H's CPU default differs from NeRF-O's in how it samples and encodes, not in the model
-    (issue 17, chosen on validation views of the world, fern, fox and dino; RESULTS.md): the
+    (chosen on validation views of several captures, never on test views; RESULTS.md): the
     occupancy grid is seeded from the `points` reconstruction, positions are encoded by
     tri-plane features into a 2 x 64 MLP, and renders march the grid with the fine network
     alone. The ``frequency`` preset is the previous default."""

@@ -105,8 +105,7 @@ class GaussiansConfig:
     (the paper starts this after the first opacity reset; short fits may have none)."""
     max_gaussians: int = 100000
     """Densification stops adding Gaussians beyond this many per scene (bounds CPU time and
-    render ms). 100k beat 50k on validation views in every leave-one-capture-out fold
-    (fern +0.9 dB; fox, dino never reach 50k; RESULTS.md)."""
+    render ms; chosen on validation views, leaving one capture out: RESULTS.md)."""
     # -- appearance ----------------------------------------------------------------------------
     appearance: bool = True
     """Learn a per-training-image affine colour transform (3x3 + bias) and reuse it at render."""
@@ -117,8 +116,8 @@ class GaussiansConfig:
     colours) takes that image's transform; else its session's mean transform; else identity."""
     # -- rasterisation ---------------------------------------------------------------------
     tile_size: int = 8
-    """Side of the screen tiles Gaussians are binned into, pixels (8 measured faster than 16
-    on fern: RESULTS.md)."""
+    """Side of the screen tiles Gaussians are binned into, pixels (the faster of 8 and 16:
+    RESULTS.md)."""
     chunk: int = 32
     """Gaussians composited per tile in the first pass (depth order; later passes double, up
     to 4x); a tile stops when all its pixels saturate."""

@@ -61,8 +61,8 @@ class ReconstructionConfig:
     """Relative depth difference accepted as agreement."""
     consistency_px: float = 1.0
     """And the other map's surface point must reproject within this many pixels of the
-    pixel (forward-backward check; 0 = off; on held-out training views: dino mesh +3.6 dB,
-    fern and the tiny world within 0.05 dB: RESULTS.md, issue 15)."""
+    pixel (forward-backward check; 0 = off; chosen on held-out training views: RESULTS.md,
+    "Mesh and points")."""
     ground_prior: bool = True
     """Complete depth maps with the ground plane found in the sparse + dense points (roads)."""
     depth_fill_max: float = 0.0
@@ -75,7 +75,7 @@ class ReconstructionConfig:
     voxel_max_px: float = 1.5
     """Cap the voxel at this many pixel footprints (median depth / median focal length at the
     dense resolution), so that narrow-angle views are not fused coarser than they see (0 = no
-    cap; binds on dino's 11-degree views, not on fern or fox: RESULTS.md, issue 15)."""
+    cap; it binds on narrow-angle captures: RESULTS.md, "Mesh and points")."""
     sdf_trunc_voxels: float = 4.0
     """TSDF truncation distance in voxels."""
     tsdf_min_weight: float = 1.5
@@ -86,7 +86,7 @@ class ReconstructionConfig:
     """Remove Poisson vertices below this quantile of point density."""
     poisson_max_dist: float = 2.0
     """Remove Poisson vertices farther than this many voxels from the fused cloud (0 = keep;
-    chosen on held-out training views of fern and dino: RESULTS.md, issue 15)."""
+    chosen on held-out training views: RESULTS.md, "Mesh and points")."""
     min_component: float = 0.002
     """Drop mesh components with fewer than this fraction of the triangles (floaters)."""
     # -- rendering ----------------------------------------------------------------------------
@@ -128,8 +128,8 @@ class ReconstructionConfig:
     inpaint_max: float = 0.1
     """Largest hole (connected undrawn region) inpainted, as a fraction of the image; larger
     holes show the background colour (>= 1: inpaint every hole; with background 'auto' only
-    where a backdrop was found; chosen on held-out training views of dino, fox, fern and the
-    tiny world: RESULTS.md, issue 15)."""
+    where a backdrop was found; chosen on held-out training views: RESULTS.md, "Mesh and
+    points")."""
     backdrop_min_share: float = 0.75
     """The training frames show a uniform backdrop when at least this share of their border
     pixels is within `BACKDROP_TOL` grey levels of the border's median colour (dino: 0.98;
