@@ -32,7 +32,6 @@ import os
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch loads OpenMP (see ugna/cli.py)
 
 import argparse  # noqa: E402
-import statistics  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -42,26 +41,12 @@ import torch  # noqa: E402
 
 from ugna.cameras import rotation_xyz_deg  # noqa: E402
 from ugna.data.store import FrameStore  # noqa: E402
-from ugna.devices import DEFAULT_DEVICE, resolve_device, synchronize  # noqa: E402
+from ugna.devices import DEFAULT_DEVICE, median_seconds, resolve_device, synchronize  # noqa: E402
 from ugna.ue import resolve_ue_config  # noqa: E402
 from ugna.ue.train import train_ue  # noqa: E402
 from ugna.run.config import resolve_config  # noqa: E402
 from ugna.vpr.data import ImageCache  # noqa: E402
 from ugna.vpr.model import build_model  # noqa: E402
-
-
-def median_seconds(fn, repeats: int, device: torch.device) -> float:
-    """Median wall time of `fn()` (and its work on `device`) over `repeats` calls, after one
-    warm-up call."""
-    fn()
-    times = []
-    for _ in range(repeats):
-        synchronize(device)
-        t0 = time.perf_counter()
-        fn()
-        synchronize(device)
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def candidate_cameras(frames, n: int, seed: int):

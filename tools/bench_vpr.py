@@ -27,31 +27,16 @@ import os
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # before torch loads OpenMP (see ugna/cli.py)
 
 import argparse  # noqa: E402
-import statistics  # noqa: E402
-import time  # noqa: E402
 from dataclasses import replace  # noqa: E402
 
 import torch  # noqa: E402
 import torch.nn.functional as F  # noqa: E402
 
-from ugna.devices import (DEFAULT_DEVICE, autocast, grad_scaler, resolve_device,  # noqa: E402
-                          synchronize)
+from ugna.devices import (DEFAULT_DEVICE, autocast, grad_scaler, median_seconds,  # noqa: E402
+                          resolve_device)
 from ugna.vpr.config import NETWORKS  # noqa: E402
 from ugna.run.config import resolve_config  # noqa: E402
 from ugna.vpr.model import build_model  # noqa: E402
-
-
-def timed(fn, steps: int, device: torch.device) -> float:
-    """Median seconds of `fn()` (and its device work) over `steps` calls, after one warm-up."""
-    fn()
-    times = []
-    for _ in range(steps):
-        synchronize(device)
-        t0 = time.perf_counter()
-        fn()
-        synchronize(device)
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
 
 
 def train_ms(model, images: torch.Tensor, steps: int) -> float:
@@ -70,7 +55,7 @@ def train_ms(model, images: torch.Tensor, steps: int) -> float:
         scaler.scale(loss).backward()
         scaler.step(opt)
         scaler.update()
-    return 1000 * timed(step, steps, device) / n
+    return 1000 * median_seconds(step, steps, device) / n
 
 
 def infer_ms(model, images: torch.Tensor, steps: int) -> float:
@@ -80,7 +65,7 @@ def infer_ms(model, images: torch.Tensor, steps: int) -> float:
     def step():
         with torch.inference_mode(), autocast(images.device):
             model(images)
-    return 1000 * timed(step, steps, images.device) / len(images)
+    return 1000 * median_seconds(step, steps, images.device) / len(images)
 
 
 MEMORY_FORMATS = {"channels_last": torch.channels_last, "contiguous": torch.contiguous_format}

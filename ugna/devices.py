@@ -124,3 +124,20 @@ def generator(device: "torch.device", seed: int) -> "torch.Generator":
     import torch
 
     return torch.Generator(device=device).manual_seed(seed)
+
+
+def median_seconds(fn, repeats: int, device: "torch.device") -> float:
+    """Median wall time of `fn()` (and its work on `device`) over `repeats` calls, after one
+    warm-up call (the benchmark scripts' timer)."""
+    import statistics
+    import time
+
+    fn()
+    times = []
+    for _ in range(repeats):
+        synchronize(device)
+        t0 = time.perf_counter()
+        fn()
+        synchronize(device)
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)

@@ -69,17 +69,23 @@ def train_step(ctx: TrainContext, optimizer: torch.optim.Optimizer, batch: list[
     """One optimiser step on a batch of triplets; each image is embedded once, on the model's
     device (forward in mixed precision on CUDA, the loss in float32; `scaler`: the run's
     `ugna.devices.grad_scaler`, None = no loss scaling)."""
-    db_ids = sorted({t.positive for t in batch} | {int(n) for t in batch for n in t.negatives})
-    images = torch.cat([queries.batch([t.query for t in batch]), database.batch(db_ids)])
-    ctx.model.train()
-    device = ctx.model.device
-    with autocast(device):
-        desc = ctx.model(images.to(device, non_blocking=True))
-    loss, n = triplet_loss(desc.float(), batch, len(batch), {d: i for i, d in enumerate(db_ids)},
-                           ctx.cfg.train.margin)
+    desc, index = embed_triplets(ctx.model, ctx.model.device, batch, queries, database)
+    loss, n = triplet_loss(desc, batch, len(batch), index, ctx.cfg.train.margin)
     optimizer.zero_grad(set_to_none=True)
     optimiser_step(loss, optimizer, scaler)
     return float(loss.detach()), n
+
+
+def embed_triplets(net: torch.nn.Module, device: torch.device, batch: list[Triplet],
+                   queries: FrameImages, database: FrameImages) -> tuple[torch.Tensor, dict]:
+    """Descriptors (float32) of a batch's queries, then of the database frames it uses (each
+    image once; forward in mixed precision on CUDA) and database id -> its slot among them."""
+    db_ids = sorted({t.positive for t in batch} | {int(n) for t in batch for n in t.negatives})
+    images = torch.cat([queries.batch([t.query for t in batch]), database.batch(db_ids)])
+    net.train()
+    with autocast(device):
+        desc = net(images.to(device, non_blocking=True))
+    return desc.float(), {d: i for i, d in enumerate(db_ids)}
 
 
 def rank_part(batch: list[Triplet], ctx: TrainContext) -> list[Triplet]:
@@ -95,14 +101,8 @@ def shared_train_step(ctx: TrainContext, optimizer: torch.optim.Optimizer, batch
     global-batch rule above); returns this rank's (sum of triplet losses, triples)."""
     part = rank_part(batch, ctx)
     used = part or batch[:1]  # an empty part still runs forward / backward: DDP's all-reduce
-    db_ids = sorted({t.positive for t in used} | {int(n) for t in used for n in t.negatives})
-    images = torch.cat([queries.batch([t.query for t in used]), database.batch(db_ids)])
-    ctx.trainer.train()
-    device = ctx.model.device
-    with autocast(device):
-        desc = ctx.trainer(images.to(device, non_blocking=True))
-    total, n = triplet_loss(desc.float(), used, len(used), {d: i for i, d in enumerate(db_ids)},
-                            ctx.cfg.train.margin, reduction="sum")
+    desc, index = embed_triplets(ctx.trainer, ctx.model.device, used, queries, database)
+    total, n = triplet_loss(desc, used, len(used), index, ctx.cfg.train.margin, reduction="sum")
     triples = sum(len(t.negatives) for t in batch)
     weight = ctx.world.size / triples if part else 0.0
     optimizer.zero_grad(set_to_none=True)
