@@ -11,7 +11,8 @@ pytestmark = pytest.mark.fast  # the fast tier: no renderer fit, no training run
 REPO = Path(__file__).resolve().parents[1]
 
 LAYERS = [  # bottom first; a module belongs to the first prefix it starts with
-    ("ugna.errors", "ugna.cameras", "ugna.presets", "ugna.metrics", "ugna.gl", "ugna.devices",
+    ("ugna.errors", "ugna.registry", "ugna.cameras", "ugna.presets", "ugna.metrics", "ugna.gl",
+     "ugna.devices",
      "ugna.distributed"),
     ("ugna.data",),
     ("ugna.report", "ugna.render", "ugna.render_eval", "backends"),

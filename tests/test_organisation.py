@@ -84,12 +84,31 @@ def test_top1_failures_are_exactly_the_queries_whose_nearest_frame_is_not_a_posi
 
 
 # -- organisations ------------------------------------------------------------------------------
-def test_organisation_and_paradigm_names_match_the_config_choices():
-    from ugna.synthesis.config import ORGANISATION_NAMES, PARADIGM_NAMES
-    from ugna.synthesis.paradigms import PARADIGMS
+def test_the_cli_choices_and_the_config_checks_read_the_registries(monkeypatch, capsys):
+    """A name is written once, in its registry: a paradigm added there is offered by `ugna
+    train --help`, accepted by the config and by the option; an unknown one is refused by
+    both, listing the registry's names."""
+    import ugna.synthesis.paradigms as P
+    from ugna.cli import build_parser
+    from ugna.run.config import resolve_config
+    from ugna.errors import UgnaError
 
-    assert ORGANISATION_NAMES == ("auto", *ORGANISATIONS)
-    assert PARADIGM_NAMES == tuple(PARADIGMS)
+    monkeypatch.setitem(P.PARADIGMS, "planted", P.Regular)
+    assert resolve_config("mixvpr", "tiny", overrides={"paradigm": "planted"}).paradigm == "planted"
+    args = build_parser().parse_args(["train", "--paradigm", "planted", "--out", "x"])
+    assert args.paradigm == "planted"
+    with pytest.raises(UgnaError, match="paradigm must be one of regular, yu, zhou, chen, "
+                                        "feldmann, ugna, planted, got 'nope'"):
+        resolve_config("mixvpr", "tiny", overrides={"paradigm": "nope"})
+    with pytest.raises(UgnaError, match="synthesis.organisation must be one of auto, regular, "
+                                        "ugna, ugna-literal"):
+        resolve_config("mixvpr", "tiny", overrides={"synthesis": {"organisation": "x"}})
+    with pytest.raises(UgnaError, match="synthesis.selection must be one of ue, random"):
+        resolve_config("mixvpr", "tiny", overrides={"synthesis": {"selection": "x"}})
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["train", "--selection", "x", "--out", "x"])
+    assert "invalid choice: 'x' (choose from 'ue', 'random', 'ue-confidence', 'confidence')" \
+        in capsys.readouterr().err
 
 
 def test_ugna_organisation_draws_views_in_the_nearest_other_session():

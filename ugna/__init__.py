@@ -5,11 +5,12 @@ Layers, top to bottom; a module imports only from its own layer or the layers be
 
 =================  ===============================================================================
 ``cli``            parses, builds configs, calls one library function; every list of names it
-                   offers comes from the code that defines them (the configs' ``Literal`` types)
+                   offers comes from the registry that defines them (`registry.Registry`)
 ``run/``           one training run and grids of them: `run.config.RunConfig` (composition of the
-                   configs below, presets, the saved ``config.yaml``), `run.loop` (run directory,
-                   its lock, the epoch loop, early stopping, checkpoints, exact resume, the
-                   default world), `run.pipeline` (``ugna train``: renderer, paradigm, report),
+                   configs below, presets, the saved ``config.yaml``), `run.session` (a run set
+                   up once: lock, input checks, renderer, paradigm), `run.loop` (`Trainer`: the
+                   epoch loop, early stopping, checkpoints, exact resume; the run directory's
+                   lock), `run.pipeline` (``ugna train``: session -> trainer -> report),
                    `run.evaluate` (``ugna eval``), `run.experiment` (``ugna experiment``)
 ``synthesis/``     what is synthesised and how it is organised: `synthesis.config`, the data
                    organisations (`synthesis.organisation`), the paradigms (`synthesis.paradigms`),
@@ -28,7 +29,7 @@ Layers, top to bottom; a module imports only from its own layer or the layers be
 ``cameras``,       torch devices and mixed precision (`devices`: the one reader of a
 ``devices``,       ``--device`` option); the processes of a distributed run and their
 ``distributed``,   collectives (`distributed`: the one reader of RANK / WORLD_SIZE);
-…                  off-screen GL (`gl`); `errors`
+…                  off-screen GL (`gl`); `errors`; name -> factory registries (`registry`)
 =================  ===============================================================================
 
 Importing ``ugna`` stays light: no torch-heavy backend, pyrender or OpenGL is imported here.

@@ -360,21 +360,35 @@ def _add_vpr_commands(sub: argparse._SubParsersAction) -> None:
                                    "directory: config.yaml, metrics.jsonl/.csv, checkpoints/, "
                                    "eval-test.json and recall-test.png. Resolution order: "
                                    "dataclass defaults < --size < --preset < options.")
-    from ugna.synthesis.config import ORGANISATION_NAMES, PARADIGM_NAMES, SELECTIONS
+    from ugna.registry import LazyChoices
+    from ugna.synthesis.config import AUTO_ORGANISATION
+
+    def paradigms():
+        from ugna.synthesis.paradigms import PARADIGMS
+        return PARADIGMS.names()
+
+    def organisations():
+        from ugna.synthesis.organisation import ORGANISATIONS
+        return [AUTO_ORGANISATION, *ORGANISATIONS.names()]
+
+    def selections():
+        from ugna.synthesis.selection import SELECTIONS
+        return SELECTIONS.names()
     from ugna.vpr.config import NETWORKS, STAGES, TRUNKS
 
     h = _field_help
-    p.add_argument("--paradigm", choices=PARADIGM_NAMES,
+    p.add_argument("--paradigm", choices=LazyChoices(paradigms), metavar="NAME",
                    help=h("paradigm"))
     p.add_argument("--renderer", help=h("synthesis.renderer"))
     p.add_argument("--renderer-preset", help=h("synthesis.renderer_preset"))
     p.add_argument("--renderer-dir", metavar="DIR", help=h("synthesis.renderer_dir"))
-    p.add_argument("--organisation", choices=ORGANISATION_NAMES,
+    p.add_argument("--organisation", choices=LazyChoices(organisations), metavar="NAME",
                    help=h("synthesis.organisation"))
     p.add_argument("--M", type=int, help=h("synthesis.M"))
     p.add_argument("--K", type=int, help=h("synthesis.K"))
     p.add_argument("--failures", type=int, help=h("synthesis.failures"))
-    p.add_argument("--selection", choices=SELECTIONS, help=h("synthesis.selection"))
+    p.add_argument("--selection", choices=LazyChoices(selections), metavar="MODE",
+                   help=h("synthesis.selection"))
     p.add_argument("--confidence-weight", type=float, metavar="W",
                    help=h("synthesis.confidence_weight"))
     p.add_argument("--retain", action=argparse.BooleanOptionalAction, default=None,

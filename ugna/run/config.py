@@ -26,7 +26,7 @@ from ugna.data.imageio import atomic_write_bytes
 from ugna.errors import UgnaError
 from ugna.presets import (Range, apply_overrides, build_config, component_preset,
                           config_to_plain, load_yaml, preset_path)
-from ugna.synthesis.config import ParadigmName, SynthesisConfig
+from ugna.synthesis.config import AUTO_ORGANISATION, SynthesisConfig
 from ugna.ue.config import UEConfig
 from ugna.vpr.config import NETWORKS, ModelConfig, TrainConfig
 
@@ -38,7 +38,7 @@ CONFIG_FILE = "config.yaml"
 class RunConfig:
     """One training run: data, paradigm, network, optimisation, seed."""
 
-    paradigm: ParadigmName = "ugna"
+    paradigm: str = "ugna"
     """Training paradigm: regular | yu | zhou | chen | feldmann | ugna (ugna.synthesis.paradigms)."""
     data: str = ""
     """Dataset directory (frame store); empty = the embedded default world."""
@@ -54,10 +54,15 @@ class RunConfig:
     """The uncertainty-estimation network (used by the ugna paradigm with selection ue)."""
     RANGES: ClassVar[dict[str, Range]] = {"seed": Range(0, 2 ** 32 - 1)}
 
+    def validate(self) -> None:
+        from ugna.synthesis.paradigms import PARADIGMS  # the registry: the names live there
+
+        PARADIGMS.check(self.paradigm, "paradigm")
+
     def organisation(self) -> str:
         """The data organisation in effect (resolves ``auto``)."""
         org = self.synthesis.organisation
-        if org == "auto":
+        if org == AUTO_ORGANISATION:
             return "ugna" if self.paradigm == "ugna" else "regular"
         return org
 

@@ -5,22 +5,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import partial
-from typing import ClassVar, Literal, get_args
+from typing import ClassVar
 
 from ugna.presets import Range, require
 
 _check = partial(require, family="synthesis config")
 
 
-ParadigmName = Literal["regular", "yu", "zhou", "chen", "feldmann", "ugna"]
-"""The training paradigms (`ugna.synthesis.paradigms.PARADIGMS` is checked against it)."""
-OrganisationName = Literal["auto", "regular", "ugna", "ugna-literal"]
-"""auto plus the data organisations (`ugna.synthesis.organisation.ORGANISATIONS`)."""
-Selection = Literal["ue", "random", "ue-confidence", "confidence"]
-"""How K of a failure's M candidates are chosen (`ugna.synthesis.selection`)."""
-PARADIGM_NAMES: tuple[str, ...] = get_args(ParadigmName)
-ORGANISATION_NAMES: tuple[str, ...] = get_args(OrganisationName)
-SELECTIONS: tuple[str, ...] = get_args(Selection)
+AUTO_ORGANISATION = "auto"
+"""``synthesis.organisation: auto``: ugna for the ugna paradigm, else regular (`RunConfig`)."""
 
 
 @dataclass(frozen=True)
@@ -67,7 +60,7 @@ class SynthesisConfig:
     renderer_dir: str = ""
     """Where the fitted renderer is kept ('' = $UGNA_CACHE or ~/.cache/ugna, under
     renderers/, keyed by the dataset path; reused by later runs on the same data)."""
-    organisation: OrganisationName = "auto"
+    organisation: str = AUTO_ORGANISATION
     """Data organisation: regular (real queries vs the real database plus the synthetic views)
     | ugna (every real training image is a query; the database holds only synthetic views -
     renders at the training poses plus the paradigm's views - drawn in another session's
@@ -81,7 +74,7 @@ class SynthesisConfig:
     """Candidate poses sampled per failure (the paper's best: 20)."""
     K: int = 3
     """Most uncertain candidates rendered per failure (the paper: 3)."""
-    selection: Selection = "ue"
+    selection: str = "ue"
     """ue (rank the M candidates by the UE network's uncertainty) | random (the paper's
     'without UE' ablation: K of the M at random) | ue-confidence (the uncertainty weighted by
     the renderer's confidence that it draws the view well) | confidence (the renderer's
@@ -106,6 +99,11 @@ class SynthesisConfig:
         _check(self.ue_epoch >= 1, "synthesis.ue_epoch must be >= 1")
         _check(self.confidence_weight >= 0, "synthesis.confidence_weight must be >= 0")
         self.candidates.validate()
+        from ugna.synthesis.organisation import ORGANISATIONS  # the registries: names live there
+        from ugna.synthesis.selection import SELECTIONS
+
+        ORGANISATIONS.check(self.organisation, "synthesis.organisation", (AUTO_ORGANISATION,))
+        SELECTIONS.check(self.selection, "synthesis.selection")
 
     @property
     def budget(self) -> int:

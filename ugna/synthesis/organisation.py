@@ -36,6 +36,7 @@ import numpy as np
 from ugna.data.frame import Frame
 from ugna.data.positives import PairRule
 from ugna.errors import UgnaError
+from ugna.registry import Registry
 from ugna.vpr.hooks import TrainingSets
 
 BASE_PREFIX = "base/"
@@ -135,12 +136,11 @@ def other_session_partners(frames: list[Frame]) -> dict[str, Frame]:
     return {f.name: nearest_other_session(f, frames) for f in frames}
 
 
-ORGANISATIONS: dict[str, type[Organisation]] = {
-    cls.name: cls for cls in (RegularOrganisation, UgnaOrganisation, UgnaLiteralOrganisation)}
+ORGANISATIONS = Registry.of("data organisation", RegularOrganisation, UgnaOrganisation,
+                            UgnaLiteralOrganisation)
+"""Every data organisation by name (``synthesis.organisation``; ``auto`` picks one of these)."""
 
 
 def create_organisation(name: str, training_frames: list[Frame]) -> Organisation:
     """The organisation `name` over the dataset's real training frames."""
-    if name not in ORGANISATIONS:
-        raise UgnaError(f"unknown data organisation {name!r}; known: {', '.join(ORGANISATIONS)}")
-    return ORGANISATIONS[name](list(training_frames))
+    return ORGANISATIONS.lookup(name)(list(training_frames))

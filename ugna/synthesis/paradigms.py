@@ -47,6 +47,7 @@ import numpy as np
 from ugna.synthesis.candidates import sample_candidates
 from ugna.data.frame import Frame, Provenance
 from ugna.errors import UgnaError
+from ugna.registry import Registry
 from ugna.render import Renderer
 from ugna.synthesis.organisation import BASE_PREFIX, Organisation, create_organisation
 from ugna.synthesis.selection import candidate_confidence, select_candidates
@@ -497,19 +498,13 @@ def _chunks(items: list, n: int):
         yield items[i:i + n]
 
 
-PARADIGMS: dict[str, type[Paradigm]] = {cls.name: cls for cls in (Regular, Yu, Zhou, Chen,
-                                                                    Feldmann, Ugna)}
-
-
-def paradigm_names() -> list[str]:
-    return list(PARADIGMS)
+PARADIGMS = Registry.of("paradigm", Regular, Yu, Zhou, Chen, Feldmann, Ugna)
+"""Every training paradigm by name (`ugna train --paradigm`)."""
 
 
 def paradigm_class(name: str) -> type[Paradigm]:
     """The paradigm class by name; an unknown name lists the known ones."""
-    if name not in PARADIGMS:
-        raise UgnaError(f"unknown paradigm {name!r}; known: {', '.join(paradigm_names())}")
-    return PARADIGMS[name]
+    return PARADIGMS.lookup(name)
 
 
 def create_paradigm(name: str, synthesis: Synthesis | None = None) -> Paradigm:

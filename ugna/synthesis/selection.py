@@ -25,6 +25,7 @@ from typing import Sequence
 import numpy as np
 
 from ugna.cameras import Camera, viewing_angle_deg
+from ugna.registry import Registry
 from ugna.render import Renderer
 
 CONFIDENCE_FLOOR = 0.01
@@ -102,12 +103,15 @@ def select_candidates(mode: str, uncertainty: np.ndarray | None,
     confidence."""
     if mode == "random":
         return np.sort(rng.choice(m, size=k, replace=False))
-    if mode == "ue":
-        score = np.asarray(uncertainty, np.float64)
-    elif mode == "ue-confidence":
-        score = confidence_weighted(uncertainty, confidence, weight)
-    elif mode == "confidence":
-        score = np.asarray(confidence, np.float64)
-    else:
-        raise ValueError(f"unknown selection {mode!r}")
+    score = SELECTIONS.lookup(mode)(uncertainty, confidence, weight)
     return np.argsort(-score, kind="stable")[:k]
+
+
+SELECTIONS = Registry("selection mode", [
+    ("ue", lambda u, c, w: np.asarray(u, np.float64)),
+    ("random", None),  # no score: K of M drawn at random (`select_candidates`)
+    ("ue-confidence", confidence_weighted),
+    ("confidence", lambda u, c, w: np.asarray(c, np.float64)),
+])
+"""Every selection mode by name (``synthesis.selection``) -> its score of the M candidates
+from (uncertainty, confidence, weight); higher is chosen first."""

@@ -30,24 +30,24 @@ from ugna.data.importers.common import (SFM_CAMERAS, ImportOptions, ImportReport
 from ugna.data.importers.staging import check_destination, staged
 from ugna.data.importers.write import check_stored_paths, write_store
 from ugna.errors import DataError, UgnaError
+from ugna.registry import Registry
 
 __all__ = ["IMPORTERS", "ImportOptions", "ImportReport", "import_dataset", "add_import_arguments",
            "options_from_args"]
 
-IMPORTERS: dict[str, ModuleType] = {
-    "cambridge": cambridge,
-    "nerfstudio": nerfstudio,
-    "llff": llff,
-    "colmap": colmap,
-    "images": images,
-    "vpr-folder": vpr_folder,
-}
+IMPORTERS = Registry("dataset format", [
+    ("cambridge", cambridge),
+    ("nerfstudio", nerfstudio),
+    ("llff", llff),
+    ("colmap", colmap),
+    ("images", images),
+    ("vpr-folder", vpr_folder),
+])
+"""Every dataset format by name -> its module (``DESCRIPTION``, ``parse(src, options)``)."""
 
 
 def get_importer(fmt: str) -> ModuleType:
-    if fmt not in IMPORTERS:
-        raise UgnaError(f"unknown dataset format {fmt!r}; known: {', '.join(IMPORTERS)}")
-    return IMPORTERS[fmt]
+    return IMPORTERS.lookup(fmt)
 
 
 def import_dataset(fmt: str, src: str | Path, dst: str | Path,
