@@ -5,7 +5,7 @@ import torch.nn.functional as F
 
 from ugna.errors import UgnaError
 from ugna.vpr.aggregators import CricaVPR, EigenPlaces, MixVPR, region_bounds, region_tokens
-from ugna.vpr.config import NETWORKS
+from ugna.vpr.aggregators import AGGREGATORS
 from ugna.run.config import resolve_config
 from ugna.vpr.model import build_model
 
@@ -68,7 +68,7 @@ def test_cricavpr_needs_a_3x3_map():
         CricaVPR(16, (2, 4), 32, d_model=16, heads=2)
 
 
-@pytest.mark.parametrize("network", NETWORKS)
+@pytest.mark.parametrize("network", AGGREGATORS.names())
 def test_models_give_unit_descriptors_and_expose_features(network):
     cfg = resolve_config(network, "tiny").model
     model = build_model(cfg).eval()
@@ -86,5 +86,5 @@ def test_models_give_unit_descriptors_and_expose_features(network):
 
 
 def test_default_descriptors_are_512d():
-    for network in NETWORKS:
+    for network in AGGREGATORS.names():
         assert resolve_config(network).model.descriptor_dim == 512

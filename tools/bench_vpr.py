@@ -34,7 +34,7 @@ import torch.nn.functional as F  # noqa: E402
 
 from ugna.devices import (DEFAULT_DEVICE, autocast, grad_scaler, median_seconds,  # noqa: E402
                           resolve_device)
-from ugna.vpr.config import NETWORKS  # noqa: E402
+from ugna.vpr.aggregators import AGGREGATORS  # noqa: E402
 from ugna.run.config import resolve_config  # noqa: E402
 from ugna.vpr.model import build_model  # noqa: E402
 
@@ -87,7 +87,7 @@ def bench_one(network: str, preset: str, px: int, batch: int, steps: int,
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--networks", default=",".join(NETWORKS), help="comma-separated networks")
+    p.add_argument("--networks", default=",".join(AGGREGATORS.names()), help="comma-separated networks")
     p.add_argument("--presets", default="tiny,default,paper", help="comma-separated presets")
     p.add_argument("--sizes", default="128,224", help="comma-separated square input sizes (px)")
     p.add_argument("--batch", type=int, default=16, help="images per step (default: %(default)s)")

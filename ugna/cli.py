@@ -374,7 +374,11 @@ def _add_vpr_commands(sub: argparse._SubParsersAction) -> None:
     def selections():
         from ugna.synthesis.selection import SELECTIONS
         return SELECTIONS.names()
-    from ugna.vpr.config import NETWORKS, STAGES, TRUNKS
+    from ugna.vpr.config import STAGES, TRUNKS
+
+    def networks():
+        from ugna.vpr.aggregators import AGGREGATORS
+        return AGGREGATORS.names()
 
     h = _field_help
     p.add_argument("--paradigm", choices=LazyChoices(paradigms), metavar="NAME",
@@ -394,7 +398,7 @@ def _add_vpr_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--retain", action=argparse.BooleanOptionalAction, default=None,
                    help=h("synthesis.retain"))
     p.add_argument("--ue-epoch", type=int, help=h("synthesis.ue_epoch"))
-    p.add_argument("--backbone", choices=NETWORKS,
+    p.add_argument("--backbone", choices=LazyChoices(networks), metavar="NETWORK",
                    help=h("model.network"))
     p.add_argument("--data", help="dataset directory (frame store); default: the embedded world "
                    "(generated and cached on first use)")

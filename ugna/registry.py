@@ -2,8 +2,9 @@
 
 Every set of named choices in ugna is a `Registry`: paradigms (`ugna.synthesis.paradigms`),
 data organisations (`ugna.synthesis.organisation`), selection modes
-(`ugna.synthesis.selection`), dataset formats (`ugna.data.importers`); renderers keep theirs
-in `ugna.render` (entry points, for plug-ins). The CLI's choice lists and the configs'
+(`ugna.synthesis.selection`), dataset formats (`ugna.data.importers`), VPR networks
+(`ugna.vpr.aggregators`) and the UE's uncertainty methods (`ugna.ue.loss`); renderers keep
+theirs in `ugna.render` (found by entry points, for plug-ins). The CLI's choice lists and the configs'
 validation read the registry, so a name is written down once, where its factory is defined.
 A registry is a dict (tests may replace an entry); `lookup` is the lookup users see.
 """

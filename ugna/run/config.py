@@ -28,7 +28,7 @@ from ugna.presets import (Range, apply_overrides, build_config, component_preset
                           config_to_plain, load_yaml, preset_path)
 from ugna.synthesis.config import AUTO_ORGANISATION, SynthesisConfig
 from ugna.ue.config import UEConfig
-from ugna.vpr.config import NETWORKS, ModelConfig, TrainConfig
+from ugna.vpr.config import ModelConfig, TrainConfig
 
 SCHEMA_VERSION = 1
 CONFIG_FILE = "config.yaml"
@@ -70,8 +70,9 @@ class RunConfig:
 def resolve_config(network: str, size: str = "default", preset: str = "default",
                    overrides: dict | None = None) -> RunConfig:
     """RunConfig for `network` with its `size` preset, the run `preset`, then `overrides`."""
-    if network not in NETWORKS:
-        raise UgnaError(f"unknown VPR network {network!r}; known: {', '.join(NETWORKS)}")
+    from ugna.vpr.aggregators import AGGREGATORS
+
+    AGGREGATORS.lookup(network)
     cfg = RunConfig(model=ModelConfig(network=network))
     data, source = component_preset("vpr", network, size)
     cfg = apply_overrides(cfg, data, source)

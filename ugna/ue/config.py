@@ -8,12 +8,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import partial
-from typing import Literal, get_args
 
 from ugna.presets import load_preset, require
 
-UncertaintyMethod = Literal["delta", "mc"]
-UNCERTAINTY_METHODS: tuple[str, ...] = get_args(UncertaintyMethod)
 _check = partial(require, family="UE config")
 
 
@@ -87,7 +84,7 @@ class UEConfig:
     depend on it; keep it equal to the VPR run's eval_batch)."""
 
     # -- scoring ----------------------------------------------------------------------------
-    uncertainty: UncertaintyMethod = "delta"
+    uncertainty: str = "delta"
     """Candidate uncertainty scalar: mean over the D dims of std(sigmoid(X)), X ~ N(mu, s2),
     by the delta method (sigmoid'(mu) s; deterministic) or by `mc_samples` Monte-Carlo draws."""
     mc_samples: int = 100
@@ -119,8 +116,10 @@ class UEConfig:
                "epochs, batch_size and label_batch must be >= 1")
         _check(self.lr > 0 and 0 < self.lr_gamma <= 1, "need lr > 0 and 0 < lr_gamma <= 1")
         _check(0 <= self.colour_jitter < 1, "colour_jitter must be in [0, 1)")
-        _check(self.uncertainty in UNCERTAINTY_METHODS,
-               f"uncertainty must be one of {UNCERTAINTY_METHODS}, got {self.uncertainty!r}")
+        from ugna.ue.loss import UNCERTAINTY_METHODS  # the registry: the names live there
+
+        _check(self.uncertainty in UNCERTAINTY_METHODS, f"uncertainty must be one of "
+               f"{tuple(UNCERTAINTY_METHODS)}, got {self.uncertainty!r}")
         _check(self.mc_samples >= 2 and self.score_batch >= 1,
                "mc_samples must be >= 2 and score_batch >= 1")
         _check(self.threads >= 1, "threads must be >= 1")

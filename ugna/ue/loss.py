@@ -17,6 +17,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from ugna.registry import Registry
+
 
 def to_unit_interval(descriptor: Tensor, eps: float) -> Tensor:
     """y = clamp((d + 1) / 2, eps, 1 - eps). descriptor: [..., D] in [-1, 1] -> [..., D]."""
@@ -54,8 +56,18 @@ def uncertainty_scalar(mu: Tensor, var: Tensor, method: str, samples: int = 100,
                        generator: torch.Generator | None = None) -> Tensor:
     """A candidate's uncertainty: the mean over the D dimensions of std(sigmoid(X)) in (0, 1)
     descriptor space, X ~ N(mu, var) in logit space. mu, var: [M, D] -> [M]."""
-    if method == "delta":
-        return delta_std(mu, var).mean(dim=-1)
+    return UNCERTAINTY_METHODS.lookup(method)(mu, var, samples, generator).mean(dim=-1)
+
+
+def _mc(mu: Tensor, var: Tensor, samples: int, generator: torch.Generator | None) -> Tensor:
     if generator is None:
         raise ValueError("uncertainty method 'mc' needs a seeded generator")
-    return mc_std(mu, var, samples, generator).mean(dim=-1)
+    return mc_std(mu, var, samples, generator)
+
+
+UNCERTAINTY_METHODS = Registry("UE uncertainty method", [
+    ("delta", lambda mu, var, samples, generator: delta_std(mu, var)),
+    ("mc", _mc),
+])
+"""How the UE's logit-space Gaussian becomes a per-dimension std in descriptor space: the
+delta method (closed form) or Monte-Carlo sampling."""

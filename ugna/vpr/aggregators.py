@@ -23,6 +23,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from ugna.errors import UgnaError
+from ugna.registry import Registry
 from ugna.vpr.config import ModelConfig
 
 
@@ -151,14 +152,24 @@ class CricaVPR(Aggregator):
 
 def build_aggregator(cfg: ModelConfig, channels: int, feature_hw: tuple[int, int]) -> Aggregator:
     """The aggregator of `cfg.network` for a [channels, *feature_hw] feature map."""
-    d = cfg.descriptor_dim
-    if cfg.network == "mixvpr":
-        m = cfg.mixvpr
-        return MixVPR(channels, feature_hw, d, m.mix_depth, m.mlp_ratio, m.out_rows)
-    if cfg.network == "eigenplaces":
-        return EigenPlaces(channels, d, cfg.eigenplaces.gem_p)
-    if cfg.network == "cricavpr":
-        c = cfg.cricavpr
-        return CricaVPR(channels, feature_hw, d, c.d_model, c.heads, c.layers, c.ffn, c.dropout,
-                        c.gem_p)
-    raise UgnaError(f"unknown VPR network {cfg.network!r}")
+    return AGGREGATORS.lookup(cfg.network)(cfg, channels, feature_hw)
+
+
+def _mixvpr(cfg: ModelConfig, channels: int, feature_hw: tuple[int, int]) -> Aggregator:
+    m = cfg.mixvpr
+    return MixVPR(channels, feature_hw, cfg.descriptor_dim, m.mix_depth, m.mlp_ratio, m.out_rows)
+
+
+def _eigenplaces(cfg: ModelConfig, channels: int, feature_hw: tuple[int, int]) -> Aggregator:
+    return EigenPlaces(channels, cfg.descriptor_dim, cfg.eigenplaces.gem_p)
+
+
+def _cricavpr(cfg: ModelConfig, channels: int, feature_hw: tuple[int, int]) -> Aggregator:
+    c = cfg.cricavpr
+    return CricaVPR(channels, feature_hw, cfg.descriptor_dim, c.d_model, c.heads, c.layers,
+                    c.ffn, c.dropout, c.gem_p)
+
+
+AGGREGATORS = Registry("VPR network", [("mixvpr", _mixvpr), ("eigenplaces", _eigenplaces),
+                                       ("cricavpr", _cricavpr)])
+"""The VPR networks (the paper's "backbones") by name -> the builder of their aggregator."""

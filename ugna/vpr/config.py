@@ -11,11 +11,8 @@ from typing import ClassVar, Literal, get_args
 from ugna.devices import DEFAULT_DEVICE, check_device_text
 from ugna.presets import Range, require
 
-Network = Literal["mixvpr", "eigenplaces", "cricavpr"]
-"""The VPR networks (the paper's "backbones")."""
 Trunk = Literal["resnet18", "resnet50", "small"]
 Stage = Literal["stem", "layer1", "layer2", "layer3", "layer4"]
-NETWORKS: tuple[str, ...] = get_args(Network)
 TRUNKS: tuple[str, ...] = get_args(Trunk)
 STAGES: tuple[str, ...] = get_args(Stage)
 
@@ -101,7 +98,7 @@ class CricaVPRConfig:
 class ModelConfig:
     """A VPR network: trunk -> feature map -> aggregator -> L2-normalised descriptor."""
 
-    network: Network = "mixvpr"
+    network: str = "mixvpr"
     """VPR network (the paper's "backbone"): mixvpr | eigenplaces | cricavpr."""
     trunk: TrunkConfig = field(default_factory=TrunkConfig)
     """The CNN trunk."""
@@ -118,8 +115,10 @@ class ModelConfig:
     RANGES: ClassVar[dict[str, Range]] = {"image_size": Range(16, 4096), "descriptor_dim": Range(1)}
 
     def validate(self) -> None:
-        _check(self.network in NETWORKS, f"unknown VPR network {self.network!r}; known: "
-               f"{', '.join(NETWORKS)}")
+        from ugna.vpr.aggregators import AGGREGATORS  # the registry: the names live there
+
+        _check(self.network in AGGREGATORS, f"unknown VPR network {self.network!r}; known: "
+               f"{', '.join(AGGREGATORS)}")
         _check(min(self.image_size) >= 16, f"image_size must be >= 16 px, got {self.image_size}")
         _check(self.descriptor_dim > 0, "descriptor_dim must be positive")
         if self.network == "mixvpr":
