@@ -34,6 +34,44 @@ class DensityStats:
         return self.grad / self.count.clamp_min(1)
 
 
+class DensityStrategy:
+    """Adaptive density control as one object, its state inside (as gsplat's
+    ``DefaultStrategy``): the gradient statistics, the schedule and the split generator.
+
+    Per iteration: `step_pre_backward` before ``loss.backward()`` (keep the view-space means'
+    gradient), `step_post_backward` once the optimiser has stepped (accumulate the statistics;
+    densify and prune every ``densify_every`` iterations from ``densify_from`` to
+    ``densify_until``, reset opacities every ``opacity_reset_every``); it returns the Gaussians
+    to go on with (the same object, or a rebuilt one with `opt` updated to match)."""
+
+    def __init__(self, cfg, extent: float, n: int, device: torch.device | str,
+                 generator: torch.Generator):
+        self.cfg, self.extent, self.generator = cfg, extent, generator
+        self.stats = DensityStats(n, device)
+
+    def step_pre_backward(self, out: dict) -> None:
+        out["means2d"].retain_grad()
+
+    def step_post_backward(self, g: Gaussians, opt: torch.optim.Optimizer, out: dict, it: int,
+                           width: int, height: int) -> Gaussians:
+        cfg, step = self.cfg, it + 1
+        if step <= cfg.densify_until:
+            grad = out["means2d"].grad
+            if grad is not None:
+                self.stats.add(grad, out["ids"], out["radii"], width, height)
+            if step >= cfg.densify_from and step % cfg.densify_every == 0:
+                g = densify_and_prune(g, opt, self.stats, cfg.densify_grad,
+                                      cfg.percent_dense * self.extent, cfg.max_gaussians,
+                                      cfg.prune_opacity, cfg.prune_extent * self.extent,
+                                      self.generator)
+                self.stats = DensityStats(g.n, g.means.device)
+            if cfg.opacity_reset_every and step % cfg.opacity_reset_every == 0:
+                reset_opacity(g, opt)
+        if self.stats.grad.shape[0] != g.n:
+            self.stats = DensityStats(g.n, g.means.device)
+        return g
+
+
 def rebuild(g: Gaussians, opt: torch.optim.Optimizer, keep: Tensor,
             extra: dict[str, Tensor]) -> Gaussians:
     """Gaussians `keep` [K] of `g` followed by the rows `extra` (same keys as g's tensors);

@@ -16,7 +16,7 @@ from torch import Tensor
 
 from backends.gaussians import appearance
 from backends.gaussians.config import GaussiansConfig
-from backends.gaussians.density import DensityStats, densify_and_prune, reset_opacity
+from backends.gaussians.density import DensityStrategy
 from backends.gaussians.losses import photometric_loss
 from backends.gaussians.model import Gaussians, from_points
 from backends.gaussians.raster import RasterSettings, rasterize
@@ -99,7 +99,7 @@ def fit_scene(views: list[TrainView], g: Gaussians, cfg: GaussiansConfig, extent
     opt = _optimiser(g, cfg, extent)
     transforms = appearance.identity(len(views)).to(device).requires_grad_(cfg.appearance)
     app_opt = torch.optim.Adam([transforms], lr=cfg.lr_appearance) if cfg.appearance else None
-    stats, settings = DensityStats(g.n, device), raster_settings(cfg)
+    density, settings = DensityStrategy(cfg, extent, g.n, device, generator), raster_settings(cfg)
     cams = [tuple(t.to(device) for t in v.tensors()) for v in views]
     targets = [v.target.to(device) for v in views]
     order, done, t0, losses = torch.zeros(0, dtype=torch.long), 0, time.perf_counter(), []
@@ -114,7 +114,7 @@ def fit_scene(views: list[TrainView], g: Gaussians, cfg: GaussiansConfig, extent
         (w2c, K), view = cams[i], views[i]
         h, w = view.target.shape[:2]
         out = raster_fn(g, w2c, K, w, h, degree, settings)
-        out["means2d"].retain_grad()
+        density.step_pre_backward(out)
         img = out["colour"] + out["transmittance"][..., None] * background
         if cfg.appearance:
             img = appearance.apply(img, transforms[i])
@@ -127,9 +127,7 @@ def fit_scene(views: list[TrainView], g: Gaussians, cfg: GaussiansConfig, extent
             app_opt.zero_grad(set_to_none=True)
         losses.append(loss.item())
         done = it + 1
-        g = _density_control(g, opt, stats, out, cfg, extent, it, w, h, generator)
-        if stats.grad.shape[0] != g.n:
-            stats = DensityStats(g.n, device)
+        g = density.step_post_backward(g, opt, out, it, w, h)
         if progress and (it + 1) % 100 == 0:
             print(f"  it {it + 1}: loss {np.mean(losses[-100:]):.4f}, {g.n} Gaussians, "
                   f"{(it + 1) / (time.perf_counter() - t0):.1f} it/s", flush=True)
@@ -147,22 +145,3 @@ def _set_means_lr(opt, cfg: GaussiansConfig, extent: float, it: int) -> None:
     for group in opt.param_groups:
         if group["name"] == "means":
             group["lr"] = lr * extent
-
-
-def _density_control(g, opt, stats: DensityStats, out, cfg: GaussiansConfig, extent: float,
-                     it: int, w: int, h: int, generator) -> Gaussians:
-    """Accumulate the gradient statistics; densify / prune / reset on the paper's schedule."""
-    step = it + 1
-    if step > cfg.densify_until:
-        return g
-    grad = out["means2d"].grad
-    if grad is not None:
-        stats.add(grad, out["ids"], out["radii"], w, h)
-    if step >= cfg.densify_from and step % cfg.densify_every == 0:
-        g = densify_and_prune(g, opt, stats, cfg.densify_grad, cfg.percent_dense * extent,
-                              cfg.max_gaussians, cfg.prune_opacity, cfg.prune_extent * extent,
-                              generator)
-        stats.__init__(g.n, g.means.device)
-    if cfg.opacity_reset_every and step % cfg.opacity_reset_every == 0:
-        reset_opacity(g, opt)
-    return g
