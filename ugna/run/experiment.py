@@ -125,16 +125,14 @@ def run_experiment(spec: str | Path, out: str | Path, seeds: list[int] | None = 
     if only and len(rows) != len(only):
         known = ", ".join(r["label"] for r in spec["rows"])
         raise UgnaError(f"--only names a row the spec lacks; rows: {known}")
-    for seed in seeds:
-        for row in rows:
-            row_config(spec, row, seed, data, renderer, device)
+    configs = {(row["label"], seed): row_config(spec, row, seed, data, renderer, device)
+               for seed in seeds for row in rows}  # built once: checked here, run below
     with hold(Path(out), "experiment directory", create=True):
         old = Path(out) / SPEC_FILE  # seeds run by earlier commands into `out` stay reported
         done = json.loads(old.read_text()).get("seeds", []) if old.is_file() else []
         record = {**spec, "name": path.stem, "seeds": sorted({*map(int, done), *seeds})}
         atomic_write_bytes(Path(out) / SPEC_FILE, (json.dumps(record, indent=2) + "\n").encode())
-        return _run_rows(spec, path, Path(out), seeds, rows, data, progress, renderer, jobs,
-                         device)
+        return _run_rows(spec, path, Path(out), seeds, rows, configs, progress, jobs)
 
 
 def row_config(spec: dict, row: dict, seed: int, data: str | None, renderer: str | None,
@@ -152,8 +150,9 @@ def row_config(spec: dict, row: dict, seed: int, data: str | None, renderer: str
 
 
 def _run_rows(spec: dict, path: Path, out: Path, seeds: list[int], rows: list[dict],
-              data: str | None, progress: bool, renderer: str | None, jobs: int = 1,
-              device: str | None = None) -> list[dict]:
+              configs: dict, progress: bool, jobs: int = 1) -> list[dict]:
+    """Every cell not finished yet: a new one with its config from `configs` ((label, seed)
+    -> RunConfig), a killed one resumed with its saved config."""
     title = spec.get("title") or path.stem
     cells = []  # seeds outermost: a stopped serial experiment has whole seeds of every row
     for seed in seeds:
@@ -162,8 +161,7 @@ def _run_rows(spec: dict, path: Path, out: Path, seeds: list[int], rows: list[di
             if not (run_dir / "eval-test.json").is_file():
                 resumed = (run_dir / "config.yaml").is_file()
                 cells.append((row["label"], seed, run_dir,
-                              None if resumed else row_config(spec, row, seed, data, renderer,
-                                                              device)))
+                              None if resumed else configs[(row["label"], seed)]))
     if jobs <= 1:
         for label, seed, run_dir, cfg in cells:
             if progress:
