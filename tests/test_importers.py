@@ -10,9 +10,9 @@ import shutil
 import cv2
 import numpy as np
 import pytest
-from _importer_data import (SHARED_DATA, colmap_reconstruction, ring_cameras, save_json,
-                            write_cambridge, write_colmap, write_image,
-                            write_nerfstudio)
+from _importer_data import (CAMBRIDGE_HEADER, SHARED_DATA, cambridge_line,
+                            colmap_reconstruction, ring_cameras, save_json, write_cambridge,
+                            write_colmap, write_image, write_nerfstudio)
 from PIL import Image
 from scipy import ndimage
 
@@ -200,6 +200,34 @@ def test_cambridge_splits_sessions_roles_focal_and_poses(tmp_path):
     assert roles == ["database", "query", "database", "query", "database", "query"]
     meta = store.meta
     assert (meta["pos_dist"], meta["neg_dist"], meta["pos_angle"]) == (10.0, 25.0, None)
+
+
+def test_cambridge_validation_is_the_last_training_sequence_and_test_its_own_file(tmp_path):
+    """Several training sequences: the default layout makes the last one (natural order)
+    validation, keeps dataset_test.txt as test, and pairs sequences for roles: the largest
+    training sequence is the database, the other training sequence the queries."""
+    root = tmp_path / "Shop"
+    seqs = {"seq1": 4, "seq3": 3, "seq10": 3}
+    train = [f"{q}/frame{i:05d}.png" for q, n in seqs.items() for i in range(1, n + 1)]
+    test = ["seq2/frame00001.png", "seq2/frame00002.png"]
+    cams = ring_cameras(len(train) + len(test))
+    for i, name in enumerate(train + test):
+        write_image(root / name, i)
+    (root / "dataset_train.txt").write_text(
+        CAMBRIDGE_HEADER + "\n".join(cambridge_line(n, c) for n, c in zip(train, cams)) + "\n")
+    (root / "dataset_test.txt").write_text(
+        CAMBRIDGE_HEADER + "\n".join(cambridge_line(n, c) for n, c in zip(test, cams[len(train):])))
+    report = import_dataset("cambridge", root, tmp_path / "dst", ImportOptions(focal=30.0))
+    frames = by_name(FrameStore.open(tmp_path / "dst"))
+    split = {n: f.split for n, f in frames.items()}
+    assert {n for n, s in split.items() if s == "val"} == {n for n in train if n.startswith("seq10/")}
+    assert {n for n, s in split.items() if s == "test"} == set(test)
+    assert {n for n, f in frames.items() if f.split == "train" and f.role == "database"} == \
+        {n for n in train if n.startswith("seq1/")}
+    assert {n for n, f in frames.items() if f.split == "train" and f.role == "query"} == \
+        {n for n in train if n.startswith("seq3/")}
+    assert any("carved" in n and "whole sessions" in n for n in report.notes)
+    assert "thresholds: pos_dist 10 m, neg_dist 25 m" in report.summary()
 
 
 def test_cambridge_focal_option_overrides_nvm_and_replaces_with_force(tmp_path):
