@@ -3,8 +3,9 @@
 Every set of named choices in ugna is a `Registry`: paradigms (`ugna.synthesis.paradigms`),
 data organisations (`ugna.synthesis.organisation`), selection modes
 (`ugna.synthesis.selection`), dataset formats (`ugna.data.importers`), VPR networks
-(`ugna.vpr.aggregators`) and the UE's uncertainty methods (`ugna.ue.loss`); renderers keep
-theirs in `ugna.render` (found by entry points, for plug-ins). The CLI's choice lists and the configs'
+(`ugna.vpr.aggregators`), the UE's uncertainty methods (`ugna.ue.loss`) and the renderers
+(`ugna.render.renderers`: a registry of the installed ``ugna.renderers`` entry points, so that
+plug-ins are found). The CLI's choice lists and the configs'
 validation read the registry, so a name is written down once, where its factory is defined.
 A registry is a dict (tests may replace an entry); `lookup` is the lookup users see.
 """
@@ -35,6 +36,14 @@ class Registry(dict):
             self[name] = obj
             return obj
         return add
+
+    @classmethod
+    def from_entry_points(cls, kind: str, group: str) -> "Registry":
+        """A registry of the installed entry points of `group` (name -> `EntryPoint`, not
+        loaded: `lookup(name).load()` imports the one asked for), sorted by name."""
+        from importlib.metadata import entry_points
+
+        return cls(kind, sorted((ep.name, ep) for ep in entry_points(group=group)))
 
     def names(self) -> list[str]:
         return list(self)

@@ -11,7 +11,6 @@ from __future__ import annotations
 import importlib.util
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from importlib.metadata import entry_points
 from pathlib import Path
 from typing import Any, Callable, ClassVar, Sequence
 
@@ -20,6 +19,7 @@ import numpy as np
 from ugna.cameras import Camera
 from ugna.devices import DEFAULT_DEVICE, resolve_device
 from ugna.errors import UgnaError
+from ugna.registry import Registry
 
 ENTRY_POINT_GROUP = "ugna.renderers"
 
@@ -173,19 +173,21 @@ def even_subsample(n: int, most: int = CONFIDENCE_POINTS) -> np.ndarray:
 
 
 # -- registry ----------------------------------------------------------------------------------
-def _entry_points() -> dict[str, Any]:
-    return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
+def renderers() -> Registry:
+    """The installed renderers: the ``ugna.renderers`` entry points (read anew each call, so a
+    plug-in installed meanwhile is found; nothing is imported until one is asked for)."""
+    return Registry.from_entry_points("renderer", ENTRY_POINT_GROUP)
 
 
 def renderer_names() -> list[str]:
-    return sorted(_entry_points())
+    return renderers().names()
 
 
 def get_renderer(name: str) -> type[Renderer]:
     """The renderer class registered as `name` (imports its module now, not before)."""
-    eps = _entry_points()
+    eps = renderers()
     if name not in eps:
-        known = ", ".join(sorted(eps)) or "none (is the package installed? run tools/setup.sh)"
+        known = ", ".join(eps) or "none (is the package installed? run tools/setup.sh)"
         raise UgnaError(f"unknown renderer {name!r}; known renderers: {known}")
     cls = eps[name].load()
     if not (isinstance(cls, type) and issubclass(cls, Renderer)):
