@@ -42,11 +42,6 @@ class CandidateConfig:
            for k in ("lateral", "forward", "vertical", "yaw_deg", "pitch_deg", "roll_deg")},
         "max_from_train": Range(0, low_open=True)}
 
-    def validate(self) -> None:
-        for key in ("lateral", "forward", "vertical", "yaw_deg", "pitch_deg", "roll_deg"):
-            _check(getattr(self, key) >= 0, f"synthesis.candidates.{key} must be >= 0")
-        _check(self.max_from_train > 0, "synthesis.candidates.max_from_train must be > 0")
-
 
 @dataclass(frozen=True)
 class SynthesisConfig:
@@ -92,13 +87,10 @@ class SynthesisConfig:
                                           "confidence_weight": Range(0)}
 
     def validate(self) -> None:
-        _check(self.failures >= 1 and self.M >= 1 and self.K >= 1,
-               "synthesis.failures, synthesis.M and synthesis.K must be >= 1")
+        """Rules across fields and the registered names (each field's own bounds are its
+        `RANGES`, checked where the config is built)."""
         _check(self.K <= self.M, f"synthesis.K={self.K} exceeds synthesis.M={self.M}: cannot "
                "select more candidates than are sampled")
-        _check(self.ue_epoch >= 1, "synthesis.ue_epoch must be >= 1")
-        _check(self.confidence_weight >= 0, "synthesis.confidence_weight must be >= 0")
-        self.candidates.validate()
         from ugna.synthesis.organisation import ORGANISATIONS  # the registries: names live there
         from ugna.synthesis.selection import SELECTIONS
 
