@@ -8,8 +8,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import partial
+from typing import ClassVar
 
-from ugna.presets import load_preset, require
+from ugna.presets import Range, load_preset, require
 
 _check = partial(require, family="UE config")
 
@@ -97,32 +98,24 @@ class UEConfig:
     """Seed of the initialisation, shuffling, reference choice, jitter, dropout and MC draws."""
     threads: int = 2
     """torch CPU threads while training and scoring (results depend on it)."""
+    RANGES: ClassVar[dict[str, Range]] = {
+        "references": Range(2),  # a variance over references needs two
+        "rotation_weight": Range(0), "plane_depth": Range(0), "scene_scale": Range(0),
+        "depth_fallback": Range(0, low_open=True), "far_references": Range(0, 1),
+        "pe_frequencies": Range(0), "feat_width": Range(1), "image_feature_width": Range(1),
+        "out_width": Range(1), "dropout": Range(0, 1, high_open=True),
+        "logvar_clamp": Range(0, low_open=True), "eps": Range(0, 0.5, True, True),
+        "epochs": Range(1), "batch_size": Range(1), "label_batch": Range(1),
+        "lr": Range(0, low_open=True), "lr_gamma": Range(0, 1, low_open=True),
+        "colour_jitter": Range(0, 1, high_open=True), "mc_samples": Range(2),
+        "score_batch": Range(1), "threads": Range(1, 256)}
 
     def validate(self) -> None:
-        _check(self.references >= 2, f"references must be >= 2 (a variance over references "
-               f"needs two), got {self.references}")
-        _check(self.rotation_weight >= 0, "rotation_weight must be >= 0")
-        _check(self.plane_depth >= 0, "plane_depth must be >= 0 (0 = auto)")
-        _check(self.depth_fallback > 0, "depth_fallback must be positive")
-        _check(self.scene_scale >= 0, "scene_scale must be >= 0 (0 = pos_dist)")
-        _check(0 <= self.far_references <= 1, "far_references must be in [0, 1]")
-        _check(self.pe_frequencies >= 0, "pe_frequencies must be >= 0")
-        _check(min(self.feat_width, self.image_feature_width, self.out_width) >= 1,
-               "feat_width, image_feature_width and out_width must be positive")
-        _check(0 <= self.dropout < 1, "dropout must be in [0, 1)")
-        _check(self.logvar_clamp > 0, "logvar_clamp must be positive")
-        _check(0 < self.eps < 0.5, "eps must be in (0, 0.5)")
-        _check(self.epochs >= 1 and self.batch_size >= 1 and self.label_batch >= 1,
-               "epochs, batch_size and label_batch must be >= 1")
-        _check(self.lr > 0 and 0 < self.lr_gamma <= 1, "need lr > 0 and 0 < lr_gamma <= 1")
-        _check(0 <= self.colour_jitter < 1, "colour_jitter must be in [0, 1)")
+        """The registered uncertainty method (each field's own bounds are its `RANGES`)."""
         from ugna.ue.loss import UNCERTAINTY_METHODS  # the registry: the names live there
 
         _check(self.uncertainty in UNCERTAINTY_METHODS, f"uncertainty must be one of "
                f"{tuple(UNCERTAINTY_METHODS)}, got {self.uncertainty!r}")
-        _check(self.mc_samples >= 2 and self.score_batch >= 1,
-               "mc_samples must be >= 2 and score_batch >= 1")
-        _check(self.threads >= 1, "threads must be >= 1")
 
 
 def resolve_ue_config(size: str = "default", overrides: dict | None = None) -> UEConfig:

@@ -46,8 +46,8 @@ class TrunkConfig:
         _check(self.weights is not None or self.train_from == "stem",
                f"trunk.train_from={self.train_from} freezes randomly initialised stages; pass "
                "--weights PATH or set --train-from stem")
-        _check(len(self.widths) == 4 and min(self.widths) > 0,
-               f"trunk.widths needs 4 positive channel counts, got {self.widths}")
+        _check(len(self.widths) == 4,
+               f"trunk.widths needs 4 channel counts (layer1..layer4), got {self.widths}")
 
 
 @dataclass(frozen=True)
@@ -119,8 +119,6 @@ class ModelConfig:
 
         _check(self.network in AGGREGATORS, f"unknown VPR network {self.network!r}; known: "
                f"{', '.join(AGGREGATORS)}")
-        _check(min(self.image_size) >= 16, f"image_size must be >= 16 px, got {self.image_size}")
-        _check(self.descriptor_dim > 0, "descriptor_dim must be positive")
         if self.network == "mixvpr":
             _check(self.descriptor_dim % self.mixvpr.out_rows == 0,
                    f"descriptor_dim={self.descriptor_dim} must be divisible by "
@@ -185,9 +183,4 @@ class TrainConfig:
         "num_threads": Range(1, 256), "rank_threads": Range(0, 256), "time_limit_min": Range(0)}
 
     def validate(self) -> None:
-        _check(self.epochs >= 1, "train.epochs must be >= 1")
-        _check(self.batch_queries >= 1 and self.negatives >= 1 and self.eval_batch >= 1,
-               "train.batch_queries, train.negatives and train.eval_batch must be >= 1")
-        _check(self.patience >= 1, "train.patience must be >= 1")
-        _check(self.num_threads >= 1, "train.num_threads must be >= 1")
         check_device_text(self.device, "train.device (--device)")
