@@ -382,7 +382,7 @@ def _add_vpr_commands(sub: argparse._SubParsersAction) -> None:
 
     h = _field_help
     p.add_argument("--paradigm", choices=LazyChoices(paradigms), metavar="NAME",
-                   help=h("paradigm"))
+                   help=h("paradigm") + "; one of %(choices)s")
     p.add_argument("--renderer", help=h("synthesis.renderer"))
     p.add_argument("--renderer-preset", help=h("synthesis.renderer_preset"))
     p.add_argument("--renderer-dir", metavar="DIR", help=h("synthesis.renderer_dir"))
@@ -399,7 +399,7 @@ def _add_vpr_commands(sub: argparse._SubParsersAction) -> None:
                    help=h("synthesis.retain"))
     p.add_argument("--ue-epoch", type=int, help=h("synthesis.ue_epoch"))
     p.add_argument("--backbone", choices=LazyChoices(networks), metavar="NETWORK",
-                   help=h("model.network"))
+                   help=h("model.network") + "; one of %(choices)s")
     p.add_argument("--data", help="dataset directory (frame store); default: the embedded world "
                    "(generated and cached on first use)")
     p.add_argument("--out", help="run directory to create "

@@ -39,7 +39,7 @@ class RunConfig:
     """One training run: data, paradigm, network, optimisation, seed."""
 
     paradigm: str = "ugna"
-    """Training paradigm: regular | yu | zhou | chen | feldmann | ugna (ugna.synthesis.paradigms)."""
+    """Training paradigm (`ugna.synthesis.paradigms.PARADIGMS`)."""
     data: str = ""
     """Dataset directory (frame store); empty = the embedded default world."""
     seed: int = 0

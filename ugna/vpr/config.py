@@ -99,7 +99,7 @@ class ModelConfig:
     """A VPR network: trunk -> feature map -> aggregator -> L2-normalised descriptor."""
 
     network: str = "mixvpr"
-    """VPR network (the paper's "backbone"): mixvpr | eigenplaces | cricavpr."""
+    """VPR network (the paper's "backbone"; `ugna.vpr.aggregators.AGGREGATORS`)."""
     trunk: TrunkConfig = field(default_factory=TrunkConfig)
     """The CNN trunk."""
     image_size: tuple[int, int] = (96, 128)
