@@ -140,3 +140,58 @@ def test_depth_sample_offset_is_a_fraction_of_a_pixel():
     assert res.returncode == 0, res.stderr
     du, dv = map(float, res.stdout.split())
     assert abs(du) < 0.5 and abs(dv) < 0.5
+
+
+_COLLECTED_MID_DRAW = """
+import gc
+import numpy as np
+from ugna.cameras import Camera, intrinsics_matrix, look_at
+from ugna.gl import import_pyrender, offscreen_renderer, pyrender_camera
+pr = import_pyrender()
+cam = Camera(look_at([0, 0, 1.5], [10, 0, 1.5]), intrinsics_matrix(40, 40, 15.5, 11.5), 32, 24)
+pts = np.array([[8, -1, 0.5], [8, 1, 0.5], [8, 1, 2.5], [8, -1, 2.5]], np.float32)
+scene = pr.Scene(bg_color=[0, 0, 0, 1], ambient_light=[1.0, 1.0, 1.0])
+mat = pr.MetallicRoughnessMaterial(baseColorFactor=[1.0, 1.0, 1.0, 1.0], doubleSided=True)
+scene.add(pr.Mesh([pr.Primitive(positions=pts, indices=np.array([[0, 1, 2], [0, 2, 3]], np.uint32),
+                                material=mat)]))
+camera, pose = pyrender_camera(cam)
+scene.add(camera, pose=pose)
+keep = offscreen_renderer(32, 24)
+inner = keep._renderer.render
+holder = []
+
+
+def collected_in_the_middle(*args, **kwargs):  # runs after keep's context is made current
+    holder.clear()  # the last reference to a renderer in a cycle: only the collector frees it
+    gc.set_threshold(1)
+    junk = [[] for _ in range(100)]  # allocations: the automatic collector would run here
+    gc.set_threshold(700)
+    return inner(*args, **kwargs)
+
+
+keep._renderer.render = collected_in_the_middle
+drawn = 0
+for _ in range(5):
+    other = offscreen_renderer(32, 24)
+    other.cycle = other
+    holder.append(other)
+    del other
+    color, depth = keep.render(scene, flags=pr.RenderFlags.FLAT)
+    drawn += int((depth > 0).sum() > 0)
+    gc.collect()  # between draws: the renderer dropped above is freed here at the latest
+print(drawn)
+"""
+
+
+@pytest.mark.parametrize("platform", gl.PLATFORMS)
+def test_a_renderer_collected_during_another_ones_draw_does_not_break_it(platform):
+    """A renderer dropped in a reference cycle is freed by the garbage collector whenever it
+    runs; its ``__del__`` releases its GL context and leaves none current. Renders pause the
+    collector, so such a release cannot land in the middle of another renderer's draw
+    (the suite once failed with "Attempt to retrieve context when no valid context")."""
+    ok, why = gl.gl_available(platform)
+    if not ok:
+        pytest.skip(f"{platform} unavailable: {why}")
+    res = _run(_COLLECTED_MID_DRAW, UGNA_GL_PLATFORM=platform)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert res.stdout.split()[-1] == "5"

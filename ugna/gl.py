@@ -143,10 +143,24 @@ def _renderer_class(pyrender):
     """``pyrender.OffscreenRenderer`` whose ``delete()`` is `release_renderer` (made once)."""
     if not _RENDERER_CLASS:
         class OffscreenRenderer(pyrender.OffscreenRenderer):
-            """pyrender's off-screen renderer; ``delete()`` spares the other renderers' EGL display."""
+            """pyrender's off-screen renderer; ``delete()`` spares the other renderers' EGL
+            display, and ``render()`` runs with the garbage collector paused: a renderer
+            collected meanwhile would release its context from ``__del__`` and leave none
+            current in the middle of this draw ("no valid context")."""
 
             def delete(self):
                 release_renderer(self)
+
+            def render(self, *args, **kwargs):
+                import gc
+
+                paused = gc.isenabled()
+                gc.disable()
+                try:
+                    return super().render(*args, **kwargs)
+                finally:
+                    if paused:
+                        gc.enable()
 
         _RENDERER_CLASS.append(OffscreenRenderer)
     return _RENDERER_CLASS[0]
