@@ -7,12 +7,10 @@ smoke runs); overrides (e.g. from the command line). See `resolve_ue_config`.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import partial
 from typing import ClassVar
 
-from ugna.presets import Range, load_preset, require
+from ugna.presets import Range, load_preset
 
-_check = partial(require, family="UE config")
 
 
 @dataclass(frozen=True)
@@ -114,8 +112,7 @@ class UEConfig:
         """The registered uncertainty method (each field's own bounds are its `RANGES`)."""
         from ugna.ue.loss import UNCERTAINTY_METHODS  # the registry: the names live there
 
-        _check(self.uncertainty in UNCERTAINTY_METHODS, f"uncertainty must be one of "
-               f"{tuple(UNCERTAINTY_METHODS)}, got {self.uncertainty!r}")
+        UNCERTAINTY_METHODS.check(self.uncertainty, "ue.uncertainty")
 
 
 def resolve_ue_config(size: str = "default", overrides: dict | None = None) -> UEConfig:

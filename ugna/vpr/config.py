@@ -117,8 +117,7 @@ class ModelConfig:
     def validate(self) -> None:
         from ugna.vpr.aggregators import AGGREGATORS  # the registry: the names live there
 
-        _check(self.network in AGGREGATORS, f"unknown VPR network {self.network!r}; known: "
-               f"{', '.join(AGGREGATORS)}")
+        AGGREGATORS.check(self.network, "model.network")
         if self.network == "mixvpr":
             _check(self.descriptor_dim % self.mixvpr.out_rows == 0,
                    f"descriptor_dim={self.descriptor_dim} must be divisible by "
