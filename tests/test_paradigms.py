@@ -387,3 +387,22 @@ def test_ugna_loop_with_the_ue_network_end_to_end(tiny_world, renderer_dir, tmp_
     rows = metrics(run)
     assert rows[1]["views_added"] == 6 and "mean_uncertainty" in rows[1]
     assert result["paradigm"] == "ugna" and "Test Recall@N" in (run / "report.md").read_text()
+
+
+def test_a_new_run_reads_its_renderer_preset_once(tiny_world, tmp_path, monkeypatch):
+    """The session resolves the renderer's config when it checks the run and hands it to the
+    fit: the preset file is read once, not once per stage."""
+    import ugna.presets as presets
+
+    reads = []
+    real = presets.load_yaml
+
+    def counting(path):
+        reads.append(Path(path).name)
+        return real(path)
+
+    monkeypatch.setattr(presets, "load_yaml", counting)
+    cfg = config(tiny_world, tmp_path / "fit", "ugna", epochs=1, selection="random")
+    train(cfg, tmp_path / "run", progress=False)
+    assert (tmp_path / "fit" / "renderer.json").is_file()  # fitted in this run, not loaded
+    assert reads.count("oracle.yaml") == 1

@@ -273,12 +273,14 @@ def load_fitted(path: Path) -> Renderer:
 
 def fit_or_load(name: str, store, out: Path, preset: str, refit: bool = False,
                 progress: bool = True, overrides: dict | None = None,
-                device: str = DEFAULT_DEVICE) -> tuple[Renderer, float]:
+                device: str = DEFAULT_DEVICE, config: Any = None) -> tuple[Renderer, float]:
     """(renderer, fit seconds): `name` fitted on the real train frames of `store` (a frame
     store) and saved into `out`, unless a matching fit is there (same data, preset and config
     `overrides`), which is loaded; either way on `device` (auto | cpu | cuda | cuda:N, see
-    `Renderer.to`; where it was fitted does not matter). Fitting holds `out`'s lock: a second
-    process fitting into it is refused at once, naming the first one's PID."""
+    `Renderer.to`; where it was fitted does not matter). `config`: the config of `preset` with
+    `overrides` already resolved by the caller (default: `renderer_config` reads it). Fitting
+    holds `out`'s lock: a second process fitting into it is refused at once, naming the first
+    one's PID."""
     import time
 
     from ugna.data.locking import hold
@@ -290,7 +292,9 @@ def fit_or_load(name: str, store, out: Path, preset: str, refit: bool = False,
             and info.get("preset") == preset and info.get("overrides", {}) == overrides)
     if same and not refit:
         return load_fitted(out).to(where), float(info.get("fit_seconds", float("nan")))
-    renderer = create_renderer(name, renderer_config(name, preset, overrides)).to(where)
+    if config is None:
+        config = renderer_config(name, preset, overrides)
+    renderer = create_renderer(name, config).to(where)
     train = store.frames(split="train", synthetic=False)
     with hold(out, "renderer directory", create=True):
         t0 = time.perf_counter()

@@ -46,8 +46,8 @@ def train(cfg: RunConfig, out: str | Path, progress: bool = True, nproc: int = 1
     process's rank of a run started by torchrun (see the module docstring)."""
     out, world = Path(out), world or World()
     if nproc > 1 and not world.distributed:
-        cfg = check_new_run(cfg, out, progress)  # checked here, once; the ranks trust it
-        prepare_synthesis(cfg, progress)  # fit the renderer once, here; the ranks load it
+        cfg, renderer_cfg = check_new_run(cfg, out, progress)  # once, here; the ranks trust it
+        prepare_synthesis(cfg, progress, renderer_cfg)  # fit once, here; the ranks load it
         return _launch(_train_rank, (cfg, str(out), progress), nproc, out)
     return _run(RunSession.create(cfg, out, progress, world), world)
 

@@ -67,9 +67,11 @@ def quality_oracle(cfg: RunConfig, store) -> Renderer | None:
         return None
 
 
-def prepare_synthesis(cfg: RunConfig, progress: bool = True) -> tuple[Synthesis, dict]:
+def prepare_synthesis(cfg: RunConfig, progress: bool = True,
+                      renderer_cfg=None) -> tuple[Synthesis, dict]:
     """Fit or load the renderer the run needs (none for regular/yu with regular organisation),
-    and on an embedded world the oracle that scores its views (`quality_oracle`)."""
+    and on an embedded world the oracle that scores its views (`quality_oracle`).
+    `renderer_cfg`: its config as `check_new_run` resolved it (None: read from its preset)."""
     if not needs_renderer(cfg):
         return Synthesis(), {}
     from ugna.data.store import FrameStore
@@ -82,29 +84,30 @@ def prepare_synthesis(cfg: RunConfig, progress: bool = True) -> tuple[Synthesis,
                   flush=True)
         renderer, fit_s = fit_or_load(cfg.synthesis.renderer, store, out,
                                       cfg.synthesis.renderer_preset, refit=False, progress=progress,
-                                      device=cfg.train.device)
+                                      device=cfg.train.device, config=renderer_cfg)
         oracle = renderer if renderer.spec.exact else quality_oracle(cfg, store)
     return (Synthesis(renderer, cfg.synthesis.renderer, out, oracle=oracle),
             {"renderer_dir": str(out), "renderer_fit_s": fit_s})
 
 
 def check_new_run(cfg: RunConfig, run_dir: Path | None, progress: bool,
-                  renderer: bool = True) -> RunConfig:
-    """A new run's inputs, checked before anything is fitted or written (module docstring);
-    `cfg` with its dataset resolved. `run_dir`: also check that it is new or empty (None: the
+                  renderer: bool = True) -> tuple[RunConfig, object]:
+    """A new run's inputs, checked before anything is fitted or written (module docstring):
+    (`cfg` with its dataset resolved, the renderer's config resolved from its preset, or None
+    where the run renders nothing). `run_dir`: also check that it is new or empty (None: the
     caller's lock checks it); `renderer`: also check the renderer the run would fit or load."""
     if run_dir is not None:
         check_new_run_dir(run_dir)
     run_device(cfg)  # a device this machine lacks fails before the default world is made
     cfg = resolve_data(cfg, progress)
     check_run_inputs(cfg)
-    if renderer and needs_renderer(cfg):
-        from ugna.render import fitted_info, get_renderer, renderer_config
+    if not (renderer and needs_renderer(cfg)):
+        return cfg, None
+    from ugna.render import fitted_info, renderer_config
 
-        get_renderer(cfg.synthesis.renderer)
-        renderer_config(cfg.synthesis.renderer, cfg.synthesis.renderer_preset)
-        fitted_info(renderer_cache_dir(cfg))
-    return cfg
+    renderer_cfg = renderer_config(cfg.synthesis.renderer, cfg.synthesis.renderer_preset)
+    fitted_info(renderer_cache_dir(cfg))
+    return cfg, renderer_cfg
 
 
 class RunSession:
@@ -142,12 +145,14 @@ class RunSession:
         self._lock = run_dir_lock(self.run_dir, new=self.new) if world.is_main else nullcontext()
         self._lock.__enter__()
         try:
+            renderer_cfg = None
             if self.new and not self.checked:  # the lock checked that the directory is free
-                self.cfg = world.on_main(lambda: check_new_run(self.cfg, None, self.progress,
-                                                               self.own_hooks))
+                self.cfg, renderer_cfg = world.on_main(
+                    lambda: check_new_run(self.cfg, None, self.progress, self.own_hooks))
             if self.own_hooks:
                 self.synthesis, self.info = world.rank0_first(
-                    lambda: prepare_synthesis(self.cfg, self.progress and world.is_main))
+                    lambda: prepare_synthesis(self.cfg, self.progress and world.is_main,
+                                              renderer_cfg))
                 self.hooks = paradigm_class(self.cfg.paradigm)(self.synthesis)
             if self.new and world.is_main:
                 save_run_config(self.cfg, self.run_dir)
