@@ -202,12 +202,12 @@ def test_load_of_a_wrong_directory_is_a_clear_error(tmp_path):
 
 
 def test_config_rejects_bad_values_naming_the_field():
-    from backends.mesh import MeshConfig
+    from ugna.render import renderer_config
 
     for bad in ({"fusion": "marching"}, {"depth_method": "sift"}, {"ncc_window": 4},
                 {"voxel_rel": 0.0}, {"sweep_planes": "all"}, {"background": "white"}):
-        with pytest.raises(UgnaError, match=next(iter(bad))):
-            MeshConfig(**bad)
+        with pytest.raises(UgnaError, match=f"overrides for mesh: {next(iter(bad))} must be"):
+            renderer_config("mesh", overrides=bad)
 
 
 def test_importing_the_backend_is_light():

@@ -38,13 +38,42 @@ def test_overrides_are_typed_and_validated():
     assert cfg.street_length == 50.0 and cfg.test_yaw_range_deg == (20.0, 40.0)
     with pytest.raises(UgnaError, match="n_scenes: expected int"):
         build_config(WorldConfig, {"n_scenes": "two"})
-    with pytest.raises(UgnaError, match="pos_dist < neg_dist"):
+    with pytest.raises(UgnaError, match="pos_dist must be below neg_dist"):
         build_config(WorldConfig, {"pos_dist": 20.0})
     sessions = [{"name": "a", "split": "train", "role": "database", "trajectory": "forward"}]
     cfg = build_config(WorldConfig, {"sessions": sessions})
     assert cfg.sessions == (SessionSpec("a", "train", "database", "forward"),)
     with pytest.raises(UgnaError, match="trajectory must be one of"):
         build_config(WorldConfig, {"sessions": [{**sessions[0], "trajectory": "zigzag"}]})
+
+
+@pytest.mark.parametrize("cls, data, message", [
+    ("backends.mesh.config:MeshConfig", {"depth_method": "lidar"},
+     "depth_method must be one of sweep, sgbm, got 'lidar'"),
+    ("backends.mesh.config:PointsConfig", {"ncc_window": 4}, "ncc_window must be odd and >= 3"),
+    ("backends.gaussians.config:GaussiansConfig", {"train_max_size": 4},
+     "train_max_size must be 0 or >= 8"),
+    ("backends.gaussians.config:GaussiansConfig", {"tile_size": 12},
+     "tile_size must be one of 8, 16, 32, got 12"),
+    ("backends.gaussians.config:GaussiansConfig", {"densify_from": 900, "densify_until": 800},
+     "densify_from must be <= densify_until"),
+    ("backends.nerf.config:NerfConfig", {"grid_threshold": 1.0},
+     "grid_threshold must be in \\(0, 1\\)"),
+    ("backends.nerf.config:NerfConfig", {"near": 2.0, "far": 1.0}, "near must be below far"),
+    ("ugna.vpr.config:TrunkConfig", {"arch": "vgg"}, "arch must be one of resnet18"),
+    ("ugna.vpr.config:TrunkConfig", {"widths": [8, 16]}, "widths: expected 4 values"),
+])
+def test_each_field_declares_its_values_and_validate_keeps_the_rules_across_fields(
+        cls, data, message):
+    """Bounds and choices are declared on the fields (ranges, `Literal` types, tuple lengths)
+    and refused where a config is built, in one line naming the field; `validate()` holds the
+    rules that join fields."""
+    import importlib
+
+    module, name = cls.split(":")
+    with pytest.raises(UgnaError, match=message):
+        build_config(getattr(importlib.import_module(module), name), data, source="preset.yaml")
+    assert build_config(getattr(importlib.import_module(module), name), {}) is not None
 
 
 def test_plain_round_trip_and_field_docs():

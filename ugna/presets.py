@@ -136,15 +136,29 @@ class Range:
     """True: `low` itself is refused (``> low``)."""
     high_open: bool = False
     """True: `high` itself is refused (``< high``)."""
+    odd: bool = False
+    """True: only odd integers (window sides with a centre pixel)."""
+    zero: bool = False
+    """True: 0 is admitted besides the range (the field's "off" value)."""
 
     def admits(self, value: float) -> bool:
         if not math.isfinite(value):
+            return False
+        if self.zero and value == 0:
+            return True
+        if self.odd and value % 2 != 1:
             return False
         if self.low is not None and (value <= self.low if self.low_open else value < self.low):
             return False
         return self.high is None or (value < self.high if self.high_open else value <= self.high)
 
     def __str__(self) -> str:
+        text = self._interval()
+        if self.odd:
+            text = f"odd and {text}" if text != "any finite number" else "odd"
+        return f"0 or {text}" if self.zero else text
+
+    def _interval(self) -> str:
         low, high = (v if isinstance(v, int) or v is None else f"{v:g}" for v in (self.low, self.high))
         if low is None and high is None:
             return "any finite number"
@@ -233,6 +247,11 @@ def _coerce(hint: Any, value: Any, where: str, current: Any) -> Any:
         match = [a for a in args if isinstance(a, str) and a.lower() in words]
         if len(match) == 1:
             return match[0]
+    if origin is typing.Literal:  # a field's declared choices
+        if not any(value == a and type(value) is type(a) for a in args):
+            choices = ", ".join(str(a) for a in args)
+            raise UgnaError(f"{where} must be one of {choices}, got {value!r}")
+        return value
     if hint is float and isinstance(value, (int, float)) and not isinstance(value, bool):
         return float(value)
     if hint in (int, str, bool) and not (type(value) is hint):

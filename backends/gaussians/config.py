@@ -11,13 +11,14 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
-from typing import Literal
+from typing import ClassVar, Literal
 
-from ugna.presets import require
+from ugna.presets import Range, require
 
 Background = Literal["mean", "black"]
 InitPoints = Literal["sparse", "random"]
 RasterBackend = Literal["auto", "native", "torch", "gsplat"]
+TileSize = Literal[8, 16, 32]
 
 
 @dataclass(frozen=True)
@@ -115,7 +116,7 @@ class GaussiansConfig:
     """A query image whose 16x16 thumbnail is within this RMSE of a training image's (0-1
     colours) takes that image's transform; else its session's mean transform; else identity."""
     # -- rasterisation ---------------------------------------------------------------------
-    tile_size: int = 8
+    tile_size: TileSize = 8
     """Side of the screen tiles Gaussians are binned into, pixels (the faster of 8 and 16:
     RESULTS.md)."""
     chunk: int = 32
@@ -130,30 +131,27 @@ class GaussiansConfig:
     depth_min_alpha: float = 0.5
     """Depth output is 0 (nothing hit) where the accumulated opacity is below this."""
 
-    def __post_init__(self) -> None:
-        checks = [
-            (self.threads >= 0, "threads must be >= 0 (0 = every core)"),
-            (0 <= self.sh_degree <= 3, "sh_degree must be 0..3"),
-            (self.iterations >= 1 and self.sh_increase_every >= 1, "iterations and "
-             "sh_increase_every must be >= 1"),
-            (self.max_seconds >= 0, "max_seconds must be >= 0 (0 = no cap)"),
-            (self.train_max_size == 0 or self.train_max_size >= 8,
-             "train_max_size must be 0 (as stored) or >= 8"),
-            (self.densify_every >= 1, "densify_every must be >= 1"),
-            (self.densify_from <= self.densify_until, "densify_from must be <= densify_until"),
-            (0 < self.init_opacity < 1, "init_opacity must be in (0, 1)"),
-            (0 <= self.ssim_weight <= 1, "ssim_weight must be in [0, 1]"),
-            (self.tile_size in (8, 16, 32), "tile_size must be 8, 16 or 32"),
-            (self.chunk >= 1 and self.max_init_points >= 1 and self.random_points >= 1,
-             "chunk, max_init_points and random_points must be >= 1"),
-            (self.max_gaussians >= self.random_points, "max_gaussians must be >= random_points"),
-            (self.init_points in ("sparse", "random"), "init_points must be 'sparse' or 'random'"),
-            (self.background in ("mean", "black"), "background must be 'mean' or 'black'"),
-            (self.backend in ("auto", "native", "torch", "gsplat"),
-             "backend must be auto, native, torch or gsplat"),
-        ]
-        for ok, message in checks:
-            require(ok, message, type(self).__name__)
+    RANGES: ClassVar[dict[str, Range]] = {
+        **{k: Range(0) for k in ("threads", "seed", "max_seconds", "densify_from", "densify_until",
+                                 "opacity_reset_every", "prune_opacity", "prune_extent",
+                                 "densify_grad", "percent_dense", "eps2d", "near_plane")},
+        **{k: Range(1) for k in ("iterations", "sh_increase_every", "densify_every", "chunk",
+                                 "max_init_points", "random_points", "max_features",
+                                 "exhaustive_max", "match_neighbours")},
+        **{k: Range(0, low_open=True) for k in ("lr_means", "lr_means_final", "lr_sh_dc",
+                                                "lr_sh_rest", "lr_opacity", "lr_scales",
+                                                "lr_quats", "lr_appearance")},
+        "sh_degree": Range(0, 3), "train_max_size": Range(8, zero=True),
+        "sparse_max_size": Range(16), "init_opacity": Range(0, 1, low_open=True, high_open=True),
+        "ssim_weight": Range(0, 1), "appearance_match_rmse": Range(0),
+        "depth_min_alpha": Range(0, 1)}
+
+    def validate(self) -> None:
+        """Rules across fields (each field's own bounds are its `RANGES`)."""
+        require(self.densify_from <= self.densify_until, "densify_from must be <= densify_until",
+                type(self).__name__)
+        require(self.max_gaussians >= self.random_points, "max_gaussians must be >= random_points",
+                type(self).__name__)
 
     def cpu_threads(self) -> int:
         """`threads`, with 0 resolved to the cores this process may use."""

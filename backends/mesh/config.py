@@ -5,9 +5,9 @@ Presets are small overrides in ``configs/renderers/mesh.yaml`` and ``points.yaml
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import ClassVar, Literal
 
-from ugna.presets import require
+from ugna.presets import Range
 
 DepthMethod = Literal["sweep", "sgbm"]
 Fusion = Literal["tsdf", "poisson"]
@@ -135,35 +135,21 @@ class ReconstructionConfig:
     pixels is within `BACKDROP_TOL` grey levels of the border's median colour (dino: 0.98;
     fox, fern, embedded worlds: 0.17-0.50)."""
 
-    def __post_init__(self) -> None:
-        checks = [
-            (self.depth_method in ("sweep", "sgbm"), "depth_method must be 'sweep' or 'sgbm'"),
-            (self.fusion in ("tsdf", "poisson"), "fusion must be 'tsdf' or 'poisson'"),
-            (self.background in ("black", "mean", "border", "auto"),
-             "background must be 'black', 'mean', 'border' or 'auto'"),
-            (0 <= self.backdrop_min_share <= 1, "backdrop_min_share must be in [0, 1]"),
-            (self.inpaint_max >= 0, "inpaint_max must be >= 0 (a fraction of the image)"),
-            (self.sweep_planes in ("fronto", "ground", "street"),
-             "sweep_planes must be 'fronto', 'ground' or 'street'"),
-            (self.ncc_window % 2 == 1 and self.sgbm_block % 2 == 1,
-             "ncc_window and sgbm_block must be odd"),
-            (self.planes >= 2 and self.neighbours >= 1 and self.ref_stride >= 1,
-             "planes >= 2, neighbours >= 1 and ref_stride >= 1 are required"),
-            (0 < self.voxel_rel < 1, "voxel_rel must be in (0, 1), e.g. 0.005"),
-            (self.voxel_max_px >= 0, "voxel_max_px must be >= 0 (0 = no cap)"),
-            (self.poisson_max_dist >= 0, "poisson_max_dist must be >= 0 (0 = keep all)"),
-            (self.dense_max_size >= 16 and self.sparse_max_size >= 16
-             and self.texture_max_size >= 16,
-             "dense_max_size, sparse_max_size and texture_max_size must be at least 16 pixels"),
-            (self.colour in ("vertex", "blend"), "colour must be 'vertex' or 'blend'"),
-            (self.appearance in ("none", "match"), "appearance must be 'none' or 'match'"),
-            (self.blend_sources >= 1 and self.blend_angle_deg > 0 and self.blend_depth_tol > 0
-             and 0 < self.blend_max_view_deg <= 180,
-             "need blend_sources >= 1, blend_angle_deg > 0, blend_depth_tol > 0 and "
-             "0 < blend_max_view_deg <= 180"),
-        ]
-        for ok, message in checks:
-            require(ok, message, type(self).__name__)
+    RANGES: ClassVar[dict[str, Range]] = {
+        **{k: Range(16) for k in ("sparse_max_size", "dense_max_size", "texture_max_size")},
+        **{k: Range(1) for k in ("max_features", "exhaustive_max", "match_neighbours",
+                                 "ref_stride", "neighbours", "blend_sources")},
+        **{k: Range(0) for k in ("seed", "consistency_views", "consistency_tol", "consistency_px",
+                                 "voxel_max_px", "sdf_trunc_voxels", "tsdf_min_weight",
+                                 "poisson_max_dist", "inpaint_max")},
+        **{k: Range(0, 180, low_open=True) for k in ("ideal_angle_deg", "max_view_angle_deg",
+                                                     "blend_max_view_deg")},
+        **{k: Range(0, low_open=True) for k in ("blend_angle_deg", "blend_depth_tol")},
+        **{k: Range(0, 1) for k in ("depth_fill_max", "poisson_trim", "min_component",
+                                    "backdrop_min_share")},
+        "planes": Range(2), "ncc_window": Range(3, odd=True), "sgbm_block": Range(1, odd=True),
+        "min_score": Range(-1, 1), "voxel_rel": Range(0, 1, low_open=True, high_open=True),
+        "poisson_depth": Range(1)}
 
 
 @dataclass(frozen=True)

@@ -11,9 +11,9 @@ from __future__ import annotations
 from functools import partial
 
 from dataclasses import dataclass
-from typing import Literal, get_args
+from typing import ClassVar, Literal
 
-from ugna.presets import require
+from ugna.presets import Range, require
 
 Spacing = Literal["auto", "linear", "disparity"]
 DensityActivation = Literal["softplus", "relu"]
@@ -143,35 +143,24 @@ class NerfConfig:
     """Rays per batch when rendering whole images (small enough that a batch's activations
     stay in a CPU's L3 cache; RESULTS.md has the A/B)."""
 
+    RANGES: ClassVar[dict[str, Range]] = {
+        **{k: Range(0) for k in ("pos_freqs", "dir_freqs", "fine_samples", "render_samples",
+                                 "near", "far", "density_noise", "max_seconds", "seed",
+                                 "render_threads", "checkpoint_every", "grid_warmup",
+                                 "grid_seed_dilate")},
+        **{k: Range(1) for k in ("plane_levels", "plane_features", "iterations", "batch_rays",
+                                 "train_chunk_rays", "threads", "grid_every", "chunk_rays")},
+        **{k: Range(0, low_open=True) for k in ("plane_lr_scale", "lr", "lr_final", "near_rel")},
+        "depth": Range(2), "width": Range(8), "plane_resolution": Range(4),
+        "coarse_samples": Range(2), "train_scale": Range(0, 1, low_open=True),
+        "grid_resolution": Range(8), "grid_threshold": Range(0, 1, low_open=True, high_open=True)}
+
     def validate(self) -> None:
-        """Cross-field checks, with what to change."""
-        check(self.depth >= 2 and self.width >= 8, "depth must be >= 2 and width >= 8")
-        check(self.pos_freqs >= 0 and self.dir_freqs >= 0, "encoding frequencies must be >= 0")
-        check(self.encoding in ("frequency", "triplane"), "encoding must be frequency or triplane")
-        check(self.plane_resolution >= 4 and self.plane_levels >= 1 and self.plane_features >= 1,
-              "need plane_resolution >= 4, plane_levels >= 1 and plane_features >= 1")
-        check(self.plane_lr_scale > 0, "plane_lr_scale must be > 0")
-        check(self.coarse_samples >= 2 and self.fine_samples >= 0,
-               "need coarse_samples >= 2 and fine_samples >= 0")
-        check(self.render_samples >= 0, "render_samples must be >= 0 (0 = coarse + fine)")
-        check(self.near >= 0 and self.far >= 0, "near and far must be >= 0 (0 = from the data)")
+        """Rules across fields (each field's own bounds are its `RANGES`)."""
         check(not (self.near and self.far) or self.near < self.far, "near must be below far")
-        check(0 < self.near_rel < self.far_rel, "need 0 < near_rel < far_rel")
-        check(self.iterations >= 1 and self.batch_rays >= 1, "iterations and batch_rays >= 1")
-        check(self.train_chunk_rays >= 1, "train_chunk_rays must be >= 1")
-        check(self.lr > 0 and self.lr_final > 0, "learning rates must be > 0")
-        check(0 < self.train_scale <= 1, "train_scale must be in (0, 1]")
-        check(self.threads >= 1, "threads must be >= 1")
-        check(self.render_threads >= 0, "render_threads must be >= 0 (0 = the caller's)")
-        check(self.grid_resolution >= 8, "grid_resolution must be >= 8")
-        check(self.grid_every >= 1 and self.grid_warmup >= 0, "grid_every >= 1, grid_warmup >= 0")
-        check(0 < self.grid_threshold < 1, "grid_threshold must be in (0, 1)")
-        check(self.grid_seed in ("off", "points"), "grid_seed must be 'off' or 'points'")
+        check(self.near_rel < self.far_rel, "near_rel must be below far_rel")
         check(self.grid_seed == "off" or self.occupancy_grid,
               "grid_seed needs occupancy_grid: true")
-        check(self.grid_seed_dilate >= 0, "grid_seed_dilate must be >= 0")
-        check(self.chunk_rays >= 1, "chunk_rays must be >= 1")
-        check(self.precision in get_args(Precision), "precision must be auto, fp32 or bf16")
 
 
 def current_keys(plain: dict) -> dict:

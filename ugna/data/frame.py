@@ -2,14 +2,14 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from typing import Literal
+from typing import Literal, get_args
 
 from ugna.cameras import Camera
 
 Split = Literal["train", "val", "test"]
 Role = Literal["database", "query"]
-SPLITS: tuple[str, ...] = ("train", "val", "test")
-ROLES: tuple[str, ...] = ("database", "query")
+SPLITS: tuple[str, ...] = get_args(Split)
+ROLES: tuple[str, ...] = get_args(Role)
 
 
 @dataclass(frozen=True)

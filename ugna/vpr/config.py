@@ -31,23 +31,18 @@ class TrunkConfig:
     """Local weights (a torchvision-style state dict), read with torch.load(weights_only=True)."""
     train_from: Stage = "stem"
     """First trainable stage; earlier stages are frozen (weights and BatchNorm statistics)."""
-    widths: tuple[int, ...] = (32, 64, 128, 256)
+    widths: tuple[int, int, int, int] = (32, 64, 128, 256)
     """Channels of layer1..layer4 of the `small` trunk (ignored by the ResNets)."""
     RANGES: ClassVar[dict[str, Range]] = {"widths": Range(1)}
 
     def validate(self) -> None:
-        _check(self.arch in TRUNKS, f"trunk.arch must be one of {TRUNKS}, got {self.arch!r}")
-        for key in ("stage", "train_from"):
-            _check(getattr(self, key) in STAGES,
-                   f"trunk.{key} must be one of {STAGES}, got {getattr(self, key)!r}")
+        """Rules across fields (`arch` and the stages are their types' choices)."""
         _check(STAGES.index(self.train_from) <= STAGES.index(self.stage),
                f"trunk.train_from={self.train_from} lies after trunk.stage={self.stage}: "
                "nothing would train; choose an earlier train_from")
         _check(self.weights is not None or self.train_from == "stem",
                f"trunk.train_from={self.train_from} freezes randomly initialised stages; pass "
                "--weights PATH or set --train-from stem")
-        _check(len(self.widths) == 4,
-               f"trunk.widths needs 4 channel counts (layer1..layer4), got {self.widths}")
 
 
 @dataclass(frozen=True)

@@ -8,13 +8,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import partial
+from typing import ClassVar, Literal, get_args
 
-from ugna.data.frame import ROLES, SPLITS
-from ugna.presets import require
+from ugna.data.frame import Role, Split
+from ugna.presets import Range, require
 
 _check = partial(require, family="WorldConfig")
 
-TRAJECTORIES = ("forward", "omni", "aligned", "shifted")
+Trajectory = Literal["forward", "omni", "aligned", "shifted"]
+TRAJECTORIES: tuple[str, ...] = get_args(Trajectory)
 """forward: drive the forward lane looking ahead (small jitter) - the single-viewpoint capture.
 omni: database stations looking in every direction in `test_db_yaws_deg` (forward, yawed,
 reversed from the opposite lane). aligned: like forward, at random positions. shifted: cycles
@@ -28,11 +30,11 @@ class SessionSpec:
 
     name: str
     """Session name, unique; appears in frame names and `Frame.session`."""
-    split: str
+    split: Split
     """train | val | test."""
-    role: str
+    role: Role
     """database | query."""
-    trajectory: str
+    trajectory: Trajectory
     """forward | omni | aligned | shifted (see `TRAJECTORIES`)."""
     appearance: str = ""
     """Appearance key; sessions sharing one were captured in the same run. Empty = own name."""
@@ -145,23 +147,35 @@ class WorldConfig:
     write_batch: int = 256
     """Frames rendered per store transaction."""
 
+    RANGES: ClassVar[dict[str, Range]] = {
+        **{k: Range(0, low_open=True) for k in (
+            "street_length", "road_width", "texture_px_per_m", "scene_spacing", "zfar",
+            "frame_spacing", "test_db_spacing", "pos_dist", "neg_dist")},
+        **{k: Range(0) for k in (
+            "sidewalk_width", "max_setback", "props_per_scene", "thin_props_per_scene",
+            "camera_height", "street_margin", "lateral_jitter", "along_jitter", "yaw_jitter_deg",
+            "pitch_jitter_deg", "white_balance_jitter", "cars_per_scene", "people_per_scene",
+            "sun_intensity_range", "ambient_range")},
+        "n_scenes": Range(1), "width": Range(16), "height": Range(16),
+        "hfov_deg": Range(0, 170, low_open=True, high_open=True),
+        "pos_angle": Range(0, 180, low_open=True), "write_batch": Range(1),
+        "building_width_range": Range(0, low_open=True),
+        "building_height_range": Range(0, low_open=True),
+        "exposure_range": Range(0, low_open=True), "sun_elevation_range_deg": Range(0, 90)}
+
     @property
     def camera_band(self) -> float:
         """Cameras stay within this distance of the street axis (m), clear of parked cars."""
         return self.road_width / 2 - 2.2
 
     def validate(self) -> None:
-        """Cross-field checks, with what to change."""
-        _check(self.n_scenes >= 1, "n_scenes must be >= 1")
-        _check(self.width >= 16 and self.height >= 16, "width and height must be >= 16 px")
-        _check(0 < self.hfov_deg < 170, "hfov_deg must be in (0, 170)")
+        """Rules across fields, with what to change (each field's own bounds are its
+        `RANGES`)."""
         _check(2 * self.zfar < self.scene_spacing, "zfar must be below scene_spacing / 2 "
                "(otherwise one scene could be seen from another)")
         _check(self.street_length > 2 * self.street_margin + self.frame_spacing,
                "street_length must exceed 2 * street_margin + frame_spacing")
-        _check(self.frame_spacing > 0 and self.test_db_spacing > 0, "spacings must be > 0")
-        _check(0 < self.pos_dist < self.neg_dist, "need 0 < pos_dist < neg_dist")
-        _check(0 < self.pos_angle <= 180, "pos_angle must be in (0, 180]")
+        _check(self.pos_dist < self.neg_dist, "pos_dist must be below neg_dist")
         band = self.camera_band
         _check(self.lane_offset <= band and max(self.test_offset_range) - self.lane_offset <= band,
                f"lane_offset and test_offset_range must keep cameras within {band:.2f} m of the "
@@ -173,10 +187,6 @@ def _check_sessions(sessions: tuple[SessionSpec, ...]) -> None:
     names = [s.name for s in sessions]
     _check(len(set(names)) == len(names), f"session names must be unique, got {names}")
     for s in sessions:
-        _check(s.split in SPLITS, f"session {s.name!r}: split must be one of {SPLITS}")
-        _check(s.role in ROLES, f"session {s.name!r}: role must be one of {ROLES}")
-        _check(s.trajectory in TRAJECTORIES,
-               f"session {s.name!r}: trajectory must be one of {TRAJECTORIES}")
         _check("/" not in s.name and s.name.strip() == s.name and s.name,
                f"session name {s.name!r} must be non-empty, without '/' or spaces at the ends")
     for split in {s.split for s in sessions if s.role == "query"}:
