@@ -23,7 +23,7 @@ import torch
 from _importer_data import write_nerfstudio
 from PIL import Image
 
-from ugna.cli import _TRAIN_OPTIONS, build_parser, main
+from ugna.cli import _CONFIG_OPTIONS, build_parser, main
 from ugna.data.imageio import CONVERTED_MODES, SIXTEEN_BIT_GREY, _to_rgb, decode_image
 from ugna.data.store import FrameStore
 from ugna.errors import DataError, UgnaError
@@ -363,11 +363,39 @@ def test_numeric_train_options_show_their_range_in_help():
                                          "batch_queries", "image_size", "threads"}
     for action in numeric:
         obj = RunConfig()
-        *parents, name = _TRAIN_OPTIONS[action.dest].split(".")
+        *parents, name = _CONFIG_OPTIONS[action.dest].split(".")
         for part in parents:
             obj = getattr(obj, part)
         rng = field_range(type(obj), name)
         assert rng is not None and f"({rng}; default" in " ".join(action.help.split()), action.dest
+
+
+@pytest.mark.fast
+def test_every_config_option_sets_its_field():
+    """Each `ugna train` option declared for a RunConfig field lands on that field, typed
+    (a tuple as its values, a bool as --x / --no-x, a Literal's choices)."""
+    from ugna.cli import _train_overrides
+    from ugna.presets import apply_overrides
+    from ugna.run.config import RunConfig
+
+    argv = ["--paradigm", "chen", "--renderer", "points", "--renderer-preset", "quick",
+            "--renderer-dir", "r", "--organisation", "regular", "--M", "7", "--K", "2",
+            "--failures", "4", "--selection", "random", "--confidence-weight", "0.5",
+            "--no-retain", "--ue-epoch", "2", "--data", "d", "--epochs", "3", "--seed", "9",
+            "--lr", "0.01", "--batch-queries", "4", "--image-size", "32", "48",
+            "--trunk", "small", "--train-from", "stem", "--threads", "1", "--device", "cpu"]
+    args = _train_parser().parse_args(argv)
+    assert set(_CONFIG_OPTIONS) == {a.lstrip("-").replace("-", "_") for a in argv
+                                    if a.startswith("--")} - {"no_retain"} | {"retain", "weights"}
+    cfg = apply_overrides(RunConfig(), _train_overrides(args))
+    s, t, m = cfg.synthesis, cfg.train, cfg.model
+    assert (cfg.paradigm, s.renderer, s.renderer_preset, s.renderer_dir, s.organisation) == (
+        "chen", "points", "quick", "r", "regular")
+    assert (s.M, s.K, s.failures, s.selection, s.confidence_weight, s.retain, s.ue_epoch) == (
+        7, 2, 4, "random", 0.5, False, 2)
+    assert (cfg.data, t.epochs, cfg.seed, t.lr, t.batch_queries, t.num_threads, t.device) == (
+        "d", 3, 9, 0.01, 4, 1, "cpu")
+    assert (m.image_size, m.trunk.arch, m.trunk.train_from) == ((32, 48), "small", "stem")
 
 
 @pytest.mark.fast

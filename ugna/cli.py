@@ -8,6 +8,7 @@ import argparse
 import json
 import os
 import sys
+from functools import partial
 from pathlib import Path
 
 from ugna import __version__
@@ -249,25 +250,15 @@ def _add_render_commands(sub: argparse._SubParsersAction) -> None:
 
 # -- VPR training and evaluation ---------------------------------------------------------------
 
-_TRAIN_OPTIONS = {  # CLI option -> RunConfig key (dotted); help and default come from the field
-    "paradigm": "paradigm", "backbone": "model.network", "data": "data", "seed": "seed",
-    "epochs": "train.epochs", "lr": "train.lr", "batch_queries": "train.batch_queries",
-    "image_size": "model.image_size", "trunk": "model.trunk.arch",
-    "weights": "model.trunk.weights", "train_from": "model.trunk.train_from",
-    "threads": "train.num_threads", "device": "train.device",
-    "renderer": "synthesis.renderer", "renderer_preset": "synthesis.renderer_preset",
-    "renderer_dir": "synthesis.renderer_dir", "organisation": "synthesis.organisation",
-    "M": "synthesis.M", "K": "synthesis.K", "failures": "synthesis.failures",
-    "selection": "synthesis.selection", "confidence_weight": "synthesis.confidence_weight",
-    "retain": "synthesis.retain", "ue_epoch": "synthesis.ue_epoch",
-}
+_CONFIG_OPTIONS: dict[str, str] = {}
+"""`ugna train`'s options that set one RunConfig field: argparse dest -> dotted key. Filled by
+`_config_option` as the parser is built: the option's declaration is the only list."""
 
 
-def _field_help(key: str) -> str:
-    """The docstring, range and default of a dotted RunConfig field, for --help."""
+def _config_field(key: str):
+    """(owning config class, its default instance, field name) of a dotted RunConfig key."""
     import dataclasses
 
-    from ugna.presets import field_docs, field_range
     from ugna.run.config import RunConfig
 
     obj, cls = RunConfig(), RunConfig
@@ -275,14 +266,49 @@ def _field_help(key: str) -> str:
     for part in parents:
         obj = getattr(obj, part)
         cls = type(obj)
+    if name not in {f.name for f in dataclasses.fields(cls)}:
+        raise KeyError(f"no RunConfig field {key!r}")
+    return cls, obj, name
+
+
+def _field_help(key: str) -> str:
+    """The docstring, range and default of a dotted RunConfig field, for --help."""
+    from ugna.presets import field_docs, field_range
+
+    cls, obj, name = _config_field(key)
     default = getattr(obj, name)
     if isinstance(default, tuple):
         default = " ".join(map(str, default))
-    assert name in {f.name for f in dataclasses.fields(cls)}
     doc = field_docs(cls).get(name, "").rstrip(".").replace("%", "%%")  # argparse formats help
     shown = default if default not in ("", None) else "none"
     rng = field_range(cls, name)
     return f"{doc} ({f'{rng}; ' if rng else ''}default before presets: {shown})"
+
+
+def _config_option(p: argparse.ArgumentParser, flag: str, key: str, **kwargs) -> None:
+    """Add `flag` setting RunConfig field `key`: its help (docstring, range, default) and,
+    unless given, its argparse type from the field's type (int, float, str, bool as --x/--no-x,
+    a fixed-length tuple as that many values, a Literal's values as the choices)."""
+    import types
+    import typing
+
+    cls, _, name = _config_field(key)
+    hint = typing.get_type_hints(cls)[name]
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        hint = next(a for a in typing.get_args(hint) if a is not type(None))
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if not {"type", "action", "choices"} & set(kwargs):
+        if hint is bool:
+            kwargs.update(action=argparse.BooleanOptionalAction, default=None)
+        elif origin is typing.Literal:
+            kwargs["choices"] = args
+        elif origin is tuple:
+            kwargs.update(type=args[0], nargs=len(args))
+        elif hint in (int, float):
+            kwargs["type"] = hint
+    help_text = _field_help(key) + kwargs.pop("help_suffix", "")
+    action = p.add_argument(flag, help=help_text, **kwargs)
+    _CONFIG_OPTIONS[action.dest] = key
 
 
 def _nested(flat: dict) -> dict:
@@ -298,8 +324,8 @@ def _nested(flat: dict) -> dict:
 
 
 def _train_overrides(args: argparse.Namespace) -> dict:
-    flat = {key: getattr(args, opt) for opt, key in _TRAIN_OPTIONS.items()
-            if opt != "backbone" and getattr(args, opt) is not None}
+    flat = {key: getattr(args, dest) for dest, key in _CONFIG_OPTIONS.items()
+            if getattr(args, dest) is not None}
     if "model.image_size" in flat:
         flat["model.image_size"] = list(flat["model.image_size"])
     flat.update(parse_overrides(args.set))
@@ -325,7 +351,8 @@ def _cmd_train(args: argparse.Namespace) -> None:
 
     world = _train_world(args)
     if args.resume:
-        check_resume_args([f"--{o.replace('_', '-')}" for o in (*_TRAIN_OPTIONS, "out", "set")
+        check_resume_args([f"--{o.replace('_', '-')}"
+                           for o in (*_CONFIG_OPTIONS, "backbone", "out", "set")
                            if getattr(args, o) is not None]
                           + (["--size"] if args.size != "default" else [])
                           + (["--preset"] if args.preset != "default" else []))
@@ -374,52 +401,46 @@ def _add_vpr_commands(sub: argparse._SubParsersAction) -> None:
     def selections():
         from ugna.synthesis.selection import SELECTIONS
         return SELECTIONS.names()
-    from ugna.vpr.config import STAGES, TRUNKS
 
     def networks():
         from ugna.vpr.aggregators import AGGREGATORS
         return AGGREGATORS.names()
 
-    h = _field_help
-    p.add_argument("--paradigm", choices=LazyChoices(paradigms), metavar="NAME",
-                   help=h("paradigm") + "; one of %(choices)s")
-    p.add_argument("--renderer", help=h("synthesis.renderer"))
-    p.add_argument("--renderer-preset", help=h("synthesis.renderer_preset"))
-    p.add_argument("--renderer-dir", metavar="DIR", help=h("synthesis.renderer_dir"))
-    p.add_argument("--organisation", choices=LazyChoices(organisations), metavar="NAME",
-                   help=h("synthesis.organisation"))
-    p.add_argument("--M", type=int, help=h("synthesis.M"))
-    p.add_argument("--K", type=int, help=h("synthesis.K"))
-    p.add_argument("--failures", type=int, help=h("synthesis.failures"))
-    p.add_argument("--selection", choices=LazyChoices(selections), metavar="MODE",
-                   help=h("synthesis.selection"))
-    p.add_argument("--confidence-weight", type=float, metavar="W",
-                   help=h("synthesis.confidence_weight"))
-    p.add_argument("--retain", action=argparse.BooleanOptionalAction, default=None,
-                   help=h("synthesis.retain"))
-    p.add_argument("--ue-epoch", type=int, help=h("synthesis.ue_epoch"))
+    opt = partial(_config_option, p)
+    opt("--paradigm", "paradigm", choices=LazyChoices(paradigms), metavar="NAME",
+        help_suffix="; one of %(choices)s")
+    opt("--renderer", "synthesis.renderer")
+    opt("--renderer-preset", "synthesis.renderer_preset")
+    opt("--renderer-dir", "synthesis.renderer_dir", metavar="DIR")
+    opt("--organisation", "synthesis.organisation", choices=LazyChoices(organisations),
+        metavar="NAME")
+    opt("--M", "synthesis.M")
+    opt("--K", "synthesis.K")
+    opt("--failures", "synthesis.failures")
+    opt("--selection", "synthesis.selection", choices=LazyChoices(selections), metavar="MODE")
+    opt("--confidence-weight", "synthesis.confidence_weight", metavar="W")
+    opt("--retain", "synthesis.retain")
+    opt("--ue-epoch", "synthesis.ue_epoch")
     p.add_argument("--backbone", choices=LazyChoices(networks), metavar="NETWORK",
-                   help=h("model.network") + "; one of %(choices)s")
-    p.add_argument("--data", help="dataset directory (frame store); default: the embedded world "
-                   "(generated and cached on first use)")
+                   help=_field_help("model.network") + "; one of %(choices)s; also picks the "
+                        "network's preset file for --size")
+    opt("--data", "data")
     p.add_argument("--out", help="run directory to create "
                    "(default: runs/NETWORK-PARADIGM-ORGANISATION-seedSEED)")
     p.add_argument("--size", default="default", help="network preset from "
                    "configs/vpr/NETWORK.yaml: tiny | default | paper (default: %(default)s)")
     p.add_argument("--preset", default="default", help="run preset from configs/runs/: "
                    "default | quick (a smaller, faster version of the run; default: %(default)s)")
-    p.add_argument("--epochs", type=int, help=h("train.epochs"))
-    p.add_argument("--seed", type=int, help=h("seed"))
-    p.add_argument("--lr", type=float, help=h("train.lr"))
-    p.add_argument("--batch-queries", type=int, help=h("train.batch_queries"))
-    p.add_argument("--image-size", type=int, nargs=2, metavar=("H", "W"),
-                   help=h("model.image_size"))
-    p.add_argument("--trunk", choices=TRUNKS, help=h("model.trunk.arch"))
-    p.add_argument("--weights", metavar="PATH", help=h("model.trunk.weights"))
-    p.add_argument("--train-from", choices=STAGES,
-                   help=h("model.trunk.train_from"))
-    p.add_argument("--threads", type=int, help=h("train.num_threads"))
-    p.add_argument("--device", help=h("train.device"))
+    opt("--epochs", "train.epochs")
+    opt("--seed", "seed")
+    opt("--lr", "train.lr")
+    opt("--batch-queries", "train.batch_queries")
+    opt("--image-size", "model.image_size", metavar=("H", "W"))
+    opt("--trunk", "model.trunk.arch")
+    opt("--weights", "model.trunk.weights", metavar="PATH")
+    opt("--train-from", "model.trunk.train_from")
+    opt("--threads", "train.num_threads")
+    opt("--device", "train.device")
     p.add_argument("--nproc", type=_positive_int, metavar="N",
                    help="train with N processes on this machine (torch DistributedDataParallel: "
                         "gloo on the CPU, NCCL with one GPU per process on CUDA); "
