@@ -1,12 +1,13 @@
 """Known answers for `backends.mesh.blend` (the training images reprojected through the
 geometry): a textured plane seen by shifted source cameras, where the true image at the target
 pose is known in closed form. Numpy and OpenCV only (no GL, no fit)."""
-from dataclasses import dataclass
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from backends.mesh.blend import TextureViews, blend_colour, choose_sources, ray_weight
+from backends.mesh.config import ReconstructionConfig
 from ugna.cameras import Camera, intrinsics_matrix, look_at
 from ugna.metrics import psnr
 
@@ -15,15 +16,9 @@ PLANE_Z = 4.0
 """The textured plane z = PLANE_Z (world), seen by cameras near the origin looking along +z."""
 
 
-@dataclass(frozen=True)
-class Cfg:
-    """The `blend_*` fields of a `ReconstructionConfig` (the defaults)."""
-
-    blend_sources: int = 4
-    blend_angle_deg: float = 5.0
-    blend_depth_tol: float = 0.03
-    blend_max_view_deg: float = 90.0
-    blend_fill_holes: bool = True
+def Cfg(**blend):
+    """The mesh backend's config (its `blend_*` fields are what blending reads)."""
+    return replace(ReconstructionConfig(), **blend)
 
 
 def camera(x: float, y: float = 0.0, yaw_deg: float = 0.0) -> Camera:

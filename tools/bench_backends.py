@@ -29,7 +29,7 @@ import time
 from pathlib import Path
 
 from ugna.data.store import FrameStore
-from ugna.devices import DEFAULT_DEVICE
+from ugna.devices import add_device_argument
 from ugna.render import fitted_info, load_fitted
 from ugna.render_eval import EvalOptions, evaluate_renderers, heldout_frames
 
@@ -108,8 +108,7 @@ def main() -> None:
     ap.add_argument("--renderer-dir", action="append", default=[], metavar="NAME=DIR",
                     help="use this existing fit of NAME (only with a single --data)")
     ap.add_argument("--out", type=Path, default=Path("runs/bench-backends"))
-    ap.add_argument("--device", default=DEFAULT_DEVICE,
-                    help="torch device: auto | cpu | cuda | cuda:N (default: %(default)s)")
+    add_device_argument(ap)
     args = ap.parse_args()
     names = [n for n in args.renderers.split(",") if n]
     links = dict(s.split("=", 1) for s in args.renderer_dir)

@@ -37,7 +37,7 @@ import yaml
 
 from bench_backends import render_ms  # tools/ is on sys.path when this script runs
 from ugna.data.store import FrameStore
-from ugna.devices import DEFAULT_DEVICE, resolve_device
+from ugna.devices import add_device_argument, resolve_device
 from backends.nerf.precision import cpu_identity
 from ugna.metrics import psnr, ssim
 from ugna.render import (Appearance, create_renderer, fitted_info, load_fitted, renderer_config,
@@ -82,7 +82,8 @@ def compare_rasterisers(r, cam, train_size: int, threads: int, steps: int) -> li
     from backends.gaussians.losses import photometric_loss
     from backends.gaussians.model import Gaussians
     from backends.gaussians.raster import rasterize
-    from backends.gaussians.train import _optimiser, camera_tensors, raster_settings
+    from backends.gaussians.raster import RasterSettings
+    from backends.gaussians.train import _optimiser, camera_tensors
     from backends.common.views import fit_size
     from backends.common.runtime import torch_runtime
 
@@ -96,7 +97,7 @@ def compare_rasterisers(r, cam, train_size: int, threads: int, steps: int) -> li
     rows = []
     target = torch.rand(th, tw, 3, generator=torch.Generator().manual_seed(0))
     for name, fn, n in paths:
-        settings = dataclasses.replace(raster_settings(cfg), threads=n)
+        settings = dataclasses.replace(RasterSettings.of(cfg), threads=n)
         row = {"rasteriser": name, "threads": n, "gaussians": g0.n}
         with torch_runtime(n):
             for label, (w, h) in sizes.items():
@@ -165,8 +166,7 @@ def main() -> None:
                     help="held-out frames scored, evenly spread (default: %(default)s)")
     ap.add_argument("--out", type=Path, default=Path("runs/bench-gaussians"),
                     help="output folder: fit/, bench.json (default: %(default)s)")
-    ap.add_argument("--device", default=DEFAULT_DEVICE,
-                    help="torch device: auto | cpu | cuda | cuda:N (default: %(default)s)")
+    add_device_argument(ap)
     ap.add_argument("--compare", action="store_true",
                     help="also time the rasterisers side by side (module doc)")
     ap.add_argument("--fit", type=Path, help="load this saved fit instead of fitting")

@@ -49,7 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from ugna.data.store import FrameStore
-from ugna.devices import DEFAULT_DEVICE, resolve_device, synchronize
+from ugna.devices import add_device_argument, resolve_device, synchronize
 from ugna.metrics import psnr, ssim
 from ugna.render import Appearance, create_renderer, renderer_config
 
@@ -295,8 +295,7 @@ def main() -> None:
     ap.add_argument("--max-side", type=int, default=0,
                     help="(c) score views downscaled to this longest side (0 = stored size)")
     ap.add_argument("--json", action="store_true", help="also print one JSON line per row")
-    ap.add_argument("--device", default=DEFAULT_DEVICE,
-                    help="torch device: auto | cpu | cuda | cuda:N (default: %(default)s)")
+    add_device_argument(ap)
     args = ap.parse_args()
     device = resolve_device(args.device)
     world = FrameStore.open(args.world or default_world_path())

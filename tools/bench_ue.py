@@ -41,7 +41,7 @@ import torch  # noqa: E402
 
 from ugna.cameras import rotation_xyz_deg  # noqa: E402
 from ugna.data.store import FrameStore  # noqa: E402
-from ugna.devices import DEFAULT_DEVICE, median_seconds, resolve_device, synchronize  # noqa: E402
+from ugna.devices import add_device_argument, median_seconds, resolve_device, synchronize  # noqa: E402
 from ugna.ue import resolve_ue_config  # noqa: E402
 from ugna.ue.train import train_ue  # noqa: E402
 from ugna.run.config import resolve_config  # noqa: E402
@@ -105,8 +105,7 @@ def main() -> None:
     p.add_argument("--renders", type=int, default=5, help="timed single-view renders (default: %(default)s)")
     p.add_argument("--threads", type=int, default=2, help="torch threads (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="seed of the world, nets, candidates")
-    p.add_argument("--device", default=DEFAULT_DEVICE,
-                   help="torch device: auto | cpu | cuda | cuda:N (default: %(default)s)")
+    add_device_argument(p)
     args = p.parse_args()
     torch.set_num_threads(args.threads)
     with tempfile.TemporaryDirectory(prefix="bench-ue-") as tmp:

@@ -32,7 +32,7 @@ from dataclasses import replace  # noqa: E402
 import torch  # noqa: E402
 import torch.nn.functional as F  # noqa: E402
 
-from ugna.devices import (DEFAULT_DEVICE, autocast, grad_scaler, median_seconds,  # noqa: E402
+from ugna.devices import (add_device_argument, autocast, grad_scaler, median_seconds,  # noqa: E402
                           resolve_device)
 from ugna.vpr.aggregators import AGGREGATORS  # noqa: E402
 from ugna.run.config import resolve_config  # noqa: E402
@@ -93,8 +93,7 @@ def main() -> None:
     p.add_argument("--batch", type=int, default=16, help="images per step (default: %(default)s)")
     p.add_argument("--steps", type=int, default=3, help="timed steps (default: %(default)s)")
     p.add_argument("--threads", type=int, default=2, help="torch threads (default: %(default)s)")
-    p.add_argument("--device", default=DEFAULT_DEVICE,
-                   help="torch device: auto | cpu | cuda | cuda:N (default: %(default)s)")
+    add_device_argument(p)
     p.add_argument("--memory-formats", default="channels_last",
                    help="comma-separated layouts of the convolution weights to time side by side: "
                         "channels_last (the library's) | contiguous (default: %(default)s)")

@@ -12,6 +12,7 @@ from functools import partial
 from pathlib import Path
 
 from ugna import __version__
+from ugna.devices import add_device_argument
 from ugna.errors import UgnaError
 
 
@@ -60,9 +61,15 @@ def _cmd_info(args: argparse.Namespace) -> None:
             print(f"trajectory plot: {plot_trajectories(store, args.plot)}")
 
 
+def _command_group(sub: argparse._SubParsersAction, name: str,
+                   help_text: str) -> argparse._SubParsersAction:
+    """`ugna NAME SUB ...`: a command whose sub-commands are added to what this returns."""
+    group = sub.add_parser(name, help=help_text)
+    return group.add_subparsers(dest=f"{name}_command", required=True, metavar="COMMAND")
+
+
 def _add_data_commands(sub: argparse._SubParsersAction) -> None:
-    data = sub.add_parser("data", help="create, import and inspect datasets (frame stores)")
-    dsub = data.add_subparsers(dest="data_command", required=True, metavar="{synth,import,info}")
+    dsub = _command_group(sub, "data", "create, import and inspect datasets (frame stores)")
 
     p = dsub.add_parser("synth", help="generate the embedded synthetic world",
                         description="Generate the seeded, procedurally textured street world "
@@ -75,8 +82,7 @@ def _add_data_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override one WorldConfig field, e.g. --set n_scenes=3 (repeatable)")
     p.add_argument("--force", action="store_true", help="replace OUT if it exists")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=_cmd_synth)
+    _end_command(p, _cmd_synth)
 
     p = dsub.add_parser("import", help="import a posed capture into a frame store",
                         description="Import FORMAT from SRC into a new frame store DST. Everything "
@@ -173,13 +179,17 @@ def _cmd_psnr(args: argparse.Namespace) -> None:
     print(f"report: {Path(args.out) / 'report.md'}")
 
 
-def _add_device_option(p: argparse.ArgumentParser, what: str) -> None:
-    """``--device`` of a command that runs torch outside a run's config (`ugna.devices`)."""
-    from ugna.devices import DEFAULT_DEVICE, DEVICE_CHOICES
+GL_IGNORES = "(OpenGL and numpy backends ignore it)"
+"""What a renderer command's --device does not reach."""
 
-    p.add_argument("--device", default=DEFAULT_DEVICE, metavar="DEVICE",
-                   help=f"torch device {what}: {DEVICE_CHOICES} (auto = CUDA when available; "
-                        "mixed precision on CUDA; default: %(default)s)")
+
+def _end_command(p: argparse.ArgumentParser, func, device: str | None = None) -> None:
+    """A command's last options: ``--device`` (`device` says what runs there; None: no torch
+    outside a run's own config) and ``--quiet`` (no progress bars); `func` runs it."""
+    if device is not None:
+        add_device_argument(p, device)
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=func)
 
 
 def _add_render_commands(sub: argparse._SubParsersAction) -> None:
@@ -203,9 +213,7 @@ def _add_render_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override one field of the renderer's config after the preset, e.g. "
                         "--set inpaint_empty=false (repeatable; fields: backends/<name> config)")
-    _add_device_option(p, "to fit on (OpenGL and numpy backends ignore it)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=_cmd_fit)
+    _end_command(p, _cmd_fit, device=f"to fit on {GL_IGNORES}")
 
     p = sub.add_parser("render", help="render poses with a fitted renderer to PNG files")
     p.add_argument("renderer_dir", help="directory written by `ugna fit`")
@@ -216,9 +224,7 @@ def _add_render_commands(sub: argparse._SubParsersAction) -> None:
     src.add_argument("--data", help="render the real frames of --split of this dataset")
     p.add_argument("--split", default="test", help="split to render with --data (default: %(default)s)")
     p.add_argument("--depth", action="store_true", help="also write depth as 16-bit PNG (mm)")
-    _add_device_option(p, "to render on (OpenGL and numpy backends ignore it)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=_cmd_render)
+    _end_command(p, _cmd_render, device=f"to render on {GL_IGNORES}")
 
     p = sub.add_parser("psnr", help="compare renderers on a dataset's held-out frames",
                        description="Fit (or load) each renderer on the real train frames, render "
@@ -243,9 +249,7 @@ def _add_render_commands(sub: argparse._SubParsersAction) -> None:
                         "(as NeRF-W / DFNet evaluate), session = the nearest other real frame "
                         "of its session (the lighting without its pixels), none (default: "
                         "%(default)s)")
-    _add_device_option(p, "to fit and render on (OpenGL and numpy backends ignore it)")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
-    p.set_defaults(func=_cmd_psnr)
+    _end_command(p, _cmd_psnr, device=f"to fit and render on {GL_IGNORES}")
 
 
 # -- VPR training and evaluation ---------------------------------------------------------------
@@ -454,8 +458,7 @@ def _add_vpr_commands(sub: argparse._SubParsersAction) -> None:
                         "--set train.patience=5 (repeatable)")
     p.add_argument("--resume", metavar="RUN_DIR", help="continue a killed run exactly where its "
                    "last checkpoint stopped (its saved config is used)")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
-    p.set_defaults(func=_cmd_train)
+    _end_command(p, _cmd_train)
 
     p = sub.add_parser("eval", help="Recall@N of a trained VPR run",
                        description="Embed the database and queries of a split separately, rank "
@@ -467,9 +470,7 @@ def _add_vpr_commands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--checkpoint", default="best", choices=("best", "last"),
                    help="which checkpoint (default: %(default)s)")
     p.add_argument("--data", help="dataset directory instead of the one saved in the run")
-    _add_device_option(p, "to embed on, whatever device trained the run")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
-    p.set_defaults(func=_cmd_eval)
+    _end_command(p, _cmd_eval, device="to embed on, whatever device trained the run")
 
 
 def _cmd_ue_train(args: argparse.Namespace) -> None:
@@ -497,8 +498,7 @@ def _cmd_ue_train(args: argparse.Namespace) -> None:
 
 
 def _add_ue_commands(sub: argparse._SubParsersAction) -> None:
-    ue = sub.add_parser("ue", help="the uncertainty-estimation network")
-    usub = ue.add_subparsers(dest="ue_command", required=True, metavar="{train}")
+    usub = _command_group(sub, "ue", "the uncertainty-estimation network")
     p = usub.add_parser("train", help="train the UE network against a run's frozen VPR network",
                         description="Self-supervised UE training (paper III-B): every real "
                                     "training frame is a target, its N nearest other real frames "
@@ -516,9 +516,8 @@ def _add_ue_commands(sub: argparse._SubParsersAction) -> None:
                    "quick (default: %(default)s)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a UEConfig field, e.g. --set epochs=5 (repeatable)")
-    _add_device_option(p, "to train on (the UE runs where the frozen VPR network does)")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
-    p.set_defaults(func=_cmd_ue_train)
+    _end_command(p, _cmd_ue_train,
+                 device="to train on (the UE runs where the frozen VPR network does)")
 
 
 def _cmd_experiment(args: argparse.Namespace) -> None:
@@ -569,8 +568,7 @@ def _add_experiment_command(sub: argparse._SubParsersAction) -> None:
                         "disjoint --seeds / --only into separate OUT folders, copy the ROW/seedK "
                         "folders into one OUT and run the same command there once more: "
                         "finished runs are read, not redone, and the table is written")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
-    p.set_defaults(func=_cmd_experiment)
+    _end_command(p, _cmd_experiment)
 
 
 def _cmd_report(args: argparse.Namespace) -> None:

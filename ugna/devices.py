@@ -35,6 +35,14 @@ DEVICE_CHOICES = "auto | cpu | cuda | cuda:N"
 _PATTERN = re.compile(r"(auto|cpu|cuda)(?::(\d+))?")
 
 
+def add_device_argument(parser, what: str = "") -> None:
+    """``--device`` on an argparse `parser` (a command or tool that runs torch outside a run's
+    config); `what` says what runs there, e.g. "to fit and render on"."""
+    parser.add_argument("--device", default=DEFAULT_DEVICE, metavar="DEVICE",
+                        help=f"torch device{' ' + what if what else ''}: {DEVICE_CHOICES} (auto = "
+                             "CUDA when available; mixed precision on CUDA; default: %(default)s)")
+
+
 def check_device_text(text: str, option: str = "--device") -> tuple[str, int | None]:
     """(kind, index) of a device option's text (``cuda:1`` -> ("cuda", 1)); one `UgnaError`
     naming `option` when it is not ``auto``, ``cpu``, ``cuda`` or ``cuda:N``."""

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from backends.gaussians.config import GaussiansConfig
 from backends.gaussians.model import Gaussians, covariances, sh_colours
 
 ALPHA_MIN = 1.0 / 255.0
@@ -28,14 +29,24 @@ T_MIN = 1e-4
 """A tile stops compositing once all its pixels' transmittance is below this (paper)."""
 
 
+_DEFAULTS = GaussiansConfig()
+
+
 @dataclass(frozen=True)
 class RasterSettings:
-    tile_size: int = 8
-    chunk: int = 32
-    eps2d: float = 0.3
-    near_plane: float = 0.01
+    """What one rasteriser call reads of a `GaussiansConfig` (its fields' meanings and
+    defaults are that config's)."""
+
+    tile_size: int = _DEFAULTS.tile_size
+    chunk: int = _DEFAULTS.chunk
+    eps2d: float = _DEFAULTS.eps2d
+    near_plane: float = _DEFAULTS.near_plane
     threads: int = 1
     """Worker threads of the compiled rasteriser (`native`; the reference uses torch's)."""
+
+    @classmethod
+    def of(cls, cfg: GaussiansConfig) -> "RasterSettings":
+        return cls(cfg.tile_size, cfg.chunk, cfg.eps2d, cfg.near_plane, cfg.cpu_threads())
 
 
 def project(means: Tensor, covs: Tensor, w2c: Tensor, K: Tensor, width: int, height: int,

@@ -228,14 +228,15 @@ class GaussiansRenderer(Renderer):
         import torch
 
         from backends.gaussians import appearance
-        from backends.gaussians.train import camera_tensors, raster_settings
+        from backends.gaussians.raster import RasterSettings
+        from backends.gaussians.train import camera_tensors
 
         cfg = self.config
         device = self._device
         raster_fn = self._rasteriser()
         g = scene.gaussians  # on `device` (`to`)
         w2c, K = (t.to(device) for t in camera_tensors(cam))
-        out = raster_fn(g, w2c, K, cam.width, cam.height, g.degree, raster_settings(cfg))
+        out = raster_fn(g, w2c, K, cam.width, cam.height, g.degree, RasterSettings.of(cfg))
         bg = torch.tensor(scene.background, device=device)
         img = out["colour"] + out["transmittance"][..., None] * bg
         if cfg.appearance:

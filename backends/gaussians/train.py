@@ -40,11 +40,6 @@ def camera_tensors(cam: Camera) -> tuple[Tensor, Tensor]:
             torch.as_tensor(cam.K, dtype=torch.float32))
 
 
-def raster_settings(cfg: GaussiansConfig) -> RasterSettings:
-    return RasterSettings(cfg.tile_size, cfg.chunk, cfg.eps2d, cfg.near_plane,
-                          cfg.cpu_threads())
-
-
 def scene_extent(centres: np.ndarray) -> float:
     """1.1 x the largest distance of a camera centre [C, 3] from their mean (paper), >= 1e-3."""
     r = np.linalg.norm(centres - centres.mean(0), axis=1).max() if len(centres) else 0.0
@@ -99,7 +94,8 @@ def fit_scene(views: list[TrainView], g: Gaussians, cfg: GaussiansConfig, extent
     opt = _optimiser(g, cfg, extent)
     transforms = appearance.identity(len(views)).to(device).requires_grad_(cfg.appearance)
     app_opt = torch.optim.Adam([transforms], lr=cfg.lr_appearance) if cfg.appearance else None
-    density, settings = DensityStrategy(cfg, extent, g.n, device, generator), raster_settings(cfg)
+    density = DensityStrategy(cfg, extent, g.n, device, generator)
+    settings = RasterSettings.of(cfg)
     cams = [tuple(t.to(device) for t in v.tensors()) for v in views]
     targets = [v.target.to(device) for v in views]
     order, done, t0, losses = torch.zeros(0, dtype=torch.long), 0, time.perf_counter(), []

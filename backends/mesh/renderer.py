@@ -376,15 +376,19 @@ class _Reconstructed(Renderer):
         return obj
 
 
+def _reconstructed_spec(name: str, description: str, config: type) -> RendererSpec:
+    """The spec both drawings of the reconstruction share: GL, depth, appearance, confidence."""
+    return RendererSpec(name=name, description=description, config=config, requires=REQUIRES,
+                        system_check=gl_system_check, depth=True, appearance=True,
+                        confidence=True)
+
+
 class MeshRenderer(_Reconstructed):
     """The fused vertex-coloured mesh, drawn unlit."""
 
-    spec = RendererSpec(
-        name="mesh",
-        description="pycolmap known-pose SfM + OpenCV multi-view depth fused by open3d into a "
-                    "vertex-coloured mesh, drawn with pyrender",
-        config=MeshConfig, requires=REQUIRES, system_check=gl_system_check, depth=True,
-        appearance=True, confidence=True)
+    spec = _reconstructed_spec(
+        "mesh", "pycolmap known-pose SfM + OpenCV multi-view depth fused by open3d into a "
+                "vertex-coloured mesh, drawn with pyrender", MeshConfig)
 
     def _geometry(self):
         return self.dense.vertices, self.dense.vertex_rgb, self.dense.faces
@@ -393,12 +397,9 @@ class MeshRenderer(_Reconstructed):
 class PointsRenderer(_Reconstructed):
     """The fused coloured point cloud, drawn as splats."""
 
-    spec = RendererSpec(
-        name="points",
-        description="the mesh backend's fused coloured point cloud, drawn as pyrender point "
-                    "splats",
-        config=PointsConfig, requires=REQUIRES, system_check=gl_system_check, depth=True,
-        appearance=True, confidence=True)
+    spec = _reconstructed_spec(
+        "points", "the mesh backend's fused coloured point cloud, drawn as pyrender point splats",
+        PointsConfig)
 
     def _geometry(self):
         return self.dense.points, self.dense.point_rgb, None
