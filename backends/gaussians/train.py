@@ -80,8 +80,7 @@ def _optimiser(g: Gaussians, cfg: GaussiansConfig, extent: float) -> torch.optim
            "opacity_logits": cfg.lr_opacity, "sh_dc": cfg.lr_sh_dc, "sh_rest": cfg.lr_sh_rest}
     groups = [{"params": [t.requires_grad_(True)], "lr": lrs[k], "name": k}
               for k, t in g.tensors().items()]
-    # the fused kernel: one pass over each tensor (3.2 vs 14 ms a step for 49k Gaussians, SH
-    # degree 3, 2 threads; RESULTS.md)
+    # the fused kernel: one pass over each tensor (RESULTS.md has the A/B)
     return torch.optim.Adam(groups, eps=1e-15, fused=True)
 
 

@@ -132,8 +132,8 @@ class ReconstructionConfig:
     points")."""
     backdrop_min_share: float = 0.75
     """The training frames show a uniform backdrop when at least this share of their border
-    pixels is within `BACKDROP_TOL` grey levels of the border's median colour (dino: 0.98;
-    fox, fern, embedded worlds: 0.17-0.50)."""
+    pixels is within `BACKDROP_TOL` grey levels of the border's median colour (the shares of
+    the shipped captures: RESULTS.md, "Mesh and points")."""
 
     RANGES: ClassVar[dict[str, Range]] = {
         **{k: Range(16) for k in ("sparse_max_size", "dense_max_size", "texture_max_size")},

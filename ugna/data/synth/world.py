@@ -10,7 +10,7 @@ Layout::
 `load_world` reads them back; `World.render` draws cameras exactly as the generator did (the
 generator renders through this same class), so ground truth at a dataset pose reproduces the
 stored image, bit for bit on the same machine and GL platform (EGL and OSMesa differ in
-anti-aliasing: ~30-45 dB PSNR). One pyrender scene holds every street; only the camera's street
+anti-aliasing, so across platforms it is close, not equal). One pyrender scene holds every street; only the camera's street
 is drawn. A session sets the sun, ambient light, sky and its transient-object meshes; the
 camera response (exposure, white balance) is a post-process. Depth comes from a second,
 depth-only pass aligned to pixel centres (`ugna.gl.depth_sample_offset`). The GL context is
