@@ -391,6 +391,7 @@ def _add_vpr_commands(sub: argparse._SubParsersAction) -> None:
                                    "directory: config.yaml, metrics.jsonl/.csv, checkpoints/, "
                                    "eval-test.json and recall-test.png. Resolution order: "
                                    "dataclass defaults < --size < --preset < options.")
+    from ugna.presets import component_presets, list_presets
     from ugna.registry import LazyChoices
     from ugna.synthesis.config import AUTO_ORGANISATION
 
@@ -431,10 +432,12 @@ def _add_vpr_commands(sub: argparse._SubParsersAction) -> None:
     opt("--data", "data")
     p.add_argument("--out", help="run directory to create "
                    "(default: runs/NETWORK-PARADIGM-ORGANISATION-seedSEED)")
+    sizes = sorted({n for net in list_presets("vpr") for n in component_presets("vpr", net)})
     p.add_argument("--size", default="default", help="network preset from "
-                   "configs/vpr/NETWORK.yaml: tiny | default | paper (default: %(default)s)")
+                   f"configs/vpr/NETWORK.yaml: {' | '.join(sizes)} (default: %(default)s)")
     p.add_argument("--preset", default="default", help="run preset from configs/runs/: "
-                   "default | quick (a smaller, faster version of the run; default: %(default)s)")
+                   f"{' | '.join(list_presets('runs'))} (quick: a smaller, faster version of the "
+                   "run; default: %(default)s)")
     opt("--epochs", "train.epochs")
     opt("--seed", "seed")
     opt("--lr", "train.lr")
@@ -540,6 +543,8 @@ def _positive_int(text: str) -> int:
 
 
 def _add_experiment_command(sub: argparse._SubParsersAction) -> None:
+    from ugna.presets import list_presets
+
     p = sub.add_parser("experiment", help="run a grid of training runs (rows x seeds) and "
                        "write its table",
                        description="Run every row x seed of an experiment spec (a shipped "
@@ -551,8 +556,9 @@ def _add_experiment_command(sub: argparse._SubParsersAction) -> None:
                                    "comparisons with 95% bootstrap intervals over seeds + test "
                                    "queries and over test queries only (comparisons.json); "
                                    "OUT/spec.json records the spec for `ugna report OUT`.")
-    p.add_argument("spec", help="experiment spec: a shipped name (claims, paradigms, table1-5, "
-                   "recipe; ugna/configs/experiments/) or the path of a YAML file")
+    p.add_argument("spec", help="experiment spec: a shipped name "
+                   f"({', '.join(list_presets('experiments'))}; configs/experiments/) or the path "
+                   "of a YAML file")
     p.add_argument("--out", required=True, help="experiment directory (created or continued)")
     p.add_argument("--seeds", type=int, nargs="+", help="seeds to run (default: the spec's)")
     p.add_argument("--only", nargs="+", metavar="LABEL", help="run only these rows")
