@@ -172,6 +172,22 @@ def reconstruct_sparse(views: list[View], out_dir: Path, max_features: int,
     return model
 
 
+def sparse_from_frames(cameras, images, settings, model_dir: Path, seed: int) -> SparseModel:
+    """`reconstruct_sparse` of posed training images (`cameras`, `images` [H, W, 3] uint8)
+    with a backend's `backends.common.sfm.SparseSettings`: the images downscaled to
+    ``sparse_max_size``, pycolmap's scratch folder beside `model_dir`, removed afterwards."""
+    from backends.common.views import resize_view
+
+    views = [resize_view(cam, im, settings.sparse_max_size) for cam, im in zip(cameras, images)]
+    scratch = model_dir.parent / f".colmap-{model_dir.name}"
+    try:
+        return reconstruct_sparse(views, model_dir, settings.max_features,
+                                  settings.exhaustive_max, settings.match_neighbours,
+                                  scratch=scratch, seed=seed)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
 def read_sparse(model_dir: Path) -> SparseModel:
     """Read a sparse model written by `reconstruct_sparse`."""
     pycolmap = _quiet_pycolmap()

@@ -13,6 +13,7 @@ import os
 from dataclasses import dataclass
 from typing import ClassVar, Literal
 
+from backends.common.sfm import SparseSettings
 from ugna.presets import Range, require
 
 Background = Literal["mean", "black"]
@@ -22,8 +23,9 @@ TileSize = Literal[8, 16, 32]
 
 
 @dataclass(frozen=True)
-class GaussiansConfig:
-    """Initialisation, optimisation, densification and rasterisation of one 3DGS fit."""
+class GaussiansConfig(SparseSettings):
+    """Initialisation (the sparse one: `SparseSettings`), optimisation, densification and
+    rasterisation of one 3DGS fit."""
 
     # -- runtime ---------------------------------------------------------------------------
     threads: int = 0
@@ -48,14 +50,6 @@ class GaussiansConfig:
     """Initial Gaussians of the random initialisation (also the fallback when too few points)."""
     init_opacity: float = 0.1
     """Opacity of every initial Gaussian."""
-    sparse_max_size: int = 640
-    """Longest image side (pixels) for SIFT in the sparse initialisation."""
-    max_features: int = 4000
-    """SIFT features kept per image in the sparse initialisation."""
-    exhaustive_max: int = 60
-    """Sparse initialisation: match all pairs up to this many frames, else pose neighbours."""
-    match_neighbours: int = 12
-    """Sparse initialisation: known-pose neighbours matched per image beyond exhaustive_max."""
     # -- representation ----------------------------------------------------------------------
     sh_degree: int = 3
     """Highest spherical-harmonics degree of the view-dependent colour (0 = diffuse)."""
@@ -135,14 +129,14 @@ class GaussiansConfig:
         **{k: Range(0) for k in ("threads", "seed", "max_seconds", "densify_from", "densify_until",
                                  "opacity_reset_every", "prune_opacity", "prune_extent",
                                  "densify_grad", "percent_dense", "eps2d", "near_plane")},
+        **SparseSettings.RANGES,
         **{k: Range(1) for k in ("iterations", "sh_increase_every", "densify_every", "chunk",
-                                 "max_init_points", "random_points", "max_features",
-                                 "exhaustive_max", "match_neighbours")},
+                                 "max_init_points", "random_points")},
         **{k: Range(0, low_open=True) for k in ("lr_means", "lr_means_final", "lr_sh_dc",
                                                 "lr_sh_rest", "lr_opacity", "lr_scales",
                                                 "lr_quats", "lr_appearance")},
         "sh_degree": Range(0, 3), "train_max_size": Range(8, zero=True),
-        "sparse_max_size": Range(16), "init_opacity": Range(0, 1, low_open=True, high_open=True),
+        "init_opacity": Range(0, 1, low_open=True, high_open=True),
         "ssim_weight": Range(0, 1), "appearance_match_rmse": Range(0),
         "depth_min_alpha": Range(0, 1)}
 

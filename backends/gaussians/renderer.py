@@ -147,7 +147,6 @@ class GaussiansRenderer(Renderer):
     def _initial_points(self, group: list, images: list, store,
                         sparse_dir: Path) -> tuple[tuple[np.ndarray, np.ndarray] | None, str]:
         """((xyz, rgb) or None, where they came from)."""
-        from backends.common.views import resize_view
         from backends.common.sparse import load_points
 
         if self.config.init_points == "random":
@@ -157,18 +156,13 @@ class GaussiansRenderer(Renderer):
             xyz, rgb = colour_points(xyz, [f.camera for f in group], images)
             if len(xyz) >= 64:
                 return (xyz, rgb), "store points"
-        from backends.common.sparse import reconstruct_sparse
+        from backends.common.sparse import sparse_from_frames
 
-        cfg = self.config
-        views = [resize_view(f.camera, im, cfg.sparse_max_size) for f, im in zip(group, images)]
-        scratch = sparse_dir.parent / f".colmap-{sparse_dir.name}"
         try:
-            sparse = reconstruct_sparse(views, sparse_dir, cfg.max_features, cfg.exhaustive_max,
-                                        cfg.match_neighbours, scratch=scratch, seed=cfg.seed)
+            sparse = sparse_from_frames([f.camera for f in group], images, self.config,
+                                        sparse_dir, self.config.seed)
         except UgnaError as e:
             return None, f"random (sparse failed: {e})"
-        finally:
-            shutil.rmtree(scratch, ignore_errors=True)
         return (sparse.xyz, sparse.rgb), f"sparse ({len(sparse.xyz)} points)"
 
     # -- rendering -----------------------------------------------------------------------------

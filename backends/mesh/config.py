@@ -7,6 +7,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import ClassVar, Literal
 
+from backends.common.sfm import SparseSettings
 from ugna.presets import Range
 
 DepthMethod = Literal["sweep", "sgbm"]
@@ -18,18 +19,10 @@ AppearanceMode = Literal["none", "match"]
 
 
 @dataclass(frozen=True)
-class ReconstructionConfig:
-    """Sparse (pycolmap, known poses) + dense (OpenCV depth, open3d fusion) reconstruction."""
+class ReconstructionConfig(SparseSettings):
+    """Sparse (pycolmap, known poses: `SparseSettings`) + dense (OpenCV depth, open3d fusion)
+    reconstruction."""
 
-    # -- sparse: SIFT, matching, triangulation with the known poses ------------------------
-    sparse_max_size: int = 640
-    """Longest image side (pixels) for SIFT extraction; larger images are downscaled."""
-    max_features: int = 4000
-    """SIFT features kept per image."""
-    exhaustive_max: int = 60
-    """Match all pairs up to this many frames; beyond it, only known-pose neighbours."""
-    match_neighbours: int = 12
-    """Known-pose neighbours matched per image when matching is not exhaustive."""
     seed: int = 0
     """Seed of pycolmap's RANSAC and triangulation (same seed, same input: same model)."""
     # -- dense depth --------------------------------------------------------------------------
@@ -136,9 +129,9 @@ class ReconstructionConfig:
     the shipped captures: RESULTS.md, "Mesh and points")."""
 
     RANGES: ClassVar[dict[str, Range]] = {
-        **{k: Range(16) for k in ("sparse_max_size", "dense_max_size", "texture_max_size")},
-        **{k: Range(1) for k in ("max_features", "exhaustive_max", "match_neighbours",
-                                 "ref_stride", "neighbours", "blend_sources")},
+        **SparseSettings.RANGES,
+        **{k: Range(16) for k in ("dense_max_size", "texture_max_size")},
+        **{k: Range(1) for k in ("ref_stride", "neighbours", "blend_sources")},
         **{k: Range(0) for k in ("seed", "consistency_views", "consistency_tol", "consistency_px",
                                  "voxel_max_px", "sdf_trunc_voxels", "tsdf_min_weight",
                                  "poisson_max_dist", "inpaint_max")},

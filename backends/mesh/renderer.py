@@ -183,20 +183,14 @@ class _Reconstructed(Renderer):
         backends use it for geometry (NeRF's seeded occupancy grid)."""
         from backends.mesh.dense import reconstruct_dense, world_up
         from backends.mesh.environment import elevation_sums
-        from backends.common.sparse import reconstruct_sparse
+        from backends.common.sparse import sparse_from_frames
         from backends.common.views import resize_view
 
         if len(frames) < 2:
             raise UgnaError(f"needs at least 2 posed frames, got {len(frames)}")
         cfg, t0 = self.config, time.perf_counter()
         images = [store.image(f) for f in frames]
-        views = [resize_view(f.camera, im, cfg.sparse_max_size) for f, im in zip(frames, images)]
-        scratch = model_dir.parent / f".colmap-{model_dir.name}"
-        try:
-            sparse = reconstruct_sparse(views, model_dir, cfg.max_features, cfg.exhaustive_max,
-                                        cfg.match_neighbours, scratch=scratch, seed=cfg.seed)
-        finally:
-            shutil.rmtree(scratch, ignore_errors=True)
+        sparse = sparse_from_frames([f.camera for f in frames], images, cfg, model_dir, cfg.seed)
         t_sparse = time.perf_counter() - t0
         views = [resize_view(f.camera, im, cfg.dense_max_size) for f, im in zip(frames, images)]
         dense, stats = reconstruct_dense(views, sparse.xyz, cfg, progress)
