@@ -30,11 +30,13 @@ interpolation after training, so that unseen histogram values map to known appea
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
-from backends.nerf.config import Encoding, GridSeed, NerfConfig, check
+from backends.nerf.config import Encoding, GridSeed, NerfConfig
 from backends.nerf.renderer import NerfRendererBase
+from ugna.presets import Range
 from ugna.render import Appearance, RendererSpec
 
 
@@ -78,13 +80,13 @@ class NerfHConfig(NerfConfig):
     transient_weight: float = 0.01
     """Weight of the mean transient density in the loss (NeRF-W lambda_u: 0.01)."""
 
-    def validate(self) -> None:
-        super().validate()
-        check(self.histogram_bins >= 1 and self.vocab > 100,
-               "histogram_bins must be >= 1 and vocab > 100 (percentages index the tables)")
-        check(self.app_per_bin >= 1 and self.transient_per_bin >= 1, "code widths must be >= 1")
-        check(self.transient_depth >= 1 and self.transient_width >= 4, "transient head too small")
-        check(self.beta_min > 0, "beta_min must be > 0")
+    RANGES: ClassVar[dict[str, Range]] = {
+        **NerfConfig.RANGES,
+        **{k: Range(1) for k in ("histogram_bins", "app_per_bin", "transient_per_bin",
+                                 "transient_depth")},
+        "vocab": Range(100, low_open=True),  # a bin's percentage (0-100) indexes the tables
+        "transient_width": Range(4), "beta_min": Range(0, low_open=True),
+        "transient_weight": Range(0)}
 
 
 class NerfHRenderer(NerfRendererBase):

@@ -143,3 +143,25 @@ def test_an_unquoted_off_means_the_choice_off():
 
     cfg = build_config(Choice, yaml.safe_load("seed: off\nflag: off\n"))
     assert cfg.seed == "off" and cfg.flag is False
+
+
+def test_every_shipped_preset_is_within_its_declared_ranges():
+    """Each renderer preset of every backend, world preset, VPR size, UE size and run preset
+    builds (its values inside the fields' ranges and choices, the cross-field rules hold)."""
+    import importlib.metadata as metadata
+
+    from ugna.data.synth.config import load_world_config
+    from ugna.presets import component_presets
+    from ugna.render import renderer_config
+    from ugna.run.config import resolve_config
+    from ugna.ue import resolve_ue_config
+
+    built = []
+    for ep in metadata.entry_points(group="ugna.renderers"):
+        for preset in component_presets("renderers", ep.name):
+            built.append(renderer_config(ep.name, preset))
+    built += [load_world_config(p) for p in list_presets("world")]
+    built += [resolve_ue_config(p) for p in list_presets("ue")]
+    built += [resolve_config(net, size, run) for net in list_presets("vpr")
+              for size in component_presets("vpr", net) for run in list_presets("runs")]
+    assert len(built) >= 30
