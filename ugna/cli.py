@@ -275,11 +275,12 @@ def _config_field(key: str):
     return cls, obj, name
 
 
-def _field_help(key: str) -> str:
-    """The docstring, range and default of a dotted RunConfig field, for --help."""
+def _field_help(key: str, field: tuple | None = None) -> str:
+    """The docstring, range and default of a dotted RunConfig field, for --help (`field`:
+    its `_config_field`, when the caller has it)."""
     from ugna.presets import field_docs, field_range
 
-    cls, obj, name = _config_field(key)
+    cls, obj, name = field or _config_field(key)
     default = getattr(obj, name)
     if isinstance(default, tuple):
         default = " ".join(map(str, default))
@@ -296,7 +297,8 @@ def _config_option(p: argparse.ArgumentParser, flag: str, key: str, **kwargs) ->
     import types
     import typing
 
-    cls, _, name = _config_field(key)
+    field = _config_field(key)
+    cls, _, name = field
     hint = typing.get_type_hints(cls)[name]
     if typing.get_origin(hint) in (typing.Union, types.UnionType):
         hint = next(a for a in typing.get_args(hint) if a is not type(None))
@@ -310,7 +312,7 @@ def _config_option(p: argparse.ArgumentParser, flag: str, key: str, **kwargs) ->
             kwargs.update(type=args[0], nargs=len(args))
         elif hint in (int, float):
             kwargs["type"] = hint
-    help_text = _field_help(key) + kwargs.pop("help_suffix", "")
+    help_text = _field_help(key, field) + kwargs.pop("help_suffix", "")
     action = p.add_argument(flag, help=help_text, **kwargs)
     _CONFIG_OPTIONS[action.dest] = key
 
@@ -330,8 +332,6 @@ def _nested(flat: dict) -> dict:
 def _train_overrides(args: argparse.Namespace) -> dict:
     flat = {key: getattr(args, dest) for dest, key in _CONFIG_OPTIONS.items()
             if getattr(args, dest) is not None}
-    if "model.image_size" in flat:
-        flat["model.image_size"] = list(flat["model.image_size"])
     flat.update(parse_overrides(args.set))
     return _nested(flat)
 
