@@ -196,7 +196,8 @@ def build_config(cls: type[T], data: dict, source: str = "<config>", base: T | N
     """Apply plain `data` onto `base` (default ``cls()``); unknown keys are an error naming `source`.
 
     Nested config dataclasses take mappings, ``tuple[Dataclass, ...]`` fields take lists of
-    mappings, tuples take lists. Call ``cfg.validate()`` afterwards if the class defines it.
+    mappings, tuples take lists, a ``Literal`` field one of its values; the fields set are
+    checked against the class's `RANGES`, then ``cfg.validate()`` runs if the class defines it.
     """
     if not isinstance(data, dict):
         raise UgnaError(f"{source}: expected a mapping for {cls.__name__}, got {type(data).__name__}")
